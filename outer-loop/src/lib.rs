@@ -1,0 +1,218 @@
+//! Position outer loop: reference trajectories and the Assumption-1 solvers of the paper.
+//!
+//! Each law picks ξ_d and u₁ so that the position error obeys ë = −K_p e − K_v ė exactly
+//! (Assumption 1, (20)) and returns ξ_d with its exact first and second derivatives for the
+//! computed-torque inner loop (21):
+//! - [`quad_1level`]: quadrotor, thrust (34) and θ_d, φ_d from (35);
+//! - [`octo_0level`]: octorotor, U from (40), attitude driven to 0 by (42);
+//! - [`octo_1level`]: octorotor, (43)–(44) with θ as fictitious input.
+//!
+//! [`OuterLoop`] is the stage: a pure step from [`StateEstimate`] to [`AttitudeSetpoint`].
+
+pub mod octo_0level;
+pub mod octo_1level;
+pub mod quad_1level;
+pub mod trajectory;
+
+use nalgebra::Vector3;
+use protocol::{AttitudeSetpoint, Header, StageId, StateEstimate, flags};
+use std::f64::consts::TAU;
+use trajectory::{Reference, Trajectory};
+use vehicle::jet::Jet;
+
+pub use octo_0level::Octo0Level;
+pub use octo_1level::Octo1Level;
+pub use quad_1level::Quad1Level;
+
+/// The state the laws need: η, η̇, ξ, ξ̇.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Kinematic {
+    /// η, m.
+    pub eta: Vector3<f64>,
+    /// η̇, m/s.
+    pub eta_dot: Vector3<f64>,
+    /// ξ = (ψ, θ, φ), rad.
+    pub xi: Vector3<f64>,
+    /// ξ̇, rad/s.
+    pub xi_dot: Vector3<f64>,
+}
+
+impl From<&StateEstimate> for Kinematic {
+    fn from(s: &StateEstimate) -> Self {
+        Self {
+            eta: s.position.into(),
+            eta_dot: s.velocity.into(),
+            xi: s.euler.into(),
+            xi_dot: s.euler_rates.into(),
+        }
+    }
+}
+
+impl Kinematic {
+    /// True when every entry is finite.
+    pub fn is_finite(&self) -> bool {
+        [self.eta, self.eta_dot, self.xi, self.xi_dot].iter().all(|v| v.iter().all(|x| x.is_finite()))
+    }
+}
+
+/// What a law returns: ξ_d as jets (value, ξ̇_d, ξ̈_d) and the translational input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LawOutput {
+    /// (ψ_d, θ_d, φ_d) with derivatives.
+    pub xi_d: [Jet; 3],
+    /// Thrust along body z, N.
+    pub thrust: f64,
+    /// Body force U, N.
+    pub force_body: Vector3<f64>,
+    /// [`protocol::flags`] bits.
+    pub flags: u32,
+}
+
+impl LawOutput {
+    /// True when every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.xi_d.iter().all(|j| j.is_finite()) && self.thrust.is_finite() && self.force_body.iter().all(|x| x.is_finite())
+    }
+}
+
+/// The copy a + 2πk nearest to `near` (keeps θ_d continuous: NOTES.md).
+pub fn nearest_copy(a: Jet, near: f64) -> Jet {
+    if !near.is_finite() {
+        return a;
+    }
+    let k = ((near - a.v) / TAU).round();
+    Jet::new(a.v + k * TAU, a.d, a.dd)
+}
+
+/// One of the Assumption-1 solutions.
+#[derive(Clone, Copy, Debug)]
+pub enum OuterLaw {
+    /// Quadrotor 1-level (34)–(35).
+    Quad1Level(Quad1Level),
+    /// Octorotor 0-level (40)/(42).
+    Octo0Level(Octo0Level),
+    /// Octorotor 1-level (43)–(44).
+    Octo1Level(Octo1Level),
+}
+
+impl OuterLaw {
+    /// Evaluates the law.
+    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+        match self {
+            OuterLaw::Quad1Level(l) => l.evaluate(k, r),
+            OuterLaw::Octo0Level(l) => l.evaluate(k, r),
+            OuterLaw::Octo1Level(l) => l.evaluate(k, r),
+        }
+    }
+
+    fn mass_g(&self) -> (f64, f64) {
+        match self {
+            OuterLaw::Quad1Level(l) => (l.mass, l.g),
+            OuterLaw::Octo0Level(l) => (l.mass, l.g),
+            OuterLaw::Octo1Level(l) => (l.mass, l.g),
+        }
+    }
+}
+
+/// The outer-loop stage: trajectory + law, a pure step on the wire types.
+#[derive(Clone, Debug)]
+pub struct OuterLoop {
+    law: OuterLaw,
+    trajectory: Trajectory,
+    yaw: f64,
+    sequence: u64,
+}
+
+impl OuterLoop {
+    /// A stage flying `trajectory` at constant yaw `yaw` with `law`.
+    pub fn new(law: OuterLaw, trajectory: Trajectory, yaw: f64) -> Self {
+        Self { law, trajectory, yaw, sequence: 0 }
+    }
+
+    /// The reference at time t.
+    pub fn reference(&self, t: f64) -> Reference {
+        self.trajectory.sample(t, self.yaw)
+    }
+
+    /// The setpoint for `state`, without advancing the stage (the continuous-time simulator
+    /// calls it inside the integrator).
+    pub fn evaluate(&self, state: &StateEstimate) -> AttitudeSetpoint {
+        let t = state.header.t;
+        let r = self.reference(t);
+        let k = Kinematic::from(state);
+        let (mut out, invalid) = if k.is_finite() && t.is_finite() {
+            (self.law.evaluate(&k, &r), false)
+        } else {
+            (self.fallback(&r), true)
+        };
+        if invalid || !out.is_finite() {
+            let f = out.flags;
+            out = self.fallback(&r);
+            out.flags |= f | flags::INVALID_INPUT;
+        }
+        let e = r.pos[0] - k.eta;
+        AttitudeSetpoint {
+            header: Header {
+                sequence: self.sequence,
+                cycle: state.header.cycle,
+                t,
+                publish_time_ns: 0,
+                source_time_ns: state.header.source_time_ns,
+                stage: StageId::OuterLoop,
+                flags: out.flags,
+            },
+            xi_d: out.xi_d.map(|j| j.v),
+            xi_d_dot: out.xi_d.map(|j| j.d),
+            xi_d_ddot: out.xi_d.map(|j| j.dd),
+            thrust: out.thrust,
+            force_body: out.force_body.into(),
+            position_d: r.pos[0].into(),
+            position_error: if e.iter().all(|x| x.is_finite()) { e.into() } else { [0.0; 3] },
+        }
+    }
+
+    /// One cycle: evaluate and advance the sequence number.
+    pub fn step(&mut self, state: &StateEstimate) -> AttitudeSetpoint {
+        let out = self.evaluate(state);
+        self.sequence += 1;
+        out
+    }
+
+    /// Level attitude at hover thrust: the defined output for invalid input.
+    fn fallback(&self, r: &Reference) -> LawOutput {
+        let (m, g) = self.law.mass_g();
+        let yaw = if r.yaw[0].is_finite() { r.yaw[0] } else { 0.0 };
+        LawOutput {
+            xi_d: [Jet::constant(yaw), Jet::constant(0.0), Jet::constant(0.0)],
+            thrust: m * g,
+            force_body: Vector3::new(0.0, 0.0, m * g),
+            flags: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vehicle::PdGains;
+
+    #[test]
+    fn nan_state_gives_flagged_finite_setpoint() {
+        let law = OuterLaw::Quad1Level(Quad1Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([20.0; 3], [10.0; 3]) });
+        let stage = OuterLoop::new(law, Trajectory::Hover { position: Vector3::new(0.0, 0.0, 1.0) }, 0.0);
+        let mut s = StateEstimate::default();
+        s.position[1] = f64::NAN;
+        let sp = stage.evaluate(&s);
+        assert!(sp.header.has(flags::INVALID_INPUT));
+        let all = sp.xi_d.iter().chain(&sp.xi_d_dot).chain(&sp.xi_d_ddot).chain(&sp.force_body).chain(&sp.position_error);
+        assert!(all.copied().chain([sp.thrust]).all(f64::is_finite));
+        assert!((sp.thrust - 2.335 * 9.81).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nearest_copy_keeps_continuity() {
+        assert!((nearest_copy(Jet::constant(3.0), -3.0).v - (3.0 - TAU)).abs() < 1e-15);
+        assert_eq!(nearest_copy(Jet::constant(0.1), 0.0).v, 0.1);
+        assert!((nearest_copy(Jet::constant(0.1), 13.0).v - (0.1 + 2.0 * TAU)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,139 @@
+//! Octorotor 1-level cascade (43)–(44): pitch θ becomes the fictitious input of z.
+//!
+//! (43) chooses u_z = (m g + m θ + u_x sθ − u_y sφ cθ) / (cφ cθ) (misprint fixed: the paper
+//! prints sφ sθ), which turns the z-row of (39) into z̈ = θ. Renaming θ as θ_d, (44c) gives
+//! θ_d = v_z = z̈_d + (K_p e + K_v ė)_z, and (44a,b) are the x, y rows of
+//! R(ψ, θ_d, φ) U = m (v + g e₃), so (u_x, u_y) are the first two entries of
+//! m R(ψ, θ_d, φ)ᵀ (v + g e₃). ψ_d = φ_d = 0; θ̇_d = v̇_z and θ̈_d = v̈_z, with ë and e⃛ from
+//! the plant model (39) at the current state and input.
+
+use crate::trajectory::Reference;
+use crate::{Kinematic, LawOutput};
+use nalgebra::Vector3;
+use protocol::flags;
+use vehicle::PdGains;
+use vehicle::jet::{Jet, Real, jet3};
+use vehicle::kinematics::{mat_vec, rotation_rows};
+use vehicle::reduced::octorotor_accel;
+
+/// Below this |cos φ cos θ| the division in (43) is singular.
+pub const MIN_COS_PRODUCT: f64 = 1e-6;
+
+/// The octorotor 1-level law (43)–(44).
+#[derive(Clone, Copy, Debug)]
+pub struct Octo1Level {
+    /// Mass m, kg.
+    pub mass: f64,
+    /// Gravity g, m/s².
+    pub g: f64,
+    /// K_pη, K_vη of (44).
+    pub gains: PdGains,
+}
+
+/// U = (u_x, u_y, u_z) of (43)–(44) for measured ξ = (ψ, θ, φ), fictitious input θ_d and
+/// w = v + g e₃, generic so that it also yields U̇ on jets. `None` where (43) is singular.
+pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3]) -> Option<[T; 3]> {
+    let [psi, theta, phi] = xi;
+    let m = T::constant(mass);
+    let rd = rotation_rows([psi, theta_d, phi]);
+    let ud = mat_vec(&rd, w, true);
+    let (ux, uy) = (m * ud[0], m * ud[1]);
+    let den = phi.cos() * theta.cos();
+    if !(den.value().abs() > MIN_COS_PRODUCT) {
+        return None;
+    }
+    let uz = (m * T::constant(g) + m * theta + ux * theta.sin() - uy * phi.sin() * theta.cos()) / den;
+    Some([ux, uy, uz])
+}
+
+impl Octo1Level {
+    /// Evaluates the law at state `k` and reference `r`.
+    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+        let (m, g) = (self.mass, self.g);
+        let PdGains { kp, kv } = self.gains;
+        let e = r.pos[0] - k.eta;
+        let e_dot = r.pos[1] - k.eta_dot;
+        let v0 = r.pos[2] + kp * e + kv * e_dot;
+        let w0 = v0 + Vector3::z() * g;
+        let theta_d = v0.z; // (44c)
+        let xi = [k.xi[0], k.xi[1], k.xi[2]];
+        let Some(u0) = body_force(m, g, xi, theta_d, w0.into()) else {
+            // (43) singular: fall back to the exact solution at θ = θ_d, flagged.
+            let u = m * nalgebra::Matrix3::from_fn(|i, j| rotation_rows([xi[0], theta_d, xi[2]])[j][i]) * w0;
+            return LawOutput {
+                xi_d: [Jet::constant(0.0), Jet::constant(theta_d), Jet::constant(0.0)],
+                thrust: u.z,
+                force_body: u,
+                flags: flags::SINGULAR,
+            };
+        };
+        let eta_ddot = Vector3::from(octorotor_accel(m, g, xi, u0));
+        let e_ddot = r.pos[2] - eta_ddot;
+        let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
+        // U̇ from the same formula on first-order jets (ψ, θ, φ measured; θ_d, w designed)
+        let xi_j = jet3(xi, k.xi_dot.into(), [0.0; 3]);
+        let w_j = jet3(w0.into(), v1.into(), [0.0; 3]);
+        let u_j = body_force(m, g, xi_j, Jet::new(theta_d, v1.z, 0.0), w_j).unwrap_or([Jet::default(); 3]);
+        let jerk = octorotor_accel(m, g, xi_j, u_j).map(|a| a.d);
+        let e_dddot = r.pos[3] - Vector3::from(jerk);
+        let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
+        let u = Vector3::from(u0);
+        LawOutput {
+            xi_d: [Jet::constant(0.0), Jet::new(theta_d, v1.z, v2.z), Jet::constant(0.0)],
+            thrust: u.z,
+            force_body: u,
+            flags: if u.z <= 0.0 { flags::NEGATIVE_THRUST } else { 0 },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closed_forms_satisfy_43_44_for_random_inputs() {
+        let mut s = 5u64;
+        let mut r = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let (m, g) = (2.335, 9.81);
+        for _ in 0..10_000 {
+            let xi = [r() * 3.0, r() * 1.2, r() * 1.2];
+            let w = [r() * 10.0, r() * 10.0, r() * 10.0 + g];
+            let theta_d = w[2] - g;
+            let [ux, uy, uz] = body_force(m, g, xi, theta_d, w).unwrap();
+            let [psi, theta, phi] = xi;
+            let (sps, cps) = psi.sin_cos();
+            let (sth, cth) = theta.sin_cos();
+            let (sph, cph) = phi.sin_cos();
+            // (43) with sφ cθ (corrected)
+            let uz43 = (m * g + m * theta + ux * sth - uy * sph * cth) / (cph * cth);
+            assert!((uz - uz43).abs() < 1e-12 * (1.0 + uz.abs()));
+            // z-row of (39) gives z̈ = θ exactly
+            let z_ddot = (-ux * sth + uy * cth * sph + uz * cth * cph) / m - g;
+            assert!((z_ddot - theta).abs() < 1e-11 * (1.0 + theta.abs()));
+            // (44a), (44b): (39)'s x, y rows at θ = θ_d with u_z from (43) at θ_d (corrected)
+            let (std, ctd) = theta_d.sin_cos();
+            let uzd_fixed = (g * m + m * theta_d + ux * std - uy * sph * ctd) / (cph * ctd);
+            let (vx, vy) = (w[0], w[1]);
+            let lhs_x = vx - ux / m * ctd * cps + uy / m * (cph * sps - cps * std * sph)
+                - uzd_fixed / m * (sph * sps + cph * cps * std);
+            let lhs_y = vy - ux / m * ctd * sps - uy / m * (cph * cps + sps * std * sph)
+                + uzd_fixed / m * (sph * cps - cph * sps * std);
+            assert!(lhs_x.abs() < 1e-10 * (1.0 + vx.abs()), "{lhs_x}");
+            assert!(lhs_y.abs() < 1e-10 * (1.0 + vy.abs()), "{lhs_y}");
+        }
+    }
+
+    #[test]
+    fn singular_pitch_is_flagged_and_finite() {
+        let law = Octo1Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([1.0; 3], [1.0; 3]) };
+        let k = Kinematic { xi: Vector3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0), ..Default::default() };
+        let out = law.evaluate(&k, &Reference::default());
+        assert!(out.flags & flags::SINGULAR != 0 && out.is_finite());
+    }
+}

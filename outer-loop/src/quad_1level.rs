@@ -1,0 +1,160 @@
+//! Quadrotor 1-level cascade: thrust (34) and θ_d, φ_d from (35), solved exactly.
+//!
+//! Assumption 1 (20) asks for η̈ = v with v = η̈_d + K_p e + K_v ė, i.e.
+//! (u/m) b₃(ξ_d) = w, w = v + g e₃ (30)–(32). On the positive thrust branch:
+//! u = m‖w‖ (equal to (34)); with p = w_x cψ_d + w_y sψ_d, q = w_x sψ_d − w_y cψ_d, r = w_z:
+//! θ_d = atan2(p, r), φ_d = atan2(q, √(p² + r²)) (equal to (35)). ψ_d is free (the
+//! reference's yaw). Evaluated on [`Jet`]s, this gives ξ̇_d and ξ̈_d exactly from ẇ, ẅ, which
+//! need ë and e⃛ from the plant model (28) at the current state and thrust.
+
+use crate::{Kinematic, LawOutput, nearest_copy};
+use crate::trajectory::Reference;
+use nalgebra::Vector3;
+use protocol::flags;
+use vehicle::jet::{Jet, Real, jet3};
+use vehicle::reduced::quadrotor_accel;
+use vehicle::PdGains;
+
+/// Below this ‖w‖ (m/s²) the commanded specific force vanishes: free fall, attitude undefined.
+pub const MIN_SPECIFIC_FORCE: f64 = 1e-6;
+/// Below this ratio √(p² + r²)/‖w‖ (cos φ_d cos-like) the pitch direction is undefined.
+pub const MIN_TILT_COSINE: f64 = 1e-9;
+
+/// The quadrotor 1-level law (34)–(35).
+#[derive(Clone, Copy, Debug)]
+pub struct Quad1Level {
+    /// Mass m, kg.
+    pub mass: f64,
+    /// Gravity g, m/s².
+    pub g: f64,
+    /// K_pη, K_vη of (20).
+    pub gains: PdGains,
+}
+
+/// Thrust u and desired attitude angles (with derivatives) for specific force `w` (jets) and
+/// yaw `psi`: the closed forms (34)–(35). Returns `None` where they are singular.
+pub fn solve_attitude(mass: f64, w: [Jet; 3], psi: Jet) -> Option<(Jet, Jet, Jet)> {
+    let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+    if !(norm.v > MIN_SPECIFIC_FORCE) {
+        return None;
+    }
+    let (s, c) = (psi.sin(), psi.cos());
+    let p = w[0] * c + w[1] * s;
+    let q = w[0] * s - w[1] * c;
+    let r = w[2];
+    let pr = (p * p + r * r).sqrt();
+    if !(pr.v > MIN_TILT_COSINE * norm.v) {
+        return None;
+    }
+    Some((mass * norm, p.atan2(r), q.atan2(pr)))
+}
+
+impl Quad1Level {
+    /// Evaluates the law at state `k` and reference `r`.
+    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+        let (m, g) = (self.mass, self.g);
+        let PdGains { kp, kv } = self.gains;
+        let e = r.pos[0] - k.eta;
+        let e_dot = r.pos[1] - k.eta_dot;
+        let v0 = r.pos[2] + kp * e + kv * e_dot;
+        let w0 = v0 + Vector3::z() * g;
+        let norm = w0.norm();
+        let u0 = m * norm;
+        // order of NOTES.md: v → u → ë → v̇ → u̇ → e⃛ → v̈
+        let xi = [k.xi[0], k.xi[1], k.xi[2]];
+        let eta_ddot = Vector3::from(quadrotor_accel(m, g, xi, u0));
+        let e_ddot = r.pos[2] - eta_ddot;
+        let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
+        let u1 = m * w0.dot(&v1) / norm;
+        let xi_jet = jet3(xi, k.xi_dot.into(), [0.0; 3]);
+        let jerk = quadrotor_accel(m, g, xi_jet, Jet::new(u0, u1, 0.0)).map(|a| a.d);
+        let e_dddot = r.pos[3] - Vector3::from(jerk);
+        let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
+        let w = jet3(w0.into(), v1.into(), v2.into());
+        let psi = Jet::new(r.yaw[0], r.yaw[1], r.yaw[2]);
+        match solve_attitude(m, w, psi) {
+            Some((u, theta, phi)) if u.is_finite() && theta.is_finite() && phi.is_finite() => {
+                let theta = nearest_copy(theta, k.xi[1]);
+                let phi = nearest_copy(phi, k.xi[2]);
+                LawOutput {
+                    xi_d: [psi, theta, phi],
+                    thrust: u.v,
+                    force_body: Vector3::new(0.0, 0.0, u.v),
+                    flags: 0,
+                }
+            }
+            // Free fall or horizontal thrust: hold level at the commanded thrust, flagged.
+            _ => {
+                let u = if u0.is_finite() { u0 } else { m * g };
+                LawOutput {
+                    xi_d: [Jet::constant(r.yaw[0]), Jet::constant(nearest_copy_f(0.0, k.xi[1])), Jet::constant(nearest_copy_f(0.0, k.xi[2]))],
+                    thrust: u,
+                    force_body: Vector3::new(0.0, 0.0, u),
+                    flags: flags::SINGULAR,
+                }
+            }
+        }
+    }
+}
+
+fn nearest_copy_f(a: f64, near: f64) -> f64 {
+    nearest_copy(Jet::constant(a), near).v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vehicle::kinematics::thrust_axis;
+
+    /// xorshift in [-1, 1)
+    pub fn rng(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+    }
+
+    #[test]
+    fn closed_forms_satisfy_30_34_35_for_random_inputs() {
+        let mut r = rng(7);
+        let m = 2.335;
+        for _ in 0..10_000 {
+            let w = Vector3::new(20.0 * r(), 20.0 * r(), 20.0 * r());
+            let psi = 3.0 * r();
+            let (u, th, ph) = solve_attitude(m, jet3(w.into(), [0.0; 3], [0.0; 3]), Jet::constant(psi)).unwrap();
+            // (30): (u/m) b₃(ψ_d, θ_d, φ_d) = w
+            let b3 = Vector3::from(thrust_axis([psi, th.v, ph.v]));
+            assert!((b3 * (u.v / m) - w).norm() < 1e-12 * (1.0 + w.norm()));
+            // (34): u = m w_z / (cos φ_d cos θ_d)
+            let c = ph.v.cos() * th.v.cos();
+            if c.abs() > 1e-3 {
+                assert!((u.v - m * w.z / c).abs() < 1e-10 * (1.0 + u.v));
+                // (35) with w = numerators, w_z = denominator
+                let (sp, cp) = psi.sin_cos();
+                let lhs1 = ph.v.tan() * sp / th.v.cos() + th.v.tan() * cp;
+                let lhs2 = sp * th.v.tan() - cp * ph.v.tan() / th.v.cos();
+                assert!((lhs1 - w.x / w.z).abs() < 1e-9 * (1.0 + (w.x / w.z).abs()));
+                assert!((lhs2 - w.y / w.z).abs() < 1e-9 * (1.0 + (w.y / w.z).abs()));
+            }
+        }
+    }
+
+    #[test]
+    fn singular_commands_are_flagged_and_finite() {
+        let law = Quad1Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([0.0; 3], [0.0; 3]) };
+        let k = Kinematic::default();
+        // reference acceleration −g e₃: free fall, w = 0
+        let mut r = Reference::default();
+        r.pos[2] = Vector3::new(0.0, 0.0, -9.81);
+        let out = law.evaluate(&k, &r);
+        assert!(out.flags & flags::SINGULAR != 0);
+        assert!(out.is_finite());
+        // purely horizontal specific force: θ_d, φ_d defined only as limits
+        r.pos[2] = Vector3::new(0.0, 3.0, -9.81);
+        let out = law.evaluate(&k, &r);
+        assert!(out.flags & flags::SINGULAR != 0 && out.is_finite());
+    }
+}
