@@ -1,1 +1,8 @@
-//! lib
+//! The `cascade` command line's library: the in-process simulator (`cascade simulate`), its
+//! flight log, summary and plots. The stages are the same objects the real-time pipeline runs;
+//! here they are called in order within one process and hand their samples over by value.
+
+pub mod csv;
+pub mod plot;
+pub mod sim;
+pub mod summary;

@@ -1,1 +1,206 @@
-//! placeholder
+//! Flight configuration: one TOML file describes a flight (vehicle, plant, controller, gains,
+//! trajectory, simulation). Unknown keys are errors; every invalid value is reported with its
+//! field path, the value and the allowed range. [`FlightConfig::build`] turns a validated
+//! configuration into the stage objects, so every front end (simulator, pipeline) builds the
+//! same stages from the same file.
+
+mod schema;
+mod validate;
+
+pub use schema::*;
+
+use estimator::PassThrough;
+use inner_loop::InnerLoop;
+use outer_loop::trajectory::{Harmonic, PhaseRamp, PolySegments, Trajectory};
+use outer_loop::{Octo0Level, Octo1Level, OuterLaw, OuterLoop, Quad1Level};
+use plant_sim::{InitialState, Plant, ReducedKind, ReducedPlant, RigidBodyPlant};
+use std::path::Path;
+use vehicle::mixer::Mixer;
+use vehicle::params::VehicleParams;
+use vehicle::PdGains;
+
+/// A configuration error.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, unknown key, missing key or wrong type (the message names the key).
+    #[error("config {path}: {message}")]
+    Parse {
+        /// File.
+        path: String,
+        /// What toml/serde said, with the key and line.
+        message: String,
+    },
+    /// A value outside its allowed range, or values inconsistent with each other.
+    #[error("config field `{field}` = {value}: {allowed}")]
+    Invalid {
+        /// Dotted path of the field.
+        field: String,
+        /// The offending value.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+    },
+}
+
+impl ConfigError {
+    pub(crate) fn invalid(field: impl Into<String>, value: impl std::fmt::Display, allowed: impl Into<String>) -> Self {
+        ConfigError::Invalid { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+    }
+}
+
+impl FlightConfig {
+    /// Parses and validates TOML text (`origin` names it in errors).
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: FlightConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads, parses and validates a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: origin.clone(), source })?;
+        Self::from_toml(&text, &origin)
+    }
+
+    /// Vehicle parameters.
+    pub fn vehicle_params(&self) -> VehicleParams {
+        let v = &self.vehicle;
+        VehicleParams {
+            mass: v.mass_kg,
+            g: v.gravity_m_s2,
+            inertia: v.inertia_kg_m2,
+            arm_lc: v.arm_length_m / 2.0,
+            rotors: v.rotors.unwrap_or_else(|| default_rotors(v.kind)),
+        }
+    }
+
+    /// Number of control cycles of the flight.
+    pub fn cycles(&self) -> u64 {
+        (self.simulation.duration_s * self.controller.rate_hz).round() as u64
+    }
+
+    /// Integration steps per control period.
+    pub fn substeps(&self) -> u32 {
+        (1.0 / (self.controller.rate_hz * self.plant.step_s)).round() as u32
+    }
+
+    /// Builds the four stages of the flight.
+    pub fn build(&self) -> Stages {
+        let p = self.vehicle_params();
+        let init = InitialState {
+            position: self.plant.initial.position_m,
+            velocity: self.plant.initial.velocity_m_s,
+            euler: self.plant.initial.euler_rad,
+            euler_rates: self.plant.initial.euler_rates_rad_s,
+        };
+        let (plant, mixer) = match self.plant.model {
+            PlantModel::Reduced => {
+                let kind = match self.vehicle.kind {
+                    VehicleKind::Quadrotor => ReducedKind::Quadrotor,
+                    VehicleKind::Octorotor => ReducedKind::Octorotor,
+                };
+                (Plant::Reduced(ReducedPlant::new(kind, p.mass, p.g, &init)), None)
+            }
+            PlantModel::RigidBody => (Plant::RigidBody(Box::new(RigidBodyPlant::new(p, &init))), Some(Mixer::new(&p))),
+        };
+        let pos = self.gains.position.pd();
+        let law = match self.controller.outer {
+            OuterLawKind::Quad1level => OuterLaw::Quad1Level(Quad1Level { mass: p.mass, g: p.g, gains: pos }),
+            OuterLawKind::Octo0level => OuterLaw::Octo0Level(Octo0Level { mass: p.mass, g: p.g, gains: pos }),
+            OuterLawKind::Octo1level => OuterLaw::Octo1Level(Octo1Level { mass: p.mass, g: p.g, gains: pos }),
+        };
+        Stages {
+            plant,
+            estimator: PassThrough::new(),
+            outer: OuterLoop::new(law, self.trajectory.build(), self.trajectory.yaw_rad()),
+            inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer),
+        }
+    }
+}
+
+/// The stages of one flight, built from a configuration.
+#[derive(Clone, Debug)]
+pub struct Stages {
+    /// Plant.
+    pub plant: Plant,
+    /// Estimator.
+    pub estimator: PassThrough,
+    /// Outer loop.
+    pub outer: OuterLoop,
+    /// Inner loop.
+    pub inner: InnerLoop,
+}
+
+/// Default rotors for a vehicle kind.
+pub fn default_rotors(kind: VehicleKind) -> vehicle::RotorParams {
+    let layout = match kind {
+        VehicleKind::Quadrotor => vehicle::RotorLayout::QuadX,
+        VehicleKind::Octorotor => vehicle::RotorLayout::OctoTilted,
+    };
+    let mut r = vehicle::RotorParams { layout, ..Default::default() };
+    if kind == VehicleKind::Octorotor {
+        r.tilt_deg = 20.0;
+    }
+    r
+}
+
+impl GainPair {
+    /// The gains as matrices.
+    pub fn pd(&self) -> PdGains {
+        PdGains { kp: self.kp.matrix(), kv: self.kv.matrix() }
+    }
+}
+
+impl TrajectoryConfig {
+    /// The constant yaw reference ψ_d.
+    pub fn yaw_rad(&self) -> f64 {
+        match self {
+            TrajectoryConfig::Hover { yaw_rad, .. }
+            | TrajectoryConfig::Sinusoids { yaw_rad, .. }
+            | TrajectoryConfig::Circle { yaw_rad, .. }
+            | TrajectoryConfig::Lemniscate { yaw_rad, .. }
+            | TrajectoryConfig::Waypoints { yaw_rad, .. } => *yaw_rad,
+        }
+    }
+
+    /// The trajectory object.
+    pub fn build(&self) -> Trajectory {
+        let harmonics = |h: &[HarmonicConfig]| h.iter().map(|h| Harmonic { sin: h.sin, cos: h.cos, omega: h.omega }).collect();
+        match self {
+            TrajectoryConfig::Hover { position_m, .. } => Trajectory::Hover { position: (*position_m).into() },
+            TrajectoryConfig::Sinusoids { offset_m, x, y, z, .. } => Trajectory::Sinusoids {
+                offset: (*offset_m).into(),
+                terms: [harmonics(x), harmonics(y), harmonics(z)],
+            },
+            TrajectoryConfig::Circle { center_m, radius_m, omega_rad_s, phase_rad, hold_s, entry_s, .. } => Trajectory::Circle {
+                center: (*center_m).into(),
+                radius: *radius_m,
+                omega: *omega_rad_s,
+                phase: *phase_rad,
+                ramp: PhaseRamp { hold: *hold_s, entry: *entry_s },
+            },
+            TrajectoryConfig::Lemniscate { center_m, size_m, omega_rad_s, hold_s, entry_s, .. } => Trajectory::Lemniscate {
+                center: (*center_m).into(),
+                size: *size_m,
+                omega: *omega_rad_s,
+                ramp: PhaseRamp { hold: *hold_s, entry: *entry_s },
+            },
+            TrajectoryConfig::Waypoints { points_m, times_s, .. } => {
+                let pts: Vec<_> = points_m.iter().map(|p| nalgebra::Vector3::from(*p)).collect();
+                Trajectory::Waypoints(PolySegments::new(&pts, times_s))
+            }
+        }
+    }
+}

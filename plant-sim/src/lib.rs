@@ -1,1 +1,78 @@
-//! placeholder
+//! Plant simulator library: the paper's reduced plants and a rigid-body plant, integrated with
+//! fixed-step RK4. No I/O: the process shell and the offline simulator both drive it.
+//!
+//! A plant is advanced one integration step at a time with a control callback that maps the
+//! plant's sample to an actuator command. The callback returns a held command for the usual
+//! zero-order-hold run, or evaluates the whole controller at each RK4 stage for the
+//! continuous-time closed loop used by the exactness tests.
+
+pub mod reduced;
+pub mod rigid_body;
+
+use nalgebra::SVector;
+use protocol::{ActuatorCommand, PlantSample};
+
+pub use reduced::{ReducedKind, ReducedPlant};
+pub use rigid_body::RigidBodyPlant;
+
+/// One classical Runge–Kutta step of size `h` of ẋ = f(t, x).
+pub fn rk4<const N: usize>(
+    t: f64,
+    x: &SVector<f64, N>,
+    h: f64,
+    mut f: impl FnMut(f64, &SVector<f64, N>) -> SVector<f64, N>,
+) -> SVector<f64, N> {
+    let k1 = f(t, x);
+    let k2 = f(t + 0.5 * h, &(x + k1 * (0.5 * h)));
+    let k3 = f(t + 0.5 * h, &(x + k2 * (0.5 * h)));
+    let k4 = f(t + h, &(x + k3 * h));
+    x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
+}
+
+/// Initial condition of a flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct InitialState {
+    /// η(0), m.
+    pub position: [f64; 3],
+    /// η̇(0), m/s.
+    pub velocity: [f64; 3],
+    /// ξ(0) = (ψ, θ, φ), rad.
+    pub euler: [f64; 3],
+    /// ξ̇(0), rad/s.
+    pub euler_rates: [f64; 3],
+}
+
+/// The plant selected by the configuration.
+#[derive(Clone, Debug)]
+pub enum Plant {
+    /// The paper's reduced model (12) or (39): ξ̈ = τ̃, no limits.
+    Reduced(ReducedPlant),
+    /// Rigid body with rotors.
+    RigidBody(Box<RigidBodyPlant>),
+}
+
+impl Plant {
+    /// Current time, s.
+    pub fn time(&self) -> f64 {
+        match self {
+            Plant::Reduced(p) => p.time(),
+            Plant::RigidBody(p) => p.time(),
+        }
+    }
+
+    /// The current state as a sample for `cycle`.
+    pub fn sample(&self, cycle: u64) -> PlantSample {
+        match self {
+            Plant::Reduced(p) => p.sample(cycle),
+            Plant::RigidBody(p) => p.sample(cycle),
+        }
+    }
+
+    /// One RK4 step of size `h`; `control` gives the command for the sample at each stage.
+    pub fn advance(&mut self, h: f64, cycle: u64, control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand) {
+        match self {
+            Plant::Reduced(p) => p.advance(h, cycle, control),
+            Plant::RigidBody(p) => p.advance(h, cycle, control),
+        }
+    }
+}

@@ -1,0 +1,165 @@
+//! Exactness of the cascade laws against the closed-form solution of the designed error
+//! dynamics: with the controller evaluated continuously (inside every RK4 stage) on the paper's
+//! reduced plant, e(t) = exp(A t) e(0) with A = [[0, I], [−K_p, −K_v]] — for the position loop
+//! once ξ(0) = ξ_d(0), ξ̇(0) = ξ̇_d(0), and for the attitude loop from any start.
+
+use cascade::sim::{FlightLog, simulate};
+use config::FlightConfig;
+use nalgebra::{SVector, Vector3};
+use protocol::{Header, StateEstimate};
+
+const BASE: &str = r#"
+[vehicle]
+kind = "VEHICLE"
+mass_kg = 2.335
+inertia_kg_m2 = [0.023442, 0.025871, 0.0264413]
+arm_length_m = 0.65
+
+[plant]
+model = "reduced"
+step_s = 1e-4
+
+[plant.initial]
+position_m = [0.3, -1.2, 2.1]
+
+[controller]
+outer = "LAW"
+rate_hz = 1000
+continuous = true
+
+[gains.position]
+kp = KP
+kv = KV
+
+[gains.attitude]
+kp = [[80.0, 4.0, 0.0], [0.0, 90.0, -3.0], [2.0, 0.0, 70.0]]
+kv = [40.0, 35.0, 45.0]
+
+[trajectory]
+kind = "sinusoids"
+offset_m = [1.0, 0.0, 1.0]
+x = [{ cos = 1.0, omega = 1.0 }]
+y = [{ sin = -1.0, omega = 1.0 }]
+z = [{ sin = 0.2, omega = 2.0 }]
+
+[simulation]
+duration_s = 10.0
+
+[summary]
+window_s = [0.0, 10.0]
+"#;
+
+fn config(vehicle: &str, law: &str, kp: &str, kv: &str) -> FlightConfig {
+    let text = BASE.replace("VEHICLE", vehicle).replace("LAW", law).replace("KP", kp).replace("KV", kv);
+    FlightConfig::from_toml(&text, "test").unwrap()
+}
+
+/// Sets ξ(0) = ξ_d(0) + `offset`, and ξ̇(0) = ξ̇_d(0) when `offset` is zero.
+fn start_on_attitude_reference(cfg: &mut FlightConfig, offset: Vector3<f64>) {
+    let stages = cfg.build();
+    let i = &cfg.plant.initial;
+    let mut s = StateEstimate { header: Header::default(), position: i.position_m, velocity: i.velocity_m_s, euler: [0.0; 3], euler_rates: [0.0; 3] };
+    // ξ_d depends on η, η̇ only; ξ̇_d also on ξ (through the plant model), not on ξ̇
+    let sp = stages.outer.evaluate(&s);
+    s.euler = sp.xi_d;
+    let sp = stages.outer.evaluate(&s);
+    cfg.plant.initial.euler_rad = (Vector3::from(sp.xi_d) + offset).into();
+    cfg.plant.initial.euler_rates_rad_s = sp.xi_d_dot;
+}
+
+/// Max over the log of |e(t) − exp(A t) e(0)| for the position (`attitude = false`) or
+/// attitude error.
+fn max_deviation(cfg: &FlightConfig, log: &FlightLog, attitude: bool) -> f64 {
+    let g = if attitude { &cfg.gains.attitude } else { &cfg.gains.position }.pd();
+    let a = g.closed_loop();
+    let err = |k: usize| {
+        let r = &log.records[k];
+        let (e, e_dot) = if attitude {
+            (
+                Vector3::from(r.setpoint.xi_d) - Vector3::from(r.plant.euler),
+                Vector3::from(r.setpoint.xi_d_dot) - Vector3::from(r.plant.euler_rates),
+            )
+        } else {
+            let rf = r.setpoint.position_d;
+            let vel_d = reference_velocity(cfg, r.plant.header.t);
+            (Vector3::from(rf) - Vector3::from(r.plant.position), vel_d - Vector3::from(r.plant.velocity))
+        };
+        SVector::<f64, 6>::from_iterator(e.iter().chain(e_dot.iter()).copied())
+    };
+    let x0 = err(0);
+    assert!(x0.norm() > 0.1, "the test needs a nonzero initial error, got {x0}");
+    (0..log.records.len())
+        .map(|k| {
+            let t = log.records[k].plant.header.t;
+            let truth = (a * t).exp() * x0;
+            (err(k) - truth).fixed_rows::<3>(0).norm()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn reference_velocity(cfg: &FlightConfig, t: f64) -> Vector3<f64> {
+    cfg.trajectory.build().sample(t, 0.0).pos[1]
+}
+
+#[test]
+fn quadrotor_position_error_is_the_linear_ode_solution() {
+    for (kp, kv) in [("[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]"), ("[[20.0, 3.0, 0.0], [-2.0, 15.0, 1.0], [0.0, 0.0, 30.0]]", "[[9.0, 0.0, 1.0], [0.0, 8.0, 0.0], [0.5, 0.0, 12.0]]")] {
+        let mut cfg = config("quadrotor", "quad_1level", kp, kv);
+        start_on_attitude_reference(&mut cfg, Vector3::zeros());
+        let log = simulate(&cfg);
+        let dev = max_deviation(&cfg, &log, false);
+        assert!(dev <= 1e-8, "kp {kp}: position error deviates from exp(At) e(0) by {dev:e} m");
+    }
+}
+
+#[test]
+fn octorotor_position_errors_are_the_linear_ode_solution() {
+    for law in ["octo_0level", "octo_1level"] {
+        let mut cfg = config("octorotor", law, "[15.0, 20.0, 20.0]", "[5.0, 10.0, 10.0]");
+        if law == "octo_1level" {
+            start_on_attitude_reference(&mut cfg, Vector3::zeros());
+        }
+        let log = simulate(&cfg);
+        let dev = max_deviation(&cfg, &log, false);
+        assert!(dev <= 1e-8, "{law}: deviation {dev:e} m");
+    }
+}
+
+#[test]
+fn attitude_error_is_the_linear_ode_solution_from_any_start() {
+    for (vehicle, law) in [("quadrotor", "quad_1level"), ("octorotor", "octo_0level"), ("octorotor", "octo_1level")] {
+        let mut cfg = config(vehicle, law, "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
+        start_on_attitude_reference(&mut cfg, Vector3::new(0.2, -0.3, 0.25));
+        cfg.plant.initial.euler_rates_rad_s = [0.5, -0.4, 0.3];
+        let log = simulate(&cfg);
+        let dev = max_deviation(&cfg, &log, true);
+        assert!(dev <= 1e-8, "{law}: attitude error deviates by {dev:e} rad");
+    }
+}
+
+#[test]
+fn desired_attitude_derivatives_match_finite_differences() {
+    for (vehicle, law) in [("quadrotor", "quad_1level"), ("octorotor", "octo_1level")] {
+        let mut cfg = config(vehicle, law, "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
+        cfg.controller.rate_hz = 10_000.0; // log every 0.1 ms
+        cfg.simulation.duration_s = 4.0;
+        cfg.summary.window_s = [0.0, 4.0];
+        // a slowly varying start (no fast attitude transient) keeps the O(h²) FD error small
+        start_on_attitude_reference(&mut cfg, Vector3::zeros());
+        let log = simulate(&cfg);
+        let r = &log.records;
+        let h = 1.0 / cfg.controller.rate_hz;
+        let mut checked = 0;
+        for k in (1..r.len() - 1).step_by(7) {
+            for i in 0..3 {
+                let fd1 = (r[k + 1].setpoint.xi_d[i] - r[k - 1].setpoint.xi_d[i]) / (2.0 * h);
+                let fd2 = (r[k + 1].setpoint.xi_d_dot[i] - r[k - 1].setpoint.xi_d_dot[i]) / (2.0 * h);
+                let (d1, d2) = (r[k].setpoint.xi_d_dot[i], r[k].setpoint.xi_d_ddot[i]);
+                assert!((fd1 - d1).abs() <= 1e-5 * (1.0 + d1.abs()), "{law} t={} axis {i}: ξ̇_d {d1} vs FD {fd1}", r[k].plant.header.t);
+                assert!((fd2 - d2).abs() <= 1e-4 * (1.0 + d2.abs()), "{law} t={} axis {i}: ξ̈_d {d2} vs FD {fd2}", r[k].plant.header.t);
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000);
+    }
+}

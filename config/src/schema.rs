@@ -1,0 +1,299 @@
+//! The TOML schema. Units are in the field names; angles in radians unless `_deg`.
+
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+
+/// A whole flight.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightConfig {
+    /// The vehicle.
+    pub vehicle: VehicleConfig,
+    /// The plant model and initial state.
+    pub plant: PlantConfig,
+    /// Controller structure and rate.
+    pub controller: ControllerConfig,
+    /// Gains of both loops.
+    pub gains: GainsConfig,
+    /// Reference trajectory.
+    pub trajectory: TrajectoryConfig,
+    /// Flight length.
+    pub simulation: SimulationConfig,
+    /// Evaluation window of the summary.
+    #[serde(default)]
+    pub summary: SummaryConfig,
+}
+
+/// Vehicle kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleKind {
+    /// 4 rotors, thrust along body z only: model (12).
+    Quadrotor,
+    /// 8 rotors, body force (u_x, u_y, u_z): model (39).
+    Octorotor,
+}
+
+/// `[vehicle]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleConfig {
+    /// Vehicle kind.
+    pub kind: VehicleKind,
+    /// Mass m, kg.
+    pub mass_kg: f64,
+    /// Gravity g, m/s².
+    #[serde(default = "default_g")]
+    pub gravity_m_s2: f64,
+    /// Principal inertia (I_xx, I_yy, I_zz), kg·m².
+    pub inertia_kg_m2: [f64; 3],
+    /// Frame arm length l (rotor axes at l_c = l/2), m.
+    pub arm_length_m: f64,
+    /// Rotor constants; defaults documented in `vehicle::RotorParams`.
+    #[serde(default)]
+    pub rotors: Option<vehicle::RotorParams>,
+}
+
+fn default_g() -> f64 {
+    vehicle::params::G
+}
+
+/// Plant model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlantModel {
+    /// The paper's reduced model (12)/(39): ξ̈ = τ̃, no limits.
+    Reduced,
+    /// Rigid body with rotors, limits and motor lag.
+    RigidBody,
+}
+
+/// `[plant]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Plant model.
+    pub model: PlantModel,
+    /// RK4 integration step, s; must divide the control period.
+    #[serde(default = "default_step")]
+    pub step_s: f64,
+    /// Initial state.
+    pub initial: InitialConfig,
+}
+
+fn default_step() -> f64 {
+    1e-4
+}
+
+/// `[plant.initial]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialConfig {
+    /// η(0), m.
+    pub position_m: [f64; 3],
+    /// η̇(0), m/s.
+    #[serde(default)]
+    pub velocity_m_s: [f64; 3],
+    /// ξ(0) = (ψ, θ, φ), rad.
+    #[serde(default)]
+    pub euler_rad: [f64; 3],
+    /// ξ̇(0), rad/s.
+    #[serde(default)]
+    pub euler_rates_rad_s: [f64; 3],
+}
+
+/// Assumption-1 solution of the outer loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OuterLawKind {
+    /// Quadrotor 1-level (34)–(35).
+    #[serde(rename = "quad_1level")]
+    Quad1level,
+    /// Octorotor 0-level (40)/(42).
+    #[serde(rename = "octo_0level")]
+    Octo0level,
+    /// Octorotor 1-level (43)–(44).
+    #[serde(rename = "octo_1level")]
+    Octo1level,
+}
+
+/// `[controller]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Outer-loop law.
+    pub outer: OuterLawKind,
+    /// Control rate, Hz (zero-order hold between evaluations).
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Evaluate the controller inside every integration stage (continuous-time closed loop)
+    /// instead of at `rate_hz` with zero-order hold.
+    #[serde(default)]
+    pub continuous: bool,
+}
+
+fn default_rate() -> f64 {
+    1000.0
+}
+
+/// A gain matrix: a scalar (× I), three diagonal entries, or a full 3 × 3 matrix (rows).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged, expecting = "a gain: a number, a list of 3 diagonal entries, or a 3x3 matrix as 3 rows of 3")]
+pub enum Gain {
+    /// k I.
+    Scalar(f64),
+    /// diag(k₁, k₂, k₃).
+    Diagonal([f64; 3]),
+    /// Full matrix, row by row.
+    Full([[f64; 3]; 3]),
+}
+
+impl Gain {
+    /// The matrix.
+    pub fn matrix(&self) -> Matrix3<f64> {
+        match *self {
+            Gain::Scalar(k) => Matrix3::identity() * k,
+            Gain::Diagonal(d) => Matrix3::from_diagonal(&d.into()),
+            Gain::Full(m) => Matrix3::from_fn(|i, j| m[i][j]),
+        }
+    }
+}
+
+/// K_p and K_v of one loop.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainPair {
+    /// K_p.
+    pub kp: Gain,
+    /// K_v.
+    pub kv: Gain,
+}
+
+/// `[gains]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainsConfig {
+    /// K_pη, K_vη of (20).
+    pub position: GainPair,
+    /// K_pξ, K_vξ of (21).
+    pub attitude: GainPair,
+}
+
+/// One harmonic `sin · sin(ω t) + cos · cos(ω t)`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HarmonicConfig {
+    /// Amplitude of sin(ω t), m.
+    #[serde(default)]
+    pub sin: f64,
+    /// Amplitude of cos(ω t), m.
+    #[serde(default)]
+    pub cos: f64,
+    /// ω, rad/s.
+    pub omega: f64,
+}
+
+/// `[trajectory]`, selected by `kind`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TrajectoryConfig {
+    /// Hold a point.
+    Hover {
+        /// Position, m.
+        position_m: [f64; 3],
+        /// ψ_d, rad.
+        #[serde(default)]
+        yaw_rad: f64,
+    },
+    /// Offset plus harmonics per axis (the paper's references).
+    Sinusoids {
+        /// Constant part, m.
+        offset_m: [f64; 3],
+        /// x harmonics.
+        #[serde(default)]
+        x: Vec<HarmonicConfig>,
+        /// y harmonics.
+        #[serde(default)]
+        y: Vec<HarmonicConfig>,
+        /// z harmonics.
+        #[serde(default)]
+        z: Vec<HarmonicConfig>,
+        /// ψ_d, rad.
+        #[serde(default)]
+        yaw_rad: f64,
+    },
+    /// Horizontal circle entered smoothly from rest.
+    Circle {
+        /// Centre, m.
+        center_m: [f64; 3],
+        /// Radius, m.
+        radius_m: f64,
+        /// Final angular rate, rad/s.
+        omega_rad_s: f64,
+        /// Start phase, rad (0: start at centre + (r, 0, 0)).
+        #[serde(default)]
+        phase_rad: f64,
+        /// Rest before the entry, s.
+        #[serde(default)]
+        hold_s: f64,
+        /// Duration of the smooth speed ramp, s.
+        #[serde(default)]
+        entry_s: f64,
+        /// ψ_d, rad.
+        #[serde(default)]
+        yaw_rad: f64,
+    },
+    /// Figure-eight (lemniscate of Gerono) starting at its centre.
+    Lemniscate {
+        /// Centre, m.
+        center_m: [f64; 3],
+        /// Half-width, m.
+        size_m: f64,
+        /// Final phase rate, rad/s.
+        omega_rad_s: f64,
+        /// Rest before the entry, s.
+        #[serde(default)]
+        hold_s: f64,
+        /// Duration of the smooth ramp, s.
+        #[serde(default)]
+        entry_s: f64,
+        /// ψ_d, rad.
+        #[serde(default)]
+        yaw_rad: f64,
+    },
+    /// C³ polynomial segments through timed waypoints.
+    Waypoints {
+        /// Points, m.
+        points_m: Vec<[f64; 3]>,
+        /// Times at which they are reached, s (strictly increasing).
+        times_s: Vec<f64>,
+        /// ψ_d, rad.
+        #[serde(default)]
+        yaw_rad: f64,
+    },
+}
+
+/// `[simulation]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulationConfig {
+    /// Flight duration, s.
+    pub duration_s: f64,
+}
+
+/// `[summary]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SummaryConfig {
+    /// Window [start, end] of the RMS and max position error, s.
+    pub window_s: [f64; 2],
+    /// Time after which rotor-limit hits count (the entry is excused), s.
+    #[serde(default)]
+    pub limits_after_s: f64,
+}
+
+impl Default for SummaryConfig {
+    fn default() -> Self {
+        Self { window_s: [5.0, 20.0], limits_after_s: 0.0 }
+    }
+}

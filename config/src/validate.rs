@@ -1,0 +1,183 @@
+//! Range and consistency checks: each failure names the field, the value and what is allowed.
+
+use crate::{ConfigError, FlightConfig, GainPair, OuterLawKind, PlantModel, TrajectoryConfig, VehicleKind};
+use vehicle::RotorLayout;
+
+type R = Result<(), ConfigError>;
+
+/// `lo < v <= hi` (or `lo <= v` when `closed_low`).
+fn range(field: &str, v: f64, lo: f64, hi: f64, closed_low: bool) -> R {
+    let ok = v.is_finite() && (if closed_low { v >= lo } else { v > lo }) && v <= hi;
+    if ok {
+        Ok(())
+    } else {
+        let open = if closed_low { '[' } else { '(' };
+        Err(ConfigError::invalid(field, v, format!("allowed range {open}{lo}, {hi}]")))
+    }
+}
+
+fn finite(field: &str, v: &[f64]) -> R {
+    match v.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(ConfigError::invalid(format!("{field}[{i}]"), v[i], "must be a finite number")),
+    }
+}
+
+fn gains(field: &str, g: &GainPair) -> R {
+    let pd = g.pd();
+    finite(&format!("{field}.kp"), pd.kp.as_slice())?;
+    finite(&format!("{field}.kv"), pd.kv.as_slice())?;
+    let a = pd.spectral_abscissa();
+    if a < 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(
+            field,
+            format!("kp = {:?}, kv = {:?}", g.kp, g.kv),
+            format!("the error dynamics ë = −Kp e − Kv ė must be stable (all poles Re < 0); largest Re = {a:.4})"),
+        ))
+    }
+}
+
+impl FlightConfig {
+    /// Checks every value against its allowed range and the sections against each other.
+    pub fn validate(&self) -> R {
+        let v = &self.vehicle;
+        range("vehicle.mass_kg", v.mass_kg, 0.0, 1000.0, false)?;
+        range("vehicle.gravity_m_s2", v.gravity_m_s2, 0.0, 100.0, false)?;
+        for (i, x) in v.inertia_kg_m2.iter().enumerate() {
+            range(&format!("vehicle.inertia_kg_m2[{i}]"), *x, 0.0, 100.0, false)?;
+        }
+        range("vehicle.arm_length_m", v.arm_length_m, 0.0, 20.0, false)?;
+        let rotors = self.vehicle_params().rotors;
+        range("vehicle.rotors.thrust_coefficient", rotors.thrust_coefficient, 0.0, 1.0, false)?;
+        range("vehicle.rotors.moment_coefficient", rotors.moment_coefficient, 0.0, 1.0, false)?;
+        range("vehicle.rotors.speed_max_rad_s", rotors.speed_max_rad_s, 0.0, 1e5, false)?;
+        range("vehicle.rotors.speed_min_rad_s", rotors.speed_min_rad_s, 0.0, rotors.speed_max_rad_s, true)?;
+        range("vehicle.rotors.time_constant_s", rotors.time_constant_s, 0.0, 1.0, true)?;
+        range("vehicle.rotors.tilt_deg", rotors.tilt_deg, 0.0, 60.0, true)?;
+        let layout_ok = match v.kind {
+            VehicleKind::Quadrotor => matches!(rotors.layout, RotorLayout::QuadPlus | RotorLayout::QuadX),
+            VehicleKind::Octorotor => matches!(rotors.layout, RotorLayout::OctoFlat | RotorLayout::OctoTilted),
+        };
+        if !layout_ok {
+            return Err(ConfigError::invalid(
+                "vehicle.rotors.layout",
+                format!("{:?}", rotors.layout),
+                format!("a {:?} takes quad_plus or quad_x; an octorotor octo_flat or octo_tilted", v.kind),
+            ));
+        }
+
+        let p = &self.plant;
+        range("plant.step_s", p.step_s, 1e-6, 1e-2, true)?;
+        finite("plant.initial.position_m", &p.initial.position_m)?;
+        finite("plant.initial.velocity_m_s", &p.initial.velocity_m_s)?;
+        finite("plant.initial.euler_rad", &p.initial.euler_rad)?;
+        finite("plant.initial.euler_rates_rad_s", &p.initial.euler_rates_rad_s)?;
+
+        let c = &self.controller;
+        range("controller.rate_hz", c.rate_hz, 0.0, 100_000.0, false)?;
+        let ratio = 1.0 / (c.rate_hz * p.step_s);
+        if ratio < 0.999_999 || (ratio - ratio.round()).abs() > 1e-6 {
+            return Err(ConfigError::invalid(
+                "plant.step_s",
+                p.step_s,
+                format!("must divide the control period 1/controller.rate_hz = {} s a whole number of times", 1.0 / c.rate_hz),
+            ));
+        }
+        let law_ok = match c.outer {
+            OuterLawKind::Quad1level => v.kind == VehicleKind::Quadrotor,
+            OuterLawKind::Octo0level | OuterLawKind::Octo1level => v.kind == VehicleKind::Octorotor,
+        };
+        if !law_ok {
+            return Err(ConfigError::invalid(
+                "controller.outer",
+                format!("{:?}", c.outer),
+                format!("vehicle.kind = {:?} takes {}", v.kind, if v.kind == VehicleKind::Quadrotor { "quad_1level" } else { "octo_0level or octo_1level" }),
+            ));
+        }
+        if p.model == PlantModel::RigidBody && v.kind == VehicleKind::Octorotor && rotors.layout != RotorLayout::OctoTilted {
+            return Err(ConfigError::invalid(
+                "vehicle.rotors.layout",
+                format!("{:?}", rotors.layout),
+                "the octorotor laws command a lateral body force; on the rigid-body plant use octo_tilted (tilt_deg > 0)",
+            ));
+        }
+        if p.model == PlantModel::RigidBody && rotors.layout == RotorLayout::OctoTilted && rotors.tilt_deg <= 0.0 {
+            return Err(ConfigError::invalid("vehicle.rotors.tilt_deg", rotors.tilt_deg, "octo_tilted needs tilt_deg in (0, 60]"));
+        }
+
+        gains("gains.position", &self.gains.position)?;
+        gains("gains.attitude", &self.gains.attitude)?;
+
+        range("simulation.duration_s", self.simulation.duration_s, 0.0, 3600.0, false)?;
+        let [w0, w1] = self.summary.window_s;
+        range("summary.window_s[0]", w0, 0.0, self.simulation.duration_s, true)?;
+        if !(w1 > w0 && w1 <= self.simulation.duration_s + 1e-9) {
+            return Err(ConfigError::invalid(
+                "summary.window_s[1]",
+                w1,
+                format!("allowed range ({w0}, simulation.duration_s = {}]", self.simulation.duration_s),
+            ));
+        }
+        range("summary.limits_after_s", self.summary.limits_after_s, 0.0, self.simulation.duration_s, true)?;
+        self.trajectory.validate()
+    }
+}
+
+impl TrajectoryConfig {
+    fn validate(&self) -> R {
+        finite("trajectory.yaw_rad", &[self.yaw_rad()])?;
+        match self {
+            TrajectoryConfig::Hover { position_m, .. } => finite("trajectory.position_m", position_m),
+            TrajectoryConfig::Sinusoids { offset_m, x, y, z, .. } => {
+                finite("trajectory.offset_m", offset_m)?;
+                for (axis, hs) in [("x", x), ("y", y), ("z", z)] {
+                    for (i, h) in hs.iter().enumerate() {
+                        finite(&format!("trajectory.{axis}[{i}].sin/cos"), &[h.sin, h.cos])?;
+                        range(&format!("trajectory.{axis}[{i}].omega"), h.omega.abs(), 0.0, 1000.0, true)?;
+                    }
+                }
+                Ok(())
+            }
+            TrajectoryConfig::Circle { center_m, radius_m, omega_rad_s, phase_rad, hold_s, entry_s, .. } => {
+                finite("trajectory.center_m", center_m)?;
+                range("trajectory.radius_m", *radius_m, 0.0, 1e4, false)?;
+                finite("trajectory.omega_rad_s", &[*omega_rad_s])?;
+                finite("trajectory.phase_rad", &[*phase_rad])?;
+                range("trajectory.hold_s", *hold_s, 0.0, 3600.0, true)?;
+                range("trajectory.entry_s", *entry_s, 0.0, 3600.0, true)
+            }
+            TrajectoryConfig::Lemniscate { center_m, size_m, omega_rad_s, hold_s, entry_s, .. } => {
+                finite("trajectory.center_m", center_m)?;
+                range("trajectory.size_m", *size_m, 0.0, 1e4, false)?;
+                finite("trajectory.omega_rad_s", &[*omega_rad_s])?;
+                range("trajectory.hold_s", *hold_s, 0.0, 3600.0, true)?;
+                range("trajectory.entry_s", *entry_s, 0.0, 3600.0, true)
+            }
+            TrajectoryConfig::Waypoints { points_m, times_s, .. } => {
+                if points_m.len() < 2 || points_m.len() != times_s.len() {
+                    return Err(ConfigError::invalid(
+                        "trajectory.points_m",
+                        format!("{} points, {} times", points_m.len(), times_s.len()),
+                        "at least 2 points and exactly one time per point",
+                    ));
+                }
+                for (i, p) in points_m.iter().enumerate() {
+                    finite(&format!("trajectory.points_m[{i}]"), p)?;
+                }
+                finite("trajectory.times_s", times_s)?;
+                for i in 1..times_s.len() {
+                    if times_s[i] <= times_s[i - 1] {
+                        return Err(ConfigError::invalid(
+                            format!("trajectory.times_s[{i}]"),
+                            times_s[i],
+                            format!("must be greater than times_s[{}] = {}", i - 1, times_s[i - 1]),
+                        ));
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+}

@@ -1,0 +1,97 @@
+//! The paper's reduced plants: (12) for the quadrotor, (39) for the octorotor, both with
+//! ξ̈ = τ̃ (the input change (11) applied) and no actuator limits.
+
+use crate::{InitialState, rk4};
+use nalgebra::{SVector, Vector3};
+use protocol::{ActuatorCommand, Header, PlantSample, StageId};
+use vehicle::reduced::{octorotor_accel, quadrotor_accel};
+
+/// Which reduced model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReducedKind {
+    /// (12): thrust u along body z (the command's `force_body.z`).
+    Quadrotor,
+    /// (39): body force U = (u_x, u_y, u_z).
+    Octorotor,
+}
+
+/// State x = [η, η̇, ξ, ξ̇].
+type State = SVector<f64, 12>;
+
+/// A reduced plant.
+#[derive(Clone, Debug)]
+pub struct ReducedPlant {
+    kind: ReducedKind,
+    mass: f64,
+    g: f64,
+    t: f64,
+    x: State,
+}
+
+impl ReducedPlant {
+    /// A plant of `kind` with mass m and gravity g, at `init`.
+    pub fn new(kind: ReducedKind, mass: f64, g: f64, init: &InitialState) -> Self {
+        let mut x = State::zeros();
+        for i in 0..3 {
+            x[i] = init.position[i];
+            x[3 + i] = init.velocity[i];
+            x[6 + i] = init.euler[i];
+            x[9 + i] = init.euler_rates[i];
+        }
+        Self { kind, mass, g, t: 0.0, x }
+    }
+
+    /// Current time, s.
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// ẋ for command `u`.
+    pub fn derivative(&self, x: &State, u: &ActuatorCommand) -> State {
+        let xi = [x[6], x[7], x[8]];
+        let acc = match self.kind {
+            ReducedKind::Quadrotor => quadrotor_accel(self.mass, self.g, xi, u.force_body[2]),
+            ReducedKind::Octorotor => octorotor_accel(self.mass, self.g, xi, u.force_body),
+        };
+        let mut dx = State::zeros();
+        for i in 0..3 {
+            dx[i] = x[3 + i];
+            dx[3 + i] = acc[i];
+            dx[6 + i] = x[9 + i];
+            dx[9 + i] = u.tau_tilde[i]; // ξ̈ = τ̃
+        }
+        dx
+    }
+
+    fn sample_of(&self, x: &State, t: f64, cycle: u64) -> PlantSample {
+        let v3 = |i: usize| [x[i], x[i + 1], x[i + 2]];
+        let xi = Vector3::new(x[6], x[7], x[8]);
+        let q = nalgebra::UnitQuaternion::from_euler_angles(xi[2], xi[1], xi[0]);
+        let omega = vehicle::kinematics::euler_rate_matrix(&xi) * Vector3::new(x[9], x[10], x[11]);
+        PlantSample {
+            header: Header { cycle, t, stage: StageId::Plant, ..Default::default() },
+            position: v3(0),
+            velocity: v3(3),
+            euler: v3(6),
+            euler_rates: v3(9),
+            quaternion: [q.w, q.i, q.j, q.k],
+            body_rates: omega.into(),
+            rotor_speeds: [0.0; protocol::MAX_ROTORS],
+        }
+    }
+
+    /// The current state as a sample for `cycle`.
+    pub fn sample(&self, cycle: u64) -> PlantSample {
+        self.sample_of(&self.x, self.t, cycle)
+    }
+
+    /// One RK4 step of size `h`.
+    pub fn advance(&mut self, h: f64, cycle: u64, control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand) {
+        let x = rk4(self.t, &self.x, h, |t, x| {
+            let u = control(&self.sample_of(x, t, cycle));
+            self.derivative(x, &u)
+        });
+        self.x = x;
+        self.t += h;
+    }
+}
