@@ -12,23 +12,36 @@ type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 const ACTUAL: RGBColor = RGBColor(0, 90, 181);
 const DESIRED: RGBColor = RGBColor(220, 50, 32);
-const PALETTE: [RGBColor; 4] = [ACTUAL, DESIRED, RGBColor(0, 140, 60), RGBColor(120, 60, 160)];
+const PALETTE: [RGBColor; 4] = [
+    ACTUAL,
+    DESIRED,
+    RGBColor(0, 140, 60),
+    RGBColor(120, 60, 160),
+];
 
 fn register_fonts() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // bundled font: no system font libraries needed
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
     });
 }
 
 fn range(series: &[(&str, Vec<f64>)]) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for v in series.iter().flat_map(|s| s.1.iter()).filter(|v| v.is_finite()) {
+    for v in series
+        .iter()
+        .flat_map(|s| s.1.iter())
+        .filter(|v| v.is_finite())
+    {
         lo = lo.min(*v);
         hi = hi.max(*v);
     }
-    if !(lo < hi) {
+    if lo >= hi || lo.is_nan() || hi.is_nan() {
         let c = if lo.is_finite() { lo } else { 0.0 };
         return (c - 1.0, c + 1.0);
     }
@@ -46,21 +59,40 @@ fn panel(area: &Area, title: &str, t: &[f64], series: &[(&str, Vec<f64>)]) -> Re
         .x_label_area_size(30)
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..t1, lo..hi)?;
-    chart.configure_mesh().x_desc("t [s]").light_line_style(WHITE.mix(0.0)).draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .light_line_style(WHITE.mix(0.0))
+        .draw()?;
     for (i, (name, v)) in series.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
-        let style = if i == 1 && series.len() == 2 { c.stroke_width(1) } else { c.stroke_width(2) };
+        let style = if i == 1 && series.len() == 2 {
+            c.stroke_width(1)
+        } else {
+            c.stroke_width(2)
+        };
         chart
-            .draw_series(LineSeries::new(t.iter().copied().zip(v.iter().copied()), style))?
+            .draw_series(LineSeries::new(
+                t.iter().copied().zip(v.iter().copied()),
+                style,
+            ))?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
     Ok(())
 }
 
+/// Most points drawn per series: finer than the pixels, and lines stay smooth.
+const MAX_POINTS: usize = 4000;
+
 fn column(log: &FlightLog, f: impl Fn(&crate::sim::Record) -> f64) -> Vec<f64> {
-    log.records.iter().map(f).collect()
+    let step = log.records.len().div_ceil(MAX_POINTS).max(1);
+    log.records.iter().step_by(step).map(f).collect()
 }
 
 /// Writes all plots of `log` into `dir`.
@@ -75,7 +107,15 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     root.fill(&WHITE)?;
     for (i, a) in root.split_evenly((3, 1)).iter().enumerate() {
         let title = format!("{case}: {} vs {}_d [m]", axes[i], axes[i]);
-        panel(a, &title, &t, &[(axes[i], column(log, |r| r.plant.position[i])), ("desired", column(log, |r| r.setpoint.position_d[i]))])?;
+        panel(
+            a,
+            &title,
+            &t,
+            &[
+                (axes[i], column(log, |r| r.plant.position[i])),
+                ("desired", column(log, |r| r.setpoint.position_d[i])),
+            ],
+        )?;
     }
     root.present()?;
 
@@ -84,7 +124,15 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     root.fill(&WHITE)?;
     for (i, a) in root.split_evenly((3, 1)).iter().enumerate() {
         let title = format!("{} vs {}_d [rad]", angles[i], angles[i]);
-        panel(a, &title, &t, &[(angles[i], column(log, |r| r.plant.euler[i])), ("desired", column(log, |r| r.setpoint.xi_d[i]))])?;
+        panel(
+            a,
+            &title,
+            &t,
+            &[
+                (angles[i], column(log, |r| r.plant.euler[i])),
+                ("desired", column(log, |r| r.setpoint.xi_d[i])),
+            ],
+        )?;
     }
     root.present()?;
 
@@ -92,16 +140,33 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     let root = BitMapBackend::new(&path, (1000, 1100)).into_drawing_area();
     root.fill(&WHITE)?;
     let parts = root.split_evenly((4, 1));
-    let lateral = log.records.iter().any(|r| r.command.force_body[0] != 0.0 || r.command.force_body[1] != 0.0);
+    let lateral = log
+        .records
+        .iter()
+        .any(|r| r.command.force_body[0] != 0.0 || r.command.force_body[1] != 0.0);
     if lateral {
-        let u: Vec<(&str, Vec<f64>)> = ["u_x", "u_y", "u_z"].iter().enumerate().map(|(i, n)| (*n, column(log, |r| r.command.force_body[i]))).collect();
+        let u: Vec<(&str, Vec<f64>)> = ["u_x", "u_y", "u_z"]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (*n, column(log, |r| r.command.force_body[i])))
+            .collect();
         panel(&parts[0], "body force U [N]", &t, &u)?;
     } else {
-        panel(&parts[0], "thrust u [N]", &t, &[("u", column(log, |r| r.setpoint.thrust))])?;
+        panel(
+            &parts[0],
+            "thrust u [N]",
+            &t,
+            &[("u", column(log, |r| r.setpoint.thrust))],
+        )?;
     }
     for i in 0..3 {
         let title = format!("tau~_{} [rad/s^2]", angles[i]);
-        panel(&parts[i + 1], &title, &t, &[(angles[i], column(log, |r| r.command.tau_tilde[i]))])?;
+        panel(
+            &parts[i + 1],
+            &title,
+            &t,
+            &[(angles[i], column(log, |r| r.command.tau_tilde[i]))],
+        )?;
     }
     root.present()?;
 
@@ -109,48 +174,86 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     let path = dir.join("error.png");
     let root = BitMapBackend::new(&path, (1000, 450)).into_drawing_area();
     root.fill(&WHITE)?;
-    let e: Vec<f64> = column(log, |r| nalgebra::Vector3::from(r.setpoint.position_error).norm().max(1e-14));
-    let (emin, emax) = e.iter().fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(*v), b.max(*v)));
+    let e: Vec<f64> = column(log, |r| {
+        nalgebra::Vector3::from(r.setpoint.position_error)
+            .norm()
+            .max(1e-14)
+    });
+    let (emin, emax) = e
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(*v), b.max(*v)));
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{case}: position error |e| [m]"), ("sans-serif", 18))
+        .caption(
+            format!("{case}: position error |e| [m]"),
+            ("sans-serif", 18),
+        )
         .margin(8)
         .x_label_area_size(30)
         .y_label_area_size(70)
-        .build_cartesian_2d(0.0..*t.last().unwrap_or(&1.0), (emin * 0.5..emax * 2.0).log_scale())?;
+        .build_cartesian_2d(
+            0.0..*t.last().unwrap_or(&1.0),
+            (emin * 0.5..emax * 2.0).log_scale(),
+        )?;
     chart.configure_mesh().x_desc("t [s]").draw()?;
-    chart.draw_series(LineSeries::new(t.iter().copied().zip(e.iter().copied()), ACTUAL.stroke_width(2)))?;
+    chart.draw_series(LineSeries::new(
+        t.iter().copied().zip(e.iter().copied()),
+        ACTUAL.stroke_width(2),
+    ))?;
     root.present()?;
 
     // 2-D path
     let path = dir.join("path2d.png");
     let root = BitMapBackend::new(&path, (800, 800)).into_drawing_area();
     root.fill(&WHITE)?;
-    let xs = [column(log, |r| r.plant.position[0]), column(log, |r| r.setpoint.position_d[0])];
-    let ys = [column(log, |r| r.plant.position[1]), column(log, |r| r.setpoint.position_d[1])];
+    let xs = [
+        column(log, |r| r.plant.position[0]),
+        column(log, |r| r.setpoint.position_d[0]),
+    ];
+    let ys = [
+        column(log, |r| r.plant.position[1]),
+        column(log, |r| r.setpoint.position_d[1]),
+    ];
     let (x0, x1) = range(&[("", xs[0].clone()), ("", xs[1].clone())]);
     let (y0, y1) = range(&[("", ys[0].clone()), ("", ys[1].clone())]);
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{case}: path in the x-y plane [m]"), ("sans-serif", 18))
+        .caption(
+            format!("{case}: path in the x-y plane [m]"),
+            ("sans-serif", 18),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart.configure_mesh().x_desc("x [m]").y_desc("y [m]").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("x [m]")
+        .y_desc("y [m]")
+        .draw()?;
     for (k, name) in ["actual", "desired"].iter().enumerate() {
         let c = PALETTE[k];
         chart
-            .draw_series(LineSeries::new(xs[k].iter().copied().zip(ys[k].iter().copied()), c.stroke_width(2)))?
+            .draw_series(LineSeries::new(
+                xs[k].iter().copied().zip(ys[k].iter().copied()),
+                c.stroke_width(2),
+            ))?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
 
     // 3-D path
     let path = dir.join("path3d.png");
     let root = BitMapBackend::new(&path, (900, 800)).into_drawing_area();
     root.fill(&WHITE)?;
-    let zs = [column(log, |r| r.plant.position[2]), column(log, |r| r.setpoint.position_d[2])];
+    let zs = [
+        column(log, |r| r.plant.position[2]),
+        column(log, |r| r.setpoint.position_d[2]),
+    ];
     let (z0, z1) = range(&[("", zs[0].clone()), ("", zs[1].clone())]);
     let mut chart = ChartBuilder::on(&root)
         .caption(format!("{case}: 3-D path [m]"), ("sans-serif", 18))

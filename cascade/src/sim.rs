@@ -35,7 +35,12 @@ pub struct FlightLog {
 
 /// Runs the flight of `cfg`.
 pub fn simulate(cfg: &FlightConfig) -> FlightLog {
-    let Stages { mut plant, mut estimator, mut outer, mut inner } = cfg.build();
+    let Stages {
+        mut plant,
+        mut estimator,
+        mut outer,
+        mut inner,
+    } = cfg.build();
     let cycles = cfg.cycles();
     let substeps = cfg.substeps();
     let h = 1.0 / (cfg.controller.rate_hz * substeps as f64);
@@ -54,7 +59,13 @@ pub fn simulate(cfg: &FlightConfig) -> FlightLog {
         let setpoint = outer.step(&estimate);
         let command = inner.step(&estimate, &setpoint);
         let compute_ns = start.elapsed().as_nanos() as u64;
-        records.push(Record { plant: sample, estimate, setpoint, command, compute_ns });
+        records.push(Record {
+            plant: sample,
+            estimate,
+            setpoint,
+            command,
+            compute_ns,
+        });
         if k == cycles {
             break;
         }

@@ -27,7 +27,12 @@ impl Percentiles {
         }
         v.sort_unstable();
         let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
-        Self { p50: at(0.5), p99: at(0.99), p999: at(0.999), max: *v.last().unwrap() }
+        Self {
+            p50: at(0.5),
+            p99: at(0.99),
+            p999: at(0.999),
+            max: *v.last().unwrap(),
+        }
     }
 }
 
@@ -91,7 +96,7 @@ pub struct Summary {
 
 /// Time from which `err` stays below `bound` (None when the last sample is not below it).
 fn settle(t: &[f64], err: &[f64], bound: f64) -> Option<f64> {
-    match err.iter().rposition(|e| !(*e < bound)) {
+    match err.iter().rposition(|e| e.is_nan() || *e >= bound) {
         None => Some(t[0]),
         Some(i) if i + 1 < t.len() => Some(t[i + 1]),
         Some(_) => None,
@@ -104,19 +109,28 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
     let t: Vec<f64> = r.iter().map(|x| x.plant.header.t).collect();
     // from the plant's truth, not the stage's (sanitised) error field: a diverged flight must
     // show as diverged
-    let e: Vec<Vector3<f64>> = r.iter().map(|x| Vector3::from(x.setpoint.position_d) - Vector3::from(x.plant.position)).collect();
+    let e: Vec<Vector3<f64>> = r
+        .iter()
+        .map(|x| Vector3::from(x.setpoint.position_d) - Vector3::from(x.plant.position))
+        .collect();
     let en: Vec<f64> = e.iter().map(|v| v.norm()).collect();
     let diverged_at_s = en.iter().position(|v| !v.is_finite()).map(|i| t[i]);
     let [w0, w1] = cfg.summary.window_s;
-    let in_win: Vec<usize> = (0..r.len()).filter(|&i| t[i] >= w0 - 1e-9 && t[i] <= w1 + 1e-9).collect();
+    let in_win: Vec<usize> = (0..r.len())
+        .filter(|&i| t[i] >= w0 - 1e-9 && t[i] <= w1 + 1e-9)
+        .collect();
     let n = in_win.len().max(1) as f64;
     let rms = (in_win.iter().map(|&i| en[i] * en[i]).sum::<f64>() / n).sqrt();
-    let rms_axes = [0, 1, 2].map(|a| (in_win.iter().map(|&i| e[i][a] * e[i][a]).sum::<f64>() / n).sqrt());
-    let max_abs = |f: &dyn Fn(usize) -> f64| (0..r.len()).map(f).fold(0.0, |m: f64, v| m.max(v.abs()));
+    let rms_axes =
+        [0, 1, 2].map(|a| (in_win.iter().map(|&i| e[i][a] * e[i][a]).sum::<f64>() / n).sqrt());
+    let max_abs =
+        |f: &dyn Fn(usize) -> f64| (0..r.len()).map(f).fold(0.0, |m: f64, v| m.max(v.abs()));
     let count = |f: u32| r.iter().filter(|x| x.command.header.flags & f != 0).count();
     let rotors = (log.rotors > 0).then(|| {
         let rp = cfg.vehicle_params().rotors;
-        let after = r.iter().filter(|x| x.plant.header.t >= cfg.summary.limits_after_s);
+        let after = r
+            .iter()
+            .filter(|x| x.plant.header.t >= cfg.summary.limits_after_s);
         let (mut lo, mut hi, mut sat) = (f64::INFINITY, 0.0f64, 0);
         for x in after {
             for w in &x.plant.rotor_speeds[..log.rotors] {
@@ -125,7 +139,12 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
             }
             sat += usize::from(x.command.header.flags & flags::ROTOR_SATURATED != 0);
         }
-        RotorSummary { min_speed_rad_s: lo, max_speed_rad_s: hi, limits_rad_s: [rp.speed_min_rad_s, rp.speed_max_rad_s], saturated_cycles: sat }
+        RotorSummary {
+            min_speed_rad_s: lo,
+            max_speed_rad_s: hi,
+            limits_rad_s: [rp.speed_min_rad_s, rp.speed_max_rad_s],
+            saturated_cycles: sat,
+        }
     });
     Summary {
         case: case.to_string(),
@@ -143,8 +162,17 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
         peak_force_n: max_abs(&|i| Vector3::from(r[i].command.force_body).norm()),
         peak_tau_tilde: [0, 1, 2].map(|a| max_abs(&|i| r[i].command.tau_tilde[a])),
         peak_tau_nm: [0, 1, 2].map(|a| max_abs(&|i| r[i].command.tau[a])),
-        max_tilt_deg: max_abs(&|i| (r[i].plant.euler[1].cos() * r[i].plant.euler[2].cos()).clamp(-1.0, 1.0).acos().to_degrees()),
-        flagged_cycles: [count(flags::SINGULAR), count(flags::NEGATIVE_THRUST), count(flags::INVALID_INPUT)],
+        max_tilt_deg: max_abs(&|i| {
+            (r[i].plant.euler[1].cos() * r[i].plant.euler[2].cos())
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        }),
+        flagged_cycles: [
+            count(flags::SINGULAR),
+            count(flags::NEGATIVE_THRUST),
+            count(flags::INVALID_INPUT),
+        ],
         diverged_at_s,
         rotors,
         compute_ns: Percentiles::of(r.iter().map(|x| x.compute_ns).collect()),
@@ -154,25 +182,73 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
 impl std::fmt::Display for Summary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let opt = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.3} s"));
-        writeln!(f, "case {}: {:.1} s at {} Hz{}", self.case, self.duration_s, self.rate_hz, if self.continuous { " (continuous)" } else { "" })?;
-        writeln!(f, "  tracking error over [{}, {}] s: RMS {:.3e} m (x {:.2e}, y {:.2e}, z {:.2e}), max {:.3e} m, final {:.3e} m",
-            self.window_s[0], self.window_s[1], self.rms_position_error_m, self.rms_position_error_axes_m[0],
-            self.rms_position_error_axes_m[1], self.rms_position_error_axes_m[2], self.max_position_error_m, self.final_position_error_m)?;
-        writeln!(f, "  stays below 1 cm from {}, below 1 mm from {}", opt(self.settle_1cm_s), opt(self.settle_1mm_s))?;
-        writeln!(f, "  peak thrust {:.2} N, peak |U| {:.2} N, peak |tau~| ({:.1}, {:.1}, {:.1}) rad/s^2, max tilt {:.1} deg",
-            self.peak_thrust_n, self.peak_force_n, self.peak_tau_tilde[0], self.peak_tau_tilde[1], self.peak_tau_tilde[2], self.max_tilt_deg)?;
+        writeln!(
+            f,
+            "case {}: {:.1} s at {} Hz{}",
+            self.case,
+            self.duration_s,
+            self.rate_hz,
+            if self.continuous { " (continuous)" } else { "" }
+        )?;
+        writeln!(
+            f,
+            "  tracking error over [{}, {}] s: RMS {:.3e} m (x {:.2e}, y {:.2e}, z {:.2e}), max {:.3e} m, final {:.3e} m",
+            self.window_s[0],
+            self.window_s[1],
+            self.rms_position_error_m,
+            self.rms_position_error_axes_m[0],
+            self.rms_position_error_axes_m[1],
+            self.rms_position_error_axes_m[2],
+            self.max_position_error_m,
+            self.final_position_error_m
+        )?;
+        writeln!(
+            f,
+            "  stays below 1 cm from {}, below 1 mm from {}",
+            opt(self.settle_1cm_s),
+            opt(self.settle_1mm_s)
+        )?;
+        writeln!(
+            f,
+            "  peak thrust {:.2} N, peak |U| {:.2} N, peak |tau~| ({:.1}, {:.1}, {:.1}) rad/s^2, max tilt {:.1} deg",
+            self.peak_thrust_n,
+            self.peak_force_n,
+            self.peak_tau_tilde[0],
+            self.peak_tau_tilde[1],
+            self.peak_tau_tilde[2],
+            self.max_tilt_deg
+        )?;
         if let Some(t) = self.diverged_at_s {
-            writeln!(f, "  DIVERGED: the plant state became non-finite at t = {t:.3} s")?;
+            writeln!(
+                f,
+                "  DIVERGED: the plant state became non-finite at t = {t:.3} s"
+            )?;
         }
         if let Some(r) = &self.rotors {
-            writeln!(f, "  rotors: {:.0}..{:.0} rad/s (limits {:.0}..{:.0}), saturated in {} cycles",
-                r.min_speed_rad_s, r.max_speed_rad_s, r.limits_rad_s[0], r.limits_rad_s[1], r.saturated_cycles)?;
+            writeln!(
+                f,
+                "  rotors: {:.0}..{:.0} rad/s (limits {:.0}..{:.0}), saturated in {} cycles",
+                r.min_speed_rad_s,
+                r.max_speed_rad_s,
+                r.limits_rad_s[0],
+                r.limits_rad_s[1],
+                r.saturated_cycles
+            )?;
         }
         let [s, n, i] = self.flagged_cycles;
         if s + n + i > 0 {
-            writeln!(f, "  flagged cycles: singular {s}, negative thrust {n}, invalid input {i}")?;
+            writeln!(
+                f,
+                "  flagged cycles: singular {s}, negative thrust {n}, invalid input {i}"
+            )?;
         }
-        write!(f, "  controller compute per cycle (in-process): p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
-            self.compute_ns.p50 as f64 / 1e3, self.compute_ns.p99 as f64 / 1e3, self.compute_ns.p999 as f64 / 1e3, self.compute_ns.max as f64 / 1e3)
+        write!(
+            f,
+            "  controller compute per cycle (in-process): p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            self.compute_ns.p50 as f64 / 1e3,
+            self.compute_ns.p99 as f64 / 1e3,
+            self.compute_ns.p999 as f64 / 1e3,
+            self.compute_ns.max as f64 / 1e3
+        )
     }
 }

@@ -50,7 +50,11 @@ window_s = [0.0, 10.0]
 "#;
 
 fn config(vehicle: &str, law: &str, kp: &str, kv: &str) -> FlightConfig {
-    let text = BASE.replace("VEHICLE", vehicle).replace("LAW", law).replace("KP", kp).replace("KV", kv);
+    let text = BASE
+        .replace("VEHICLE", vehicle)
+        .replace("LAW", law)
+        .replace("KP", kp)
+        .replace("KV", kv);
     FlightConfig::from_toml(&text, "test").unwrap()
 }
 
@@ -58,7 +62,13 @@ fn config(vehicle: &str, law: &str, kp: &str, kv: &str) -> FlightConfig {
 fn start_on_attitude_reference(cfg: &mut FlightConfig, offset: Vector3<f64>) {
     let stages = cfg.build();
     let i = &cfg.plant.initial;
-    let mut s = StateEstimate { header: Header::default(), position: i.position_m, velocity: i.velocity_m_s, euler: [0.0; 3], euler_rates: [0.0; 3] };
+    let mut s = StateEstimate {
+        header: Header::default(),
+        position: i.position_m,
+        velocity: i.velocity_m_s,
+        euler: [0.0; 3],
+        euler_rates: [0.0; 3],
+    };
     // ξ_d depends on η, η̇ only; ξ̇_d also on ξ (through the plant model), not on ξ̇
     let sp = stages.outer.evaluate(&s);
     s.euler = sp.xi_d;
@@ -70,7 +80,12 @@ fn start_on_attitude_reference(cfg: &mut FlightConfig, offset: Vector3<f64>) {
 /// Max over the log of |e(t) − exp(A t) e(0)| for the position (`attitude = false`) or
 /// attitude error.
 fn max_deviation(cfg: &FlightConfig, log: &FlightLog, attitude: bool) -> f64 {
-    let g = if attitude { &cfg.gains.attitude } else { &cfg.gains.position }.pd();
+    let g = if attitude {
+        &cfg.gains.attitude
+    } else {
+        &cfg.gains.position
+    }
+    .pd();
     let a = g.closed_loop();
     let err = |k: usize| {
         let r = &log.records[k];
@@ -82,12 +97,18 @@ fn max_deviation(cfg: &FlightConfig, log: &FlightLog, attitude: bool) -> f64 {
         } else {
             let rf = r.setpoint.position_d;
             let vel_d = reference_velocity(cfg, r.plant.header.t);
-            (Vector3::from(rf) - Vector3::from(r.plant.position), vel_d - Vector3::from(r.plant.velocity))
+            (
+                Vector3::from(rf) - Vector3::from(r.plant.position),
+                vel_d - Vector3::from(r.plant.velocity),
+            )
         };
         SVector::<f64, 6>::from_iterator(e.iter().chain(e_dot.iter()).copied())
     };
     let x0 = err(0);
-    assert!(x0.norm() > 0.1, "the test needs a nonzero initial error, got {x0}");
+    assert!(
+        x0.norm() > 0.1,
+        "the test needs a nonzero initial error, got {x0}"
+    );
     (0..log.records.len())
         .map(|k| {
             let t = log.records[k].plant.header.t;
@@ -103,12 +124,21 @@ fn reference_velocity(cfg: &FlightConfig, t: f64) -> Vector3<f64> {
 
 #[test]
 fn quadrotor_position_error_is_the_linear_ode_solution() {
-    for (kp, kv) in [("[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]"), ("[[20.0, 3.0, 0.0], [-2.0, 15.0, 1.0], [0.0, 0.0, 30.0]]", "[[9.0, 0.0, 1.0], [0.0, 8.0, 0.0], [0.5, 0.0, 12.0]]")] {
+    for (kp, kv) in [
+        ("[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]"),
+        (
+            "[[20.0, 3.0, 0.0], [-2.0, 15.0, 1.0], [0.0, 0.0, 30.0]]",
+            "[[9.0, 0.0, 1.0], [0.0, 8.0, 0.0], [0.5, 0.0, 12.0]]",
+        ),
+    ] {
         let mut cfg = config("quadrotor", "quad_1level", kp, kv);
         start_on_attitude_reference(&mut cfg, Vector3::zeros());
         let log = simulate(&cfg);
         let dev = max_deviation(&cfg, &log, false);
-        assert!(dev <= 1e-8, "kp {kp}: position error deviates from exp(At) e(0) by {dev:e} m");
+        assert!(
+            dev <= 1e-8,
+            "kp {kp}: position error deviates from exp(At) e(0) by {dev:e} m"
+        );
     }
 }
 
@@ -121,18 +151,24 @@ fn octorotor_position_errors_are_the_linear_ode_solution() {
         }
         let log = simulate(&cfg);
         let dev = max_deviation(&cfg, &log, false);
+        eprintln!("{law}: max |e − exp(At) e0| = {dev:e} m");
         assert!(dev <= 1e-8, "{law}: deviation {dev:e} m");
     }
 }
 
 #[test]
 fn attitude_error_is_the_linear_ode_solution_from_any_start() {
-    for (vehicle, law) in [("quadrotor", "quad_1level"), ("octorotor", "octo_0level"), ("octorotor", "octo_1level")] {
+    for (vehicle, law) in [
+        ("quadrotor", "quad_1level"),
+        ("octorotor", "octo_0level"),
+        ("octorotor", "octo_1level"),
+    ] {
         let mut cfg = config(vehicle, law, "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
         start_on_attitude_reference(&mut cfg, Vector3::new(0.2, -0.3, 0.25));
         cfg.plant.initial.euler_rates_rad_s = [0.5, -0.4, 0.3];
         let log = simulate(&cfg);
         let dev = max_deviation(&cfg, &log, true);
+        eprintln!("{law}: max |e_ξ − exp(At) e_ξ0| = {dev:e} rad");
         assert!(dev <= 1e-8, "{law}: attitude error deviates by {dev:e} rad");
     }
 }
@@ -153,10 +189,19 @@ fn desired_attitude_derivatives_match_finite_differences() {
         for k in (1..r.len() - 1).step_by(7) {
             for i in 0..3 {
                 let fd1 = (r[k + 1].setpoint.xi_d[i] - r[k - 1].setpoint.xi_d[i]) / (2.0 * h);
-                let fd2 = (r[k + 1].setpoint.xi_d_dot[i] - r[k - 1].setpoint.xi_d_dot[i]) / (2.0 * h);
+                let fd2 =
+                    (r[k + 1].setpoint.xi_d_dot[i] - r[k - 1].setpoint.xi_d_dot[i]) / (2.0 * h);
                 let (d1, d2) = (r[k].setpoint.xi_d_dot[i], r[k].setpoint.xi_d_ddot[i]);
-                assert!((fd1 - d1).abs() <= 1e-5 * (1.0 + d1.abs()), "{law} t={} axis {i}: ξ̇_d {d1} vs FD {fd1}", r[k].plant.header.t);
-                assert!((fd2 - d2).abs() <= 1e-4 * (1.0 + d2.abs()), "{law} t={} axis {i}: ξ̈_d {d2} vs FD {fd2}", r[k].plant.header.t);
+                assert!(
+                    (fd1 - d1).abs() <= 1e-5 * (1.0 + d1.abs()),
+                    "{law} t={} axis {i}: ξ̇_d {d1} vs FD {fd1}",
+                    r[k].plant.header.t
+                );
+                assert!(
+                    (fd2 - d2).abs() <= 1e-4 * (1.0 + d2.abs()),
+                    "{law} t={} axis {i}: ξ̈_d {d2} vs FD {fd2}",
+                    r[k].plant.header.t
+                );
                 checked += 1;
             }
         }

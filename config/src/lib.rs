@@ -15,9 +15,9 @@ use outer_loop::trajectory::{Harmonic, PhaseRamp, PolySegments, Trajectory};
 use outer_loop::{Octo0Level, Octo1Level, OuterLaw, OuterLoop, Quad1Level};
 use plant_sim::{InitialState, Plant, ReducedKind, ReducedPlant, RigidBodyPlant};
 use std::path::Path;
+use vehicle::PdGains;
 use vehicle::mixer::Mixer;
 use vehicle::params::VehicleParams;
-use vehicle::PdGains;
 
 /// A configuration error.
 #[derive(Debug, thiserror::Error)]
@@ -51,8 +51,16 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
-    pub(crate) fn invalid(field: impl Into<String>, value: impl std::fmt::Display, allowed: impl Into<String>) -> Self {
-        ConfigError::Invalid { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+    pub(crate) fn invalid(
+        field: impl Into<String>,
+        value: impl std::fmt::Display,
+        allowed: impl Into<String>,
+    ) -> Self {
+        ConfigError::Invalid {
+            field: field.into(),
+            value: value.to_string(),
+            allowed: allowed.into(),
+        }
     }
 }
 
@@ -70,7 +78,10 @@ impl FlightConfig {
     /// Reads, parses and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: origin.clone(),
+            source,
+        })?;
         Self::from_toml(&text, &origin)
     }
 
@@ -111,15 +122,33 @@ impl FlightConfig {
                     VehicleKind::Quadrotor => ReducedKind::Quadrotor,
                     VehicleKind::Octorotor => ReducedKind::Octorotor,
                 };
-                (Plant::Reduced(ReducedPlant::new(kind, p.mass, p.g, &init)), None)
+                (
+                    Plant::Reduced(ReducedPlant::new(kind, p.mass, p.g, &init)),
+                    None,
+                )
             }
-            PlantModel::RigidBody => (Plant::RigidBody(Box::new(RigidBodyPlant::new(p, &init))), Some(Mixer::new(&p))),
+            PlantModel::RigidBody => (
+                Plant::RigidBody(Box::new(RigidBodyPlant::new(p, &init))),
+                Some(Mixer::new(&p)),
+            ),
         };
         let pos = self.gains.position.pd();
         let law = match self.controller.outer {
-            OuterLawKind::Quad1level => OuterLaw::Quad1Level(Quad1Level { mass: p.mass, g: p.g, gains: pos }),
-            OuterLawKind::Octo0level => OuterLaw::Octo0Level(Octo0Level { mass: p.mass, g: p.g, gains: pos }),
-            OuterLawKind::Octo1level => OuterLaw::Octo1Level(Octo1Level { mass: p.mass, g: p.g, gains: pos }),
+            OuterLawKind::Quad1level => OuterLaw::Quad1Level(Quad1Level {
+                mass: p.mass,
+                g: p.g,
+                gains: pos,
+            }),
+            OuterLawKind::Octo0level => OuterLaw::Octo0Level(Octo0Level {
+                mass: p.mass,
+                g: p.g,
+                gains: pos,
+            }),
+            OuterLawKind::Octo1level => OuterLaw::Octo1Level(Octo1Level {
+                mass: p.mass,
+                g: p.g,
+                gains: pos,
+            }),
         };
         Stages {
             plant,
@@ -149,7 +178,10 @@ pub fn default_rotors(kind: VehicleKind) -> vehicle::RotorParams {
         VehicleKind::Quadrotor => vehicle::RotorLayout::QuadX,
         VehicleKind::Octorotor => vehicle::RotorLayout::OctoTilted,
     };
-    let mut r = vehicle::RotorParams { layout, ..Default::default() };
+    let mut r = vehicle::RotorParams {
+        layout,
+        ..Default::default()
+    };
     if kind == VehicleKind::Octorotor {
         r.tilt_deg = 20.0;
     }
@@ -159,7 +191,10 @@ pub fn default_rotors(kind: VehicleKind) -> vehicle::RotorParams {
 impl GainPair {
     /// The gains as matrices.
     pub fn pd(&self) -> PdGains {
-        PdGains { kp: self.kp.matrix(), kv: self.kv.matrix() }
+        PdGains {
+            kp: self.kp.matrix(),
+            kv: self.kv.matrix(),
+        }
     }
 }
 
@@ -177,28 +212,66 @@ impl TrajectoryConfig {
 
     /// The trajectory object.
     pub fn build(&self) -> Trajectory {
-        let harmonics = |h: &[HarmonicConfig]| h.iter().map(|h| Harmonic { sin: h.sin, cos: h.cos, omega: h.omega }).collect();
+        let harmonics = |h: &[HarmonicConfig]| {
+            h.iter()
+                .map(|h| Harmonic {
+                    sin: h.sin,
+                    cos: h.cos,
+                    omega: h.omega,
+                })
+                .collect()
+        };
         match self {
-            TrajectoryConfig::Hover { position_m, .. } => Trajectory::Hover { position: (*position_m).into() },
-            TrajectoryConfig::Sinusoids { offset_m, x, y, z, .. } => Trajectory::Sinusoids {
+            TrajectoryConfig::Hover { position_m, .. } => Trajectory::Hover {
+                position: (*position_m).into(),
+            },
+            TrajectoryConfig::Sinusoids {
+                offset_m, x, y, z, ..
+            } => Trajectory::Sinusoids {
                 offset: (*offset_m).into(),
                 terms: [harmonics(x), harmonics(y), harmonics(z)],
             },
-            TrajectoryConfig::Circle { center_m, radius_m, omega_rad_s, phase_rad, hold_s, entry_s, .. } => Trajectory::Circle {
+            TrajectoryConfig::Circle {
+                center_m,
+                radius_m,
+                omega_rad_s,
+                phase_rad,
+                hold_s,
+                entry_s,
+                ..
+            } => Trajectory::Circle {
                 center: (*center_m).into(),
                 radius: *radius_m,
                 omega: *omega_rad_s,
                 phase: *phase_rad,
-                ramp: PhaseRamp { hold: *hold_s, entry: *entry_s },
+                ramp: PhaseRamp {
+                    hold: *hold_s,
+                    entry: *entry_s,
+                },
             },
-            TrajectoryConfig::Lemniscate { center_m, size_m, omega_rad_s, hold_s, entry_s, .. } => Trajectory::Lemniscate {
+            TrajectoryConfig::Lemniscate {
+                center_m,
+                size_m,
+                omega_rad_s,
+                hold_s,
+                entry_s,
+                ..
+            } => Trajectory::Lemniscate {
                 center: (*center_m).into(),
                 size: *size_m,
                 omega: *omega_rad_s,
-                ramp: PhaseRamp { hold: *hold_s, entry: *entry_s },
+                ramp: PhaseRamp {
+                    hold: *hold_s,
+                    entry: *entry_s,
+                },
             },
-            TrajectoryConfig::Waypoints { points_m, times_s, .. } => {
-                let pts: Vec<_> = points_m.iter().map(|p| nalgebra::Vector3::from(*p)).collect();
+            TrajectoryConfig::Waypoints {
+                points_m, times_s, ..
+            } => {
+                let pts: Vec<_> = points_m
+                    .iter()
+                    .map(|p| nalgebra::Vector3::from(*p))
+                    .collect();
                 Trajectory::Waypoints(PolySegments::new(&pts, times_s))
             }
         }

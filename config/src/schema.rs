@@ -138,7 +138,10 @@ fn default_rate() -> f64 {
 
 /// A gain matrix: a scalar (× I), three diagonal entries, or a full 3 × 3 matrix (rows).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(untagged, expecting = "a gain: a number, a list of 3 diagonal entries, or a 3x3 matrix as 3 rows of 3")]
+#[serde(
+    untagged,
+    expecting = "a gain: a number, a list of 3 diagonal entries, or a 3x3 matrix as 3 rows of 3"
+)]
 pub enum Gain {
     /// k I.
     Scalar(f64),
@@ -294,6 +297,9 @@ pub struct SummaryConfig {
 
 impl Default for SummaryConfig {
     fn default() -> Self {
-        Self { window_s: [5.0, 20.0], limits_after_s: 0.0 }
+        Self {
+            window_s: [5.0, 20.0],
+            limits_after_s: 0.0,
+        }
     }
 }

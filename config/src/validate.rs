@@ -1,6 +1,8 @@
 //! Range and consistency checks: each failure names the field, the value and what is allowed.
 
-use crate::{ConfigError, FlightConfig, GainPair, OuterLawKind, PlantModel, TrajectoryConfig, VehicleKind};
+use crate::{
+    ConfigError, FlightConfig, GainPair, OuterLawKind, PlantModel, TrajectoryConfig, VehicleKind,
+};
 use vehicle::RotorLayout;
 
 type R = Result<(), ConfigError>;
@@ -12,14 +14,22 @@ fn range(field: &str, v: f64, lo: f64, hi: f64, closed_low: bool) -> R {
         Ok(())
     } else {
         let open = if closed_low { '[' } else { '(' };
-        Err(ConfigError::invalid(field, v, format!("allowed range {open}{lo}, {hi}]")))
+        Err(ConfigError::invalid(
+            field,
+            v,
+            format!("allowed range {open}{lo}, {hi}]"),
+        ))
     }
 }
 
 fn finite(field: &str, v: &[f64]) -> R {
     match v.iter().position(|x| !x.is_finite()) {
         None => Ok(()),
-        Some(i) => Err(ConfigError::invalid(format!("{field}[{i}]"), v[i], "must be a finite number")),
+        Some(i) => Err(ConfigError::invalid(
+            format!("{field}[{i}]"),
+            v[i],
+            "must be a finite number",
+        )),
     }
 }
 
@@ -34,7 +44,9 @@ fn gains(field: &str, g: &GainPair) -> R {
         Err(ConfigError::invalid(
             field,
             format!("kp = {:?}, kv = {:?}", g.kp, g.kv),
-            format!("the error dynamics ë = −Kp e − Kv ė must be stable (all poles Re < 0); largest Re = {a:.4})"),
+            format!(
+                "the error dynamics ë = −Kp e − Kv ė must be stable (all poles Re < 0); largest Re = {a:.4})"
+            ),
         ))
     }
 }
@@ -46,25 +58,69 @@ impl FlightConfig {
         range("vehicle.mass_kg", v.mass_kg, 0.0, 1000.0, false)?;
         range("vehicle.gravity_m_s2", v.gravity_m_s2, 0.0, 100.0, false)?;
         for (i, x) in v.inertia_kg_m2.iter().enumerate() {
-            range(&format!("vehicle.inertia_kg_m2[{i}]"), *x, 0.0, 100.0, false)?;
+            range(
+                &format!("vehicle.inertia_kg_m2[{i}]"),
+                *x,
+                0.0,
+                100.0,
+                false,
+            )?;
         }
         range("vehicle.arm_length_m", v.arm_length_m, 0.0, 20.0, false)?;
         let rotors = self.vehicle_params().rotors;
-        range("vehicle.rotors.thrust_coefficient", rotors.thrust_coefficient, 0.0, 1.0, false)?;
-        range("vehicle.rotors.moment_coefficient", rotors.moment_coefficient, 0.0, 1.0, false)?;
-        range("vehicle.rotors.speed_max_rad_s", rotors.speed_max_rad_s, 0.0, 1e5, false)?;
-        range("vehicle.rotors.speed_min_rad_s", rotors.speed_min_rad_s, 0.0, rotors.speed_max_rad_s, true)?;
-        range("vehicle.rotors.time_constant_s", rotors.time_constant_s, 0.0, 1.0, true)?;
+        range(
+            "vehicle.rotors.thrust_coefficient",
+            rotors.thrust_coefficient,
+            0.0,
+            1.0,
+            false,
+        )?;
+        range(
+            "vehicle.rotors.moment_coefficient",
+            rotors.moment_coefficient,
+            0.0,
+            1.0,
+            false,
+        )?;
+        range(
+            "vehicle.rotors.speed_max_rad_s",
+            rotors.speed_max_rad_s,
+            0.0,
+            1e5,
+            false,
+        )?;
+        range(
+            "vehicle.rotors.speed_min_rad_s",
+            rotors.speed_min_rad_s,
+            0.0,
+            rotors.speed_max_rad_s,
+            true,
+        )?;
+        range(
+            "vehicle.rotors.time_constant_s",
+            rotors.time_constant_s,
+            0.0,
+            1.0,
+            true,
+        )?;
         range("vehicle.rotors.tilt_deg", rotors.tilt_deg, 0.0, 60.0, true)?;
         let layout_ok = match v.kind {
-            VehicleKind::Quadrotor => matches!(rotors.layout, RotorLayout::QuadPlus | RotorLayout::QuadX),
-            VehicleKind::Octorotor => matches!(rotors.layout, RotorLayout::OctoFlat | RotorLayout::OctoTilted),
+            VehicleKind::Quadrotor => {
+                matches!(rotors.layout, RotorLayout::QuadPlus | RotorLayout::QuadX)
+            }
+            VehicleKind::Octorotor => matches!(
+                rotors.layout,
+                RotorLayout::OctoFlat | RotorLayout::OctoTilted
+            ),
         };
         if !layout_ok {
             return Err(ConfigError::invalid(
                 "vehicle.rotors.layout",
                 format!("{:?}", rotors.layout),
-                format!("a {:?} takes quad_plus or quad_x; an octorotor octo_flat or octo_tilted", v.kind),
+                format!(
+                    "a {:?} takes quad_plus or quad_x; an octorotor octo_flat or octo_tilted",
+                    v.kind
+                ),
             ));
         }
 
@@ -73,7 +129,10 @@ impl FlightConfig {
         finite("plant.initial.position_m", &p.initial.position_m)?;
         finite("plant.initial.velocity_m_s", &p.initial.velocity_m_s)?;
         finite("plant.initial.euler_rad", &p.initial.euler_rad)?;
-        finite("plant.initial.euler_rates_rad_s", &p.initial.euler_rates_rad_s)?;
+        finite(
+            "plant.initial.euler_rates_rad_s",
+            &p.initial.euler_rates_rad_s,
+        )?;
 
         let c = &self.controller;
         range("controller.rate_hz", c.rate_hz, 0.0, 100_000.0, false)?;
@@ -82,7 +141,10 @@ impl FlightConfig {
             return Err(ConfigError::invalid(
                 "plant.step_s",
                 p.step_s,
-                format!("must divide the control period 1/controller.rate_hz = {} s a whole number of times", 1.0 / c.rate_hz),
+                format!(
+                    "must divide the control period 1/controller.rate_hz = {} s a whole number of times",
+                    1.0 / c.rate_hz
+                ),
             ));
         }
         let law_ok = match c.outer {
@@ -93,34 +155,73 @@ impl FlightConfig {
             return Err(ConfigError::invalid(
                 "controller.outer",
                 format!("{:?}", c.outer),
-                format!("vehicle.kind = {:?} takes {}", v.kind, if v.kind == VehicleKind::Quadrotor { "quad_1level" } else { "octo_0level or octo_1level" }),
+                format!(
+                    "vehicle.kind = {:?} takes {}",
+                    v.kind,
+                    if v.kind == VehicleKind::Quadrotor {
+                        "quad_1level"
+                    } else {
+                        "octo_0level or octo_1level"
+                    }
+                ),
             ));
         }
-        if p.model == PlantModel::RigidBody && v.kind == VehicleKind::Octorotor && rotors.layout != RotorLayout::OctoTilted {
+        if p.model == PlantModel::RigidBody
+            && v.kind == VehicleKind::Octorotor
+            && rotors.layout != RotorLayout::OctoTilted
+        {
             return Err(ConfigError::invalid(
                 "vehicle.rotors.layout",
                 format!("{:?}", rotors.layout),
                 "the octorotor laws command a lateral body force; on the rigid-body plant use octo_tilted (tilt_deg > 0)",
             ));
         }
-        if p.model == PlantModel::RigidBody && rotors.layout == RotorLayout::OctoTilted && rotors.tilt_deg <= 0.0 {
-            return Err(ConfigError::invalid("vehicle.rotors.tilt_deg", rotors.tilt_deg, "octo_tilted needs tilt_deg in (0, 60]"));
+        if p.model == PlantModel::RigidBody
+            && rotors.layout == RotorLayout::OctoTilted
+            && rotors.tilt_deg <= 0.0
+        {
+            return Err(ConfigError::invalid(
+                "vehicle.rotors.tilt_deg",
+                rotors.tilt_deg,
+                "octo_tilted needs tilt_deg in (0, 60]",
+            ));
         }
 
         gains("gains.position", &self.gains.position)?;
         gains("gains.attitude", &self.gains.attitude)?;
 
-        range("simulation.duration_s", self.simulation.duration_s, 0.0, 3600.0, false)?;
+        range(
+            "simulation.duration_s",
+            self.simulation.duration_s,
+            0.0,
+            3600.0,
+            false,
+        )?;
         let [w0, w1] = self.summary.window_s;
-        range("summary.window_s[0]", w0, 0.0, self.simulation.duration_s, true)?;
+        range(
+            "summary.window_s[0]",
+            w0,
+            0.0,
+            self.simulation.duration_s,
+            true,
+        )?;
         if !(w1 > w0 && w1 <= self.simulation.duration_s + 1e-9) {
             return Err(ConfigError::invalid(
                 "summary.window_s[1]",
                 w1,
-                format!("allowed range ({w0}, simulation.duration_s = {}]", self.simulation.duration_s),
+                format!(
+                    "allowed range ({w0}, simulation.duration_s = {}]",
+                    self.simulation.duration_s
+                ),
             ));
         }
-        range("summary.limits_after_s", self.summary.limits_after_s, 0.0, self.simulation.duration_s, true)?;
+        range(
+            "summary.limits_after_s",
+            self.summary.limits_after_s,
+            0.0,
+            self.simulation.duration_s,
+            true,
+        )?;
         self.trajectory.validate()
     }
 }
@@ -129,18 +230,36 @@ impl TrajectoryConfig {
     fn validate(&self) -> R {
         finite("trajectory.yaw_rad", &[self.yaw_rad()])?;
         match self {
-            TrajectoryConfig::Hover { position_m, .. } => finite("trajectory.position_m", position_m),
-            TrajectoryConfig::Sinusoids { offset_m, x, y, z, .. } => {
+            TrajectoryConfig::Hover { position_m, .. } => {
+                finite("trajectory.position_m", position_m)
+            }
+            TrajectoryConfig::Sinusoids {
+                offset_m, x, y, z, ..
+            } => {
                 finite("trajectory.offset_m", offset_m)?;
                 for (axis, hs) in [("x", x), ("y", y), ("z", z)] {
                     for (i, h) in hs.iter().enumerate() {
                         finite(&format!("trajectory.{axis}[{i}].sin/cos"), &[h.sin, h.cos])?;
-                        range(&format!("trajectory.{axis}[{i}].omega"), h.omega.abs(), 0.0, 1000.0, true)?;
+                        range(
+                            &format!("trajectory.{axis}[{i}].omega"),
+                            h.omega.abs(),
+                            0.0,
+                            1000.0,
+                            true,
+                        )?;
                     }
                 }
                 Ok(())
             }
-            TrajectoryConfig::Circle { center_m, radius_m, omega_rad_s, phase_rad, hold_s, entry_s, .. } => {
+            TrajectoryConfig::Circle {
+                center_m,
+                radius_m,
+                omega_rad_s,
+                phase_rad,
+                hold_s,
+                entry_s,
+                ..
+            } => {
                 finite("trajectory.center_m", center_m)?;
                 range("trajectory.radius_m", *radius_m, 0.0, 1e4, false)?;
                 finite("trajectory.omega_rad_s", &[*omega_rad_s])?;
@@ -148,14 +267,23 @@ impl TrajectoryConfig {
                 range("trajectory.hold_s", *hold_s, 0.0, 3600.0, true)?;
                 range("trajectory.entry_s", *entry_s, 0.0, 3600.0, true)
             }
-            TrajectoryConfig::Lemniscate { center_m, size_m, omega_rad_s, hold_s, entry_s, .. } => {
+            TrajectoryConfig::Lemniscate {
+                center_m,
+                size_m,
+                omega_rad_s,
+                hold_s,
+                entry_s,
+                ..
+            } => {
                 finite("trajectory.center_m", center_m)?;
                 range("trajectory.size_m", *size_m, 0.0, 1e4, false)?;
                 finite("trajectory.omega_rad_s", &[*omega_rad_s])?;
                 range("trajectory.hold_s", *hold_s, 0.0, 3600.0, true)?;
                 range("trajectory.entry_s", *entry_s, 0.0, 3600.0, true)
             }
-            TrajectoryConfig::Waypoints { points_m, times_s, .. } => {
+            TrajectoryConfig::Waypoints {
+                points_m, times_s, ..
+            } => {
                 if points_m.len() < 2 || points_m.len() != times_s.len() {
                     return Err(ConfigError::invalid(
                         "trajectory.points_m",
@@ -172,7 +300,11 @@ impl TrajectoryConfig {
                         return Err(ConfigError::invalid(
                             format!("trajectory.times_s[{i}]"),
                             times_s[i],
-                            format!("must be greater than times_s[{}] = {}", i - 1, times_s[i - 1]),
+                            format!(
+                                "must be greater than times_s[{}] = {}",
+                                i - 1,
+                                times_s[i - 1]
+                            ),
                         ));
                     }
                 }

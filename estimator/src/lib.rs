@@ -49,7 +49,11 @@ mod tests {
     #[test]
     fn passes_truth_through_and_counts() {
         let mut e = PassThrough::new();
-        let s = PlantSample { position: [1.0, 2.0, 3.0], euler_rates: [0.1, 0.2, 0.3], ..Default::default() };
+        let s = PlantSample {
+            position: [1.0, 2.0, 3.0],
+            euler_rates: [0.1, 0.2, 0.3],
+            ..Default::default()
+        };
         let a = e.step(&s);
         let b = e.step(&s);
         assert_eq!((a.position, a.euler_rates), (s.position, s.euler_rates));

@@ -7,7 +7,9 @@
 //! vehicle's mixer (7)–(9).
 
 use nalgebra::Vector3;
-use protocol::{ActuatorCommand, AttitudeSetpoint, Header, MAX_ROTORS, StageId, StateEstimate, flags};
+use protocol::{
+    ActuatorCommand, AttitudeSetpoint, Header, MAX_ROTORS, StageId, StateEstimate, flags,
+};
 use vehicle::PdGains;
 use vehicle::kinematics::{coriolis_matrix, euler_rate_matrix, inertia_matrix};
 use vehicle::mixer::Mixer;
@@ -28,11 +30,21 @@ impl InnerLoop {
     /// Computed torque with gains K_pξ, K_vξ for principal inertia `inertia`; rotor speeds
     /// are computed only when a mixer is given.
     pub fn new(gains: PdGains, inertia: [f64; 3], mixer: Option<Mixer>) -> Self {
-        Self { gains, inertia, mixer, sequence: 0 }
+        Self {
+            gains,
+            inertia,
+            mixer,
+            sequence: 0,
+        }
     }
 
     /// τ̃ of (21).
-    pub fn tau_tilde(&self, xi: &Vector3<f64>, xi_dot: &Vector3<f64>, sp: &AttitudeSetpoint) -> Vector3<f64> {
+    pub fn tau_tilde(
+        &self,
+        xi: &Vector3<f64>,
+        xi_dot: &Vector3<f64>,
+        sp: &AttitudeSetpoint,
+    ) -> Vector3<f64> {
         let e = Vector3::from(sp.xi_d) - xi;
         let e_dot = Vector3::from(sp.xi_d_dot) - xi_dot;
         Vector3::from(sp.xi_d_ddot) + self.gains.kp * e + self.gains.kv * e_dot
@@ -56,9 +68,14 @@ impl InnerLoop {
         let finite_state = xi.iter().chain(xi_dot.iter()).all(|x| x.is_finite());
         let (tau, torque_body) = if finite_state {
             // (11)
-            let tau = coriolis_matrix(&self.inertia, &xi, &xi_dot) * xi_dot + inertia_matrix(&self.inertia, &xi) * tau_tilde;
+            let tau = coriolis_matrix(&self.inertia, &xi, &xi_dot) * xi_dot
+                + inertia_matrix(&self.inertia, &xi) * tau_tilde;
             if xi[1].cos().abs() > MIN_COS_PITCH {
-                let tb = euler_rate_matrix(&xi).transpose().lu().solve(&tau).unwrap_or_else(Vector3::zeros);
+                let tb = euler_rate_matrix(&xi)
+                    .transpose()
+                    .lu()
+                    .solve(&tau)
+                    .unwrap_or_else(Vector3::zeros);
                 (tau, tb)
             } else {
                 fl |= flags::SINGULAR;
@@ -109,7 +126,11 @@ mod tests {
     use vehicle::reduced::lagrangian_euler_accel;
 
     fn state(xi: [f64; 3], xi_dot: [f64; 3]) -> StateEstimate {
-        StateEstimate { euler: xi, euler_rates: xi_dot, ..Default::default() }
+        StateEstimate {
+            euler: xi,
+            euler_rates: xi_dot,
+            ..Default::default()
+        }
     }
 
     #[test]
@@ -120,11 +141,25 @@ mod tests {
             kv: nalgebra::Matrix3::new(40.0, 0.0, 1.0, 0.0, 35.0, 0.0, -1.0, 0.0, 45.0),
         };
         let il = InnerLoop::new(gains, M100_INERTIA, None);
-        let sp = AttitudeSetpoint { xi_d: [0.3, -0.4, 0.2], xi_d_dot: [1.0, -0.5, 0.7], xi_d_ddot: [-2.0, 3.0, 1.0], ..Default::default() };
-        for (xi, xd) in [([0.1, 0.2, -0.3], [0.5, -1.0, 2.0]), ([2.0, -1.1, 1.3], [-3.0, 2.0, 0.1])] {
+        let sp = AttitudeSetpoint {
+            xi_d: [0.3, -0.4, 0.2],
+            xi_d_dot: [1.0, -0.5, 0.7],
+            xi_d_ddot: [-2.0, 3.0, 1.0],
+            ..Default::default()
+        };
+        for (xi, xd) in [
+            ([0.1, 0.2, -0.3], [0.5, -1.0, 2.0]),
+            ([2.0, -1.1, 1.3], [-3.0, 2.0, 0.1]),
+        ] {
             let cmd = il.evaluate(&state(xi, xd), &sp);
-            let acc = lagrangian_euler_accel(&M100_INERTIA, &xi.into(), &xd.into(), &cmd.tau.into()).unwrap();
-            assert!((acc - Vector3::from(cmd.tau_tilde)).norm() < 1e-10, "{acc} vs {:?}", cmd.tau_tilde);
+            let acc =
+                lagrangian_euler_accel(&M100_INERTIA, &xi.into(), &xd.into(), &cmd.tau.into())
+                    .unwrap();
+            assert!(
+                (acc - Vector3::from(cmd.tau_tilde)).norm() < 1e-10,
+                "{acc} vs {:?}",
+                cmd.tau_tilde
+            );
             // and τ̃ is (21)
             let expect = Vector3::from(sp.xi_d_ddot)
                 + gains.kp * (Vector3::from(sp.xi_d) - Vector3::from(xi))
@@ -132,7 +167,10 @@ mod tests {
             assert!((expect - Vector3::from(cmd.tau_tilde)).norm() < 1e-12);
             // τ = W_nᵀ τ_b
             let wn = euler_rate_matrix(&xi.into());
-            assert!((wn.transpose() * Vector3::from(cmd.torque_body) - Vector3::from(cmd.tau)).norm() < 1e-12);
+            assert!(
+                (wn.transpose() * Vector3::from(cmd.torque_body) - Vector3::from(cmd.tau)).norm()
+                    < 1e-12
+            );
         }
     }
 
@@ -140,8 +178,16 @@ mod tests {
     fn mixer_realises_thrust_and_body_torque() {
         let p = VehicleParams::m100(RotorLayout::QuadX);
         let mixer = Mixer::new(&p);
-        let il = InnerLoop::new(PdGains::diagonal([80.0; 3], [40.0; 3]), p.inertia, Some(mixer.clone()));
-        let sp = AttitudeSetpoint { xi_d: [0.0, 0.05, -0.03], force_body: [0.0, 0.0, 24.0], ..Default::default() };
+        let il = InnerLoop::new(
+            PdGains::diagonal([80.0; 3], [40.0; 3]),
+            p.inertia,
+            Some(mixer.clone()),
+        );
+        let sp = AttitudeSetpoint {
+            xi_d: [0.0, 0.05, -0.03],
+            force_body: [0.0, 0.0, 24.0],
+            ..Default::default()
+        };
         let cmd = il.evaluate(&state([0.0; 3], [0.0; 3]), &sp);
         assert!(!cmd.header.has(flags::ROTOR_SATURATED));
         let (f, t) = mixer.wrench(&cmd.rotor_speeds);
@@ -151,14 +197,31 @@ mod tests {
 
     #[test]
     fn invalid_and_singular_inputs_are_flagged_and_finite() {
-        let il = InnerLoop::new(PdGains::diagonal([80.0; 3], [40.0; 3]), M100_INERTIA, Some(Mixer::new(&VehicleParams::m100(RotorLayout::QuadX))));
-        let sp = AttitudeSetpoint { xi_d: [f64::NAN, 0.0, 0.0], force_body: [0.0, 0.0, 20.0], ..Default::default() };
+        let il = InnerLoop::new(
+            PdGains::diagonal([80.0; 3], [40.0; 3]),
+            M100_INERTIA,
+            Some(Mixer::new(&VehicleParams::m100(RotorLayout::QuadX))),
+        );
+        let sp = AttitudeSetpoint {
+            xi_d: [f64::NAN, 0.0, 0.0],
+            force_body: [0.0, 0.0, 20.0],
+            ..Default::default()
+        };
         let cmd = il.evaluate(&state([0.0; 3], [0.0; 3]), &sp);
         assert!(cmd.header.has(flags::INVALID_INPUT));
-        let gimbal = il.evaluate(&state([0.0, std::f64::consts::FRAC_PI_2, 0.0], [0.0; 3]), &AttitudeSetpoint::default());
+        let gimbal = il.evaluate(
+            &state([0.0, std::f64::consts::FRAC_PI_2, 0.0], [0.0; 3]),
+            &AttitudeSetpoint::default(),
+        );
         assert!(gimbal.header.has(flags::SINGULAR));
         for c in [cmd, gimbal] {
-            let all = c.tau_tilde.iter().chain(&c.tau).chain(&c.torque_body).chain(&c.force_body).chain(&c.rotor_speeds);
+            let all = c
+                .tau_tilde
+                .iter()
+                .chain(&c.tau)
+                .chain(&c.torque_body)
+                .chain(&c.force_body)
+                .chain(&c.rotor_speeds);
             assert!(all.copied().all(f64::is_finite));
         }
     }

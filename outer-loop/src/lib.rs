@@ -51,7 +51,9 @@ impl From<&StateEstimate> for Kinematic {
 impl Kinematic {
     /// True when every entry is finite.
     pub fn is_finite(&self) -> bool {
-        [self.eta, self.eta_dot, self.xi, self.xi_dot].iter().all(|v| v.iter().all(|x| x.is_finite()))
+        [self.eta, self.eta_dot, self.xi, self.xi_dot]
+            .iter()
+            .all(|v| v.iter().all(|x| x.is_finite()))
     }
 }
 
@@ -71,7 +73,9 @@ pub struct LawOutput {
 impl LawOutput {
     /// True when every number is finite.
     pub fn is_finite(&self) -> bool {
-        self.xi_d.iter().all(|j| j.is_finite()) && self.thrust.is_finite() && self.force_body.iter().all(|x| x.is_finite())
+        self.xi_d.iter().all(|j| j.is_finite())
+            && self.thrust.is_finite()
+            && self.force_body.iter().all(|x| x.is_finite())
     }
 }
 
@@ -126,7 +130,12 @@ pub struct OuterLoop {
 impl OuterLoop {
     /// A stage flying `trajectory` at constant yaw `yaw` with `law`.
     pub fn new(law: OuterLaw, trajectory: Trajectory, yaw: f64) -> Self {
-        Self { law, trajectory, yaw, sequence: 0 }
+        Self {
+            law,
+            trajectory,
+            yaw,
+            sequence: 0,
+        }
     }
 
     /// The reference at time t.
@@ -167,7 +176,11 @@ impl OuterLoop {
             thrust: out.thrust,
             force_body: out.force_body.into(),
             position_d: r.pos[0].into(),
-            position_error: if e.iter().all(|x| x.is_finite()) { e.into() } else { [0.0; 3] },
+            position_error: if e.iter().all(|x| x.is_finite()) {
+                e.into()
+            } else {
+                [0.0; 3]
+            },
         }
     }
 
@@ -198,13 +211,29 @@ mod tests {
 
     #[test]
     fn nan_state_gives_flagged_finite_setpoint() {
-        let law = OuterLaw::Quad1Level(Quad1Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([20.0; 3], [10.0; 3]) });
-        let stage = OuterLoop::new(law, Trajectory::Hover { position: Vector3::new(0.0, 0.0, 1.0) }, 0.0);
+        let law = OuterLaw::Quad1Level(Quad1Level {
+            mass: 2.335,
+            g: 9.81,
+            gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
+        });
+        let stage = OuterLoop::new(
+            law,
+            Trajectory::Hover {
+                position: Vector3::new(0.0, 0.0, 1.0),
+            },
+            0.0,
+        );
         let mut s = StateEstimate::default();
         s.position[1] = f64::NAN;
         let sp = stage.evaluate(&s);
         assert!(sp.header.has(flags::INVALID_INPUT));
-        let all = sp.xi_d.iter().chain(&sp.xi_d_dot).chain(&sp.xi_d_ddot).chain(&sp.force_body).chain(&sp.position_error);
+        let all = sp
+            .xi_d
+            .iter()
+            .chain(&sp.xi_d_dot)
+            .chain(&sp.xi_d_ddot)
+            .chain(&sp.force_body)
+            .chain(&sp.position_error);
         assert!(all.copied().chain([sp.thrust]).all(f64::is_finite));
         assert!((sp.thrust - 2.335 * 9.81).abs() < 1e-12);
     }

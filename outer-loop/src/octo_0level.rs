@@ -31,8 +31,17 @@ impl Octo0Level {
         let u = self.mass * rotation(&k.xi).transpose() * (v + Vector3::z() * self.g);
         // Rotors push along +body z only; the reduced model (39) has no such limit, so the
         // exact U is kept and the condition flagged.
-        let flags = if u.z <= 0.0 { flags::NEGATIVE_THRUST } else { 0 };
-        LawOutput { xi_d: [Jet::constant(0.0); 3], thrust: u.z, force_body: u, flags }
+        let flags = if u.z <= 0.0 {
+            flags::NEGATIVE_THRUST
+        } else {
+            0
+        };
+        LawOutput {
+            xi_d: [Jet::constant(0.0); 3],
+            thrust: u.z,
+            force_body: u,
+            flags,
+        }
     }
 }
 
@@ -51,7 +60,11 @@ mod tests {
             (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
         };
         let gains = PdGains::diagonal([20.0, 15.0, 30.0], [10.0, 5.0, 28.0]);
-        let law = Octo0Level { mass: 2.335, g: 9.81, gains };
+        let law = Octo0Level {
+            mass: 2.335,
+            g: 9.81,
+            gains,
+        };
         for _ in 0..10_000 {
             let k = Kinematic {
                 eta: Vector3::new(r(), r(), r()) * 3.0,
@@ -67,7 +80,12 @@ mod tests {
             let e = re.pos[0] - k.eta;
             let e_dot = re.pos[1] - k.eta_dot;
             // (40): η̈_d − f(ξ, U) = −K_p e − K_v ė
-            let f = Vector3::from(octorotor_accel(2.335, 9.81, k.xi.into(), out.force_body.into()));
+            let f = Vector3::from(octorotor_accel(
+                2.335,
+                9.81,
+                k.xi.into(),
+                out.force_body.into(),
+            ));
             let residual = re.pos[2] - f + gains.kp * e + gains.kv * e_dot;
             assert!(residual.norm() < 1e-12 * (1.0 + f.norm()), "{residual}");
         }
@@ -75,7 +93,11 @@ mod tests {
 
     #[test]
     fn negative_thrust_is_flagged() {
-        let law = Octo0Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([1.0; 3], [1.0; 3]) };
+        let law = Octo0Level {
+            mass: 2.335,
+            g: 9.81,
+            gains: PdGains::diagonal([1.0; 3], [1.0; 3]),
+        };
         let mut re = Reference::default();
         re.pos[2] = Vector3::new(0.0, 0.0, -12.0); // v_z + g < 0
         let out = law.evaluate(&Kinematic::default(), &re);

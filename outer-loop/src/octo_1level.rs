@@ -39,10 +39,13 @@ pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3])
     let ud = mat_vec(&rd, w, true);
     let (ux, uy) = (m * ud[0], m * ud[1]);
     let den = phi.cos() * theta.cos();
-    if !(den.value().abs() > MIN_COS_PRODUCT) {
+    let den_abs = den.value().abs();
+    // NaN counts as singular
+    if den_abs.is_nan() || den_abs <= MIN_COS_PRODUCT {
         return None;
     }
-    let uz = (m * T::constant(g) + m * theta + ux * theta.sin() - uy * phi.sin() * theta.cos()) / den;
+    let uz =
+        (m * T::constant(g) + m * theta + ux * theta.sin() - uy * phi.sin() * theta.cos()) / den;
     Some([ux, uy, uz])
 }
 
@@ -59,9 +62,15 @@ impl Octo1Level {
         let xi = [k.xi[0], k.xi[1], k.xi[2]];
         let Some(u0) = body_force(m, g, xi, theta_d, w0.into()) else {
             // (43) singular: fall back to the exact solution at θ = θ_d, flagged.
-            let u = m * nalgebra::Matrix3::from_fn(|i, j| rotation_rows([xi[0], theta_d, xi[2]])[j][i]) * w0;
+            let u = m
+                * nalgebra::Matrix3::from_fn(|i, j| rotation_rows([xi[0], theta_d, xi[2]])[j][i])
+                * w0;
             return LawOutput {
-                xi_d: [Jet::constant(0.0), Jet::constant(theta_d), Jet::constant(0.0)],
+                xi_d: [
+                    Jet::constant(0.0),
+                    Jet::constant(theta_d),
+                    Jet::constant(0.0),
+                ],
                 thrust: u.z,
                 force_body: u,
                 flags: flags::SINGULAR,
@@ -73,16 +82,25 @@ impl Octo1Level {
         // U̇ from the same formula on first-order jets (ψ, θ, φ measured; θ_d, w designed)
         let xi_j = jet3(xi, k.xi_dot.into(), [0.0; 3]);
         let w_j = jet3(w0.into(), v1.into(), [0.0; 3]);
-        let u_j = body_force(m, g, xi_j, Jet::new(theta_d, v1.z, 0.0), w_j).unwrap_or([Jet::default(); 3]);
+        let u_j = body_force(m, g, xi_j, Jet::new(theta_d, v1.z, 0.0), w_j)
+            .unwrap_or([Jet::default(); 3]);
         let jerk = octorotor_accel(m, g, xi_j, u_j).map(|a| a.d);
         let e_dddot = r.pos[3] - Vector3::from(jerk);
         let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
         let u = Vector3::from(u0);
         LawOutput {
-            xi_d: [Jet::constant(0.0), Jet::new(theta_d, v1.z, v2.z), Jet::constant(0.0)],
+            xi_d: [
+                Jet::constant(0.0),
+                Jet::new(theta_d, v1.z, v2.z),
+                Jet::constant(0.0),
+            ],
             thrust: u.z,
             force_body: u,
-            flags: if u.z <= 0.0 { flags::NEGATIVE_THRUST } else { 0 },
+            flags: if u.z <= 0.0 {
+                flags::NEGATIVE_THRUST
+            } else {
+                0
+            },
         }
     }
 }
@@ -131,8 +149,15 @@ mod tests {
 
     #[test]
     fn singular_pitch_is_flagged_and_finite() {
-        let law = Octo1Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([1.0; 3], [1.0; 3]) };
-        let k = Kinematic { xi: Vector3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0), ..Default::default() };
+        let law = Octo1Level {
+            mass: 2.335,
+            g: 9.81,
+            gains: PdGains::diagonal([1.0; 3], [1.0; 3]),
+        };
+        let k = Kinematic {
+            xi: Vector3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0),
+            ..Default::default()
+        };
         let out = law.evaluate(&k, &Reference::default());
         assert!(out.flags & flags::SINGULAR != 0 && out.is_finite());
     }

@@ -7,13 +7,13 @@
 //! reference's yaw). Evaluated on [`Jet`]s, this gives ξ̇_d and ξ̈_d exactly from ẇ, ẅ, which
 //! need ë and e⃛ from the plant model (28) at the current state and thrust.
 
-use crate::{Kinematic, LawOutput, nearest_copy};
 use crate::trajectory::Reference;
+use crate::{Kinematic, LawOutput, nearest_copy};
 use nalgebra::Vector3;
 use protocol::flags;
+use vehicle::PdGains;
 use vehicle::jet::{Jet, Real, jet3};
 use vehicle::reduced::quadrotor_accel;
-use vehicle::PdGains;
 
 /// Below this ‖w‖ (m/s²) the commanded specific force vanishes: free fall, attitude undefined.
 pub const MIN_SPECIFIC_FORCE: f64 = 1e-6;
@@ -35,7 +35,8 @@ pub struct Quad1Level {
 /// yaw `psi`: the closed forms (34)–(35). Returns `None` where they are singular.
 pub fn solve_attitude(mass: f64, w: [Jet; 3], psi: Jet) -> Option<(Jet, Jet, Jet)> {
     let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
-    if !(norm.v > MIN_SPECIFIC_FORCE) {
+    // NaN counts as singular
+    if norm.v.is_nan() || norm.v <= MIN_SPECIFIC_FORCE {
         return None;
     }
     let (s, c) = (psi.sin(), psi.cos());
@@ -43,7 +44,7 @@ pub fn solve_attitude(mass: f64, w: [Jet; 3], psi: Jet) -> Option<(Jet, Jet, Jet
     let q = w[0] * s - w[1] * c;
     let r = w[2];
     let pr = (p * p + r * r).sqrt();
-    if !(pr.v > MIN_TILT_COSINE * norm.v) {
+    if pr.v.is_nan() || pr.v <= MIN_TILT_COSINE * norm.v {
         return None;
     }
     Some((mass * norm, p.atan2(r), q.atan2(pr)))
@@ -87,7 +88,11 @@ impl Quad1Level {
             _ => {
                 let u = if u0.is_finite() { u0 } else { m * g };
                 LawOutput {
-                    xi_d: [Jet::constant(r.yaw[0]), Jet::constant(nearest_copy_f(0.0, k.xi[1])), Jet::constant(nearest_copy_f(0.0, k.xi[2]))],
+                    xi_d: [
+                        Jet::constant(r.yaw[0]),
+                        Jet::constant(nearest_copy_f(0.0, k.xi[1])),
+                        Jet::constant(nearest_copy_f(0.0, k.xi[2])),
+                    ],
                     thrust: u,
                     force_body: Vector3::new(0.0, 0.0, u),
                     flags: flags::SINGULAR,
@@ -124,7 +129,8 @@ mod tests {
         for _ in 0..10_000 {
             let w = Vector3::new(20.0 * r(), 20.0 * r(), 20.0 * r());
             let psi = 3.0 * r();
-            let (u, th, ph) = solve_attitude(m, jet3(w.into(), [0.0; 3], [0.0; 3]), Jet::constant(psi)).unwrap();
+            let (u, th, ph) =
+                solve_attitude(m, jet3(w.into(), [0.0; 3], [0.0; 3]), Jet::constant(psi)).unwrap();
             // (30): (u/m) b₃(ψ_d, θ_d, φ_d) = w
             let b3 = Vector3::from(thrust_axis([psi, th.v, ph.v]));
             assert!((b3 * (u.v / m) - w).norm() < 1e-12 * (1.0 + w.norm()));
@@ -144,7 +150,11 @@ mod tests {
 
     #[test]
     fn singular_commands_are_flagged_and_finite() {
-        let law = Quad1Level { mass: 2.335, g: 9.81, gains: PdGains::diagonal([0.0; 3], [0.0; 3]) };
+        let law = Quad1Level {
+            mass: 2.335,
+            g: 9.81,
+            gains: PdGains::diagonal([0.0; 3], [0.0; 3]),
+        };
         let k = Kinematic::default();
         // reference acceleration −g e₃: free fall, w = 0
         let mut r = Reference::default();

@@ -97,7 +97,8 @@ impl PhaseRamp {
         let s1 = omega * x4 * (35.0 - 84.0 * x + 70.0 * x2 - 20.0 * x3);
         let s2 = omega / big_t * x3 * (140.0 - 420.0 * x + 420.0 * x2 - 140.0 * x3);
         let s3 = omega / (big_t * big_t) * x2 * (420.0 - 1680.0 * x + 2100.0 * x2 - 840.0 * x3);
-        let s4 = omega / (big_t * big_t * big_t) * x * (840.0 - 5040.0 * x + 8400.0 * x2 - 4200.0 * x3);
+        let s4 =
+            omega / (big_t * big_t * big_t) * x * (840.0 - 5040.0 * x + 8400.0 * x2 - 4200.0 * x3);
         [s, s1, s2, s3, s4]
     }
 }
@@ -110,14 +111,23 @@ fn compose(f: [f64; 5], s: [f64; 5]) -> [f64; 5] {
         f[1] * s1,
         f[2] * s1 * s1 + f[1] * s2,
         f[3] * s1 * s1 * s1 + 3.0 * f[2] * s1 * s2 + f[1] * s3,
-        f[4] * s1.powi(4) + 6.0 * f[3] * s1 * s1 * s2 + f[2] * (3.0 * s2 * s2 + 4.0 * s1 * s3) + f[1] * s4,
+        f[4] * s1.powi(4)
+            + 6.0 * f[3] * s1 * s1 * s2
+            + f[2] * (3.0 * s2 * s2 + 4.0 * s1 * s3)
+            + f[1] * s4,
     ]
 }
 
 /// Derivatives 0..4 of a sin(k s) with respect to s.
 fn sin_derivs(a: f64, k: f64, s: f64) -> [f64; 5] {
     let (sn, cs) = (k * s).sin_cos();
-    [a * sn, a * k * cs, -a * k * k * sn, -a * k.powi(3) * cs, a * k.powi(4) * sn]
+    [
+        a * sn,
+        a * k * cs,
+        -a * k * k * sn,
+        -a * k.powi(3) * cs,
+        a * k.powi(4) * sn,
+    ]
 }
 
 impl Trajectory {
@@ -142,7 +152,13 @@ impl Trajectory {
                     }
                 }
             }
-            Trajectory::Circle { center, radius, omega, phase, ramp } => {
+            Trajectory::Circle {
+                center,
+                radius,
+                omega,
+                phase,
+                ramp,
+            } => {
                 let s = ramp.phase(*omega, t);
                 let shifted = [s[0] + phase, s[1], s[2], s[3], s[4]];
                 let quarter = std::f64::consts::FRAC_PI_2;
@@ -153,7 +169,12 @@ impl Trajectory {
                 }
                 pos[0] += center;
             }
-            Trajectory::Lemniscate { center, size, omega, ramp } => {
+            Trajectory::Lemniscate {
+                center,
+                size,
+                omega,
+                ramp,
+            } => {
                 let s = ramp.phase(*omega, t);
                 let x = compose(sin_derivs(*size, 1.0, s[0]), s);
                 let y = compose(sin_derivs(0.5 * size, 2.0, s[0]), s);
@@ -164,7 +185,10 @@ impl Trajectory {
             }
             Trajectory::Waypoints(p) => pos = p.sample(t),
         }
-        Reference { pos, yaw: [yaw, 0.0, 0.0] }
+        Reference {
+            pos,
+            yaw: [yaw, 0.0, 0.0],
+        }
     }
 }
 
@@ -217,13 +241,18 @@ impl PolySegments {
                 c
             })
             .collect();
-        Self { times: times.to_vec(), coeffs }
+        Self {
+            times: times.to_vec(),
+            coeffs,
+        }
     }
 
     fn sample(&self, t: f64) -> [Vector3<f64>; 5] {
         let mut out = [Vector3::zeros(); 5];
         let last = self.coeffs.len() - 1;
-        let i = self.times[1..last + 1].partition_point(|&ti| ti <= t).min(last);
+        let i = self.times[1..last + 1]
+            .partition_point(|&ti| ti <= t)
+            .min(last);
         let big_t = self.times[i + 1] - self.times[i];
         let tau = ((t - self.times[i]) / big_t).clamp(0.0, 1.0);
         let c = &self.coeffs[i];
@@ -234,9 +263,9 @@ impl PolySegments {
             }
             // d-th derivative of Σ c_k τ^k, scaled by 1/T^d
             let mut acc = Vector3::zeros();
-            for k in d..8 {
+            for (k, ck) in c.iter().enumerate().skip(d) {
                 let falling: f64 = (0..d).map(|j| (k - j) as f64).product();
-                acc += c[k] * (falling * tau.powi((k - d) as i32));
+                acc += ck * (falling * tau.powi((k - d) as i32));
             }
             *o = acc / big_t.powi(d as i32);
         }
@@ -251,11 +280,19 @@ mod tests {
     fn check_derivatives(tr: &Trajectory, times: &[f64]) {
         let h = 1e-5;
         for &t in times {
-            let (a, b, c) = (tr.sample(t - h, 0.0), tr.sample(t, 0.0), tr.sample(t + h, 0.0));
+            let (a, b, c) = (
+                tr.sample(t - h, 0.0),
+                tr.sample(t, 0.0),
+                tr.sample(t + h, 0.0),
+            );
             for k in 0..4 {
                 let fd = (c.pos[k] - a.pos[k]) / (2.0 * h);
                 let scale = 1.0 + b.pos[k + 1].norm();
-                assert!((fd - b.pos[k + 1]).norm() < 1e-5 * scale, "{tr:?} t={t} k={k}: {fd} vs {}", b.pos[k + 1]);
+                assert!(
+                    (fd - b.pos[k + 1]).norm() < 1e-5 * scale,
+                    "{tr:?} t={t} k={k}: {fd} vs {}",
+                    b.pos[k + 1]
+                );
             }
         }
     }
@@ -266,9 +303,21 @@ mod tests {
         let tr = Trajectory::Sinusoids {
             offset: Vector3::new(1.0, 0.0, 1.0),
             terms: [
-                vec![Harmonic { sin: 0.0, cos: 1.0, omega: 1.0 }],
-                vec![Harmonic { sin: -1.0, cos: 0.0, omega: 1.0 }],
-                vec![Harmonic { sin: 0.2, cos: 0.0, omega: 2.0 }],
+                vec![Harmonic {
+                    sin: 0.0,
+                    cos: 1.0,
+                    omega: 1.0,
+                }],
+                vec![Harmonic {
+                    sin: -1.0,
+                    cos: 0.0,
+                    omega: 1.0,
+                }],
+                vec![Harmonic {
+                    sin: 0.2,
+                    cos: 0.0,
+                    omega: 2.0,
+                }],
             ],
         };
         for &t in &[0.0, 0.7, 3.1] {
@@ -280,20 +329,39 @@ mod tests {
                 Vector3::new(t.sin(), t.cos(), -1.6 * (2.0 * t).cos()),
                 Vector3::new(t.cos(), -t.sin(), 3.2 * (2.0 * t).sin()),
             ];
-            for k in 0..5 {
-                assert!((r.pos[k] - expect[k]).norm() < 1e-14, "k={k}");
+            for (k, ex) in expect.iter().enumerate() {
+                assert!((r.pos[k] - ex).norm() < 1e-14, "k={k}");
             }
         }
     }
 
     #[test]
     fn all_kinds_have_consistent_derivatives() {
-        let ramp = PhaseRamp { hold: 0.5, entry: 3.0 };
+        let ramp = PhaseRamp {
+            hold: 0.5,
+            entry: 3.0,
+        };
         let trs = [
-            Trajectory::Circle { center: Vector3::new(0.0, 0.0, 2.0), radius: 5.0, omega: 0.8, phase: 0.3, ramp },
-            Trajectory::Lemniscate { center: Vector3::new(1.0, 0.0, 2.0), size: 3.0, omega: 0.6, ramp },
+            Trajectory::Circle {
+                center: Vector3::new(0.0, 0.0, 2.0),
+                radius: 5.0,
+                omega: 0.8,
+                phase: 0.3,
+                ramp,
+            },
+            Trajectory::Lemniscate {
+                center: Vector3::new(1.0, 0.0, 2.0),
+                size: 3.0,
+                omega: 0.6,
+                ramp,
+            },
             Trajectory::Waypoints(PolySegments::new(
-                &[Vector3::new(0.0, 0.0, 1.0), Vector3::new(2.0, 1.0, 2.0), Vector3::new(4.0, -1.0, 2.5), Vector3::new(5.0, 0.0, 1.0)],
+                &[
+                    Vector3::new(0.0, 0.0, 1.0),
+                    Vector3::new(2.0, 1.0, 2.0),
+                    Vector3::new(4.0, -1.0, 2.5),
+                    Vector3::new(5.0, 0.0, 1.0),
+                ],
                 &[0.0, 3.0, 5.0, 9.0],
             )),
         ];
@@ -304,7 +372,11 @@ mod tests {
 
     #[test]
     fn waypoints_are_passed_and_circle_starts_at_rest() {
-        let pts = [Vector3::new(0.0, 0.0, 1.0), Vector3::new(2.0, 1.0, 2.0), Vector3::new(4.0, -1.0, 2.5)];
+        let pts = [
+            Vector3::new(0.0, 0.0, 1.0),
+            Vector3::new(2.0, 1.0, 2.0),
+            Vector3::new(4.0, -1.0, 2.5),
+        ];
         let tr = Trajectory::Waypoints(PolySegments::new(&pts, &[1.0, 3.0, 5.0]));
         for (p, t) in pts.iter().zip([1.0, 3.0, 5.0]) {
             assert!((tr.sample(t, 0.0).pos[0] - p).norm() < 1e-12);
@@ -315,7 +387,10 @@ mod tests {
             radius: 5.0,
             omega: 1.0,
             phase: 0.0,
-            ramp: PhaseRamp { hold: 1.0, entry: 4.0 },
+            ramp: PhaseRamp {
+                hold: 1.0,
+                entry: 4.0,
+            },
         };
         let r = circle.sample(0.5, 0.0);
         assert!((r.pos[0] - Vector3::new(5.0, 0.0, 0.0)).norm() < 1e-15);

@@ -69,7 +69,12 @@ impl Plant {
     }
 
     /// One RK4 step of size `h`; `control` gives the command for the sample at each stage.
-    pub fn advance(&mut self, h: f64, cycle: u64, control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand) {
+    pub fn advance(
+        &mut self,
+        h: f64,
+        cycle: u64,
+        control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand,
+    ) {
         match self {
             Plant::Reduced(p) => p.advance(h, cycle, control),
             Plant::RigidBody(p) => p.advance(h, cycle, control),

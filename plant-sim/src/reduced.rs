@@ -38,7 +38,13 @@ impl ReducedPlant {
             x[6 + i] = init.euler[i];
             x[9 + i] = init.euler_rates[i];
         }
-        Self { kind, mass, g, t: 0.0, x }
+        Self {
+            kind,
+            mass,
+            g,
+            t: 0.0,
+            x,
+        }
     }
 
     /// Current time, s.
@@ -69,7 +75,12 @@ impl ReducedPlant {
         let q = nalgebra::UnitQuaternion::from_euler_angles(xi[2], xi[1], xi[0]);
         let omega = vehicle::kinematics::euler_rate_matrix(&xi) * Vector3::new(x[9], x[10], x[11]);
         PlantSample {
-            header: Header { cycle, t, stage: StageId::Plant, ..Default::default() },
+            header: Header {
+                cycle,
+                t,
+                stage: StageId::Plant,
+                ..Default::default()
+            },
             position: v3(0),
             velocity: v3(3),
             euler: v3(6),
@@ -86,7 +97,12 @@ impl ReducedPlant {
     }
 
     /// One RK4 step of size `h`.
-    pub fn advance(&mut self, h: f64, cycle: u64, control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand) {
+    pub fn advance(
+        &mut self,
+        h: f64,
+        cycle: u64,
+        control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand,
+    ) {
         let x = rk4(self.t, &self.x, h, |t, x| {
             let u = control(&self.sample_of(x, t, cycle));
             self.derivative(x, &u)

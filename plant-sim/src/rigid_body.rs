@@ -37,7 +37,8 @@ pub fn euler_of(r: &Matrix3<f64>, near: &Vector3<f64>) -> Vector3<f64> {
     let theta = (-r[(2, 0)]).atan2(r[(2, 1)].hypot(r[(2, 2)]));
     let phi = r[(2, 1)].atan2(r[(2, 2)]);
     let psi = r[(1, 0)].atan2(r[(0, 0)]);
-    let unwrap = |a: f64, n: f64| a + ((n - a) / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+    let unwrap =
+        |a: f64, n: f64| a + ((n - a) / std::f64::consts::TAU).round() * std::f64::consts::TAU;
     Vector3::new(unwrap(psi, near[0]), theta, unwrap(phi, near[2]))
 }
 
@@ -50,14 +51,22 @@ impl RigidBodyPlant {
         let omega = euler_rate_matrix(&xi) * Vector3::from(init.euler_rates);
         let hover = mixer.allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
         let mut x = State::zeros();
-        x.fixed_rows_mut::<3>(P).copy_from(&Vector3::from(init.position));
-        x.fixed_rows_mut::<3>(V).copy_from(&Vector3::from(init.velocity));
+        x.fixed_rows_mut::<3>(P)
+            .copy_from(&Vector3::from(init.position));
+        x.fixed_rows_mut::<3>(V)
+            .copy_from(&Vector3::from(init.velocity));
         (x[Q], x[Q + 1], x[Q + 2], x[Q + 3]) = (q.w, q.i, q.j, q.k);
         x.fixed_rows_mut::<3>(W).copy_from(&omega);
         for i in 0..mixer.count() {
             x[ROT + i] = hover.speeds[i];
         }
-        Self { params, mixer, t: 0.0, x, euler: xi }
+        Self {
+            params,
+            mixer,
+            t: 0.0,
+            x,
+            euler: xi,
+        }
     }
 
     /// Current time, s.
@@ -76,7 +85,13 @@ impl RigidBodyPlant {
 
     /// ẋ for body force `force_b`, body torque `torque_b` and rotor commands `w_cmd`
     /// (the wrench is passed separately so tests can drive the body directly).
-    pub fn dynamics(&self, x: &State, force_b: &Vector3<f64>, torque_b: &Vector3<f64>, w_cmd: &[f64; MAX_ROTORS]) -> State {
+    pub fn dynamics(
+        &self,
+        x: &State,
+        force_b: &Vector3<f64>,
+        torque_b: &Vector3<f64>,
+        w_cmd: &[f64; MAX_ROTORS],
+    ) -> State {
         let p = &self.params;
         let q = Self::quaternion(x);
         let v: Vector3<f64> = x.fixed_rows::<3>(V).into();
@@ -85,7 +100,9 @@ impl RigidBodyPlant {
         let acc = q * force_b / p.mass - Vector3::z() * p.g;
         let iw = inertia.component_mul(&w);
         let w_dot = (torque_b - w.cross(&iw)).component_div(&inertia);
-        let qd = Quaternion::new(x[Q], x[Q + 1], x[Q + 2], x[Q + 3]) * Quaternion::new(0.0, w.x, w.y, w.z) * 0.5;
+        let qd = Quaternion::new(x[Q], x[Q + 1], x[Q + 2], x[Q + 3])
+            * Quaternion::new(0.0, w.x, w.y, w.z)
+            * 0.5;
         let mut dx = State::zeros();
         dx.fixed_rows_mut::<3>(P).copy_from(&v);
         dx.fixed_rows_mut::<3>(V).copy_from(&acc);
@@ -96,8 +113,16 @@ impl RigidBodyPlant {
         dx.fixed_rows_mut::<3>(W).copy_from(&w_dot);
         let r = &p.rotors;
         for i in 0..self.mixer.count() {
-            let target = if w_cmd[i] <= r.speed_max_rad_s { w_cmd[i].max(r.speed_min_rad_s) } else { r.speed_max_rad_s };
-            dx[ROT + i] = if r.time_constant_s > 0.0 { (target - x[ROT + i]) / r.time_constant_s } else { 0.0 };
+            let target = if w_cmd[i] <= r.speed_max_rad_s {
+                w_cmd[i].max(r.speed_min_rad_s)
+            } else {
+                r.speed_max_rad_s
+            };
+            dx[ROT + i] = if r.time_constant_s > 0.0 {
+                (target - x[ROT + i]) / r.time_constant_s
+            } else {
+                0.0
+            };
         }
         dx
     }
@@ -111,7 +136,11 @@ impl RigidBodyPlant {
             } else {
                 // ideal motors follow the (saturated) command instantly
                 let c = cmd.rotor_speeds[i];
-                if c <= r.speed_max_rad_s { c.max(r.speed_min_rad_s) } else { r.speed_max_rad_s }
+                if c <= r.speed_max_rad_s {
+                    c.max(r.speed_min_rad_s)
+                } else {
+                    r.speed_max_rad_s
+                }
             };
         }
         w
@@ -127,13 +156,21 @@ impl RigidBodyPlant {
         let r = q.to_rotation_matrix().into_inner();
         let xi = euler_of(&r, &self.euler);
         let omega: Vector3<f64> = x.fixed_rows::<3>(W).into();
-        let xi_dot = euler_rate_matrix(&xi).lu().solve(&omega).unwrap_or_else(Vector3::zeros);
+        let xi_dot = euler_rate_matrix(&xi)
+            .lu()
+            .solve(&omega)
+            .unwrap_or_else(Vector3::zeros);
         let mut rotor_speeds = [0.0; MAX_ROTORS];
         for (i, w) in rotor_speeds.iter_mut().enumerate().take(self.mixer.count()) {
             *w = x[ROT + i];
         }
         PlantSample {
-            header: Header { cycle, t, stage: StageId::Plant, ..Default::default() },
+            header: Header {
+                cycle,
+                t,
+                stage: StageId::Plant,
+                ..Default::default()
+            },
             position: [x[P], x[P + 1], x[P + 2]],
             velocity: [x[V], x[V + 1], x[V + 2]],
             euler: xi.into(),
@@ -150,7 +187,12 @@ impl RigidBodyPlant {
     }
 
     /// One RK4 step of size `h`, then renormalise the quaternion.
-    pub fn advance(&mut self, h: f64, cycle: u64, control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand) {
+    pub fn advance(
+        &mut self,
+        h: f64,
+        cycle: u64,
+        control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand,
+    ) {
         let mut last = ActuatorCommand::default();
         let mut x = rk4(self.t, &self.x, h, |t, x| {
             last = control(&self.sample_of(x, t, cycle));
@@ -173,7 +215,9 @@ impl RigidBodyPlant {
     /// Advances with a given body wrench, bypassing the rotors (for model cross-checks).
     pub fn advance_with_wrench(&mut self, h: f64, force_b: &Vector3<f64>, torque_b: &Vector3<f64>) {
         let idle = [0.0; MAX_ROTORS];
-        let mut x = rk4(self.t, &self.x, h, |_, x| self.dynamics(x, force_b, torque_b, &idle));
+        let mut x = rk4(self.t, &self.x, h, |_, x| {
+            self.dynamics(x, force_b, torque_b, &idle)
+        });
         let n = x.fixed_rows::<4>(Q).norm();
         x.fixed_rows_mut::<4>(Q).unscale_mut(n);
         self.x = x;
@@ -192,9 +236,14 @@ mod tests {
 
     #[test]
     fn initial_quaternion_matches_r_of_8() {
-        let init = InitialState { euler: [0.4, -0.3, 0.2], ..Default::default() };
+        let init = InitialState {
+            euler: [0.4, -0.3, 0.2],
+            ..Default::default()
+        };
         let p = RigidBodyPlant::new(VehicleParams::m100(RotorLayout::QuadX), &init);
-        let r = RigidBodyPlant::quaternion(&p.x).to_rotation_matrix().into_inner();
+        let r = RigidBodyPlant::quaternion(&p.x)
+            .to_rotation_matrix()
+            .into_inner();
         assert!((r - rotation(&Vector3::from(init.euler))).norm() < 1e-14);
         let s = p.sample(0);
         assert!((Vector3::from(s.euler) - Vector3::from(init.euler)).norm() < 1e-14);
@@ -204,10 +253,21 @@ mod tests {
     fn rigid_body_and_lagrangian_model_10_agree_for_equal_torques() {
         // Drive both with the same body torque τ_b(t); the Lagrangian model gets τ = W_nᵀ τ_b.
         let params = VehicleParams::m100(RotorLayout::QuadX);
-        let init = InitialState { euler: [0.2, 0.1, -0.3], euler_rates: [0.5, -0.4, 0.8], ..Default::default() };
+        let init = InitialState {
+            euler: [0.2, 0.1, -0.3],
+            euler_rates: [0.5, -0.4, 0.8],
+            ..Default::default()
+        };
         let mut rb = RigidBodyPlant::new(params, &init);
-        let torque = |t: f64| Vector3::new(0.02 * (3.0 * t).sin(), -0.015 * (2.0 * t).cos(), 0.01 * t.sin());
-        let mut y = SVector::<f64, 6>::from_iterator(init.euler.into_iter().chain(init.euler_rates));
+        let torque = |t: f64| {
+            Vector3::new(
+                0.02 * (3.0 * t).sin(),
+                -0.015 * (2.0 * t).cos(),
+                0.01 * t.sin(),
+            )
+        };
+        let mut y =
+            SVector::<f64, 6>::from_iterator(init.euler.into_iter().chain(init.euler_rates));
         let h = 1e-4;
         for k in 0..20_000 {
             let t = k as f64 * h;
@@ -223,16 +283,31 @@ mod tests {
         let s = rb.sample(0);
         let xi_l = Vector3::new(y[0], y[1], y[2]);
         let xd_l = Vector3::new(y[3], y[4], y[5]);
-        assert!((Vector3::from(s.euler) - xi_l).norm() < 1e-9, "{:?} vs {xi_l}", s.euler);
+        assert!(
+            (Vector3::from(s.euler) - xi_l).norm() < 1e-9,
+            "{:?} vs {xi_l}",
+            s.euler
+        );
         assert!((Vector3::from(s.euler_rates) - xd_l).norm() < 1e-8);
     }
 
     #[test]
     fn hovers_in_place_with_hover_speeds_and_motor_lag_converges() {
         let params = VehicleParams::m100(RotorLayout::QuadPlus);
-        let mut p = RigidBodyPlant::new(params, &InitialState { position: [0.0, 0.0, 2.0], ..Default::default() });
-        let hover = p.mixer().allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
-        let cmd = ActuatorCommand { rotor_speeds: hover.speeds, ..Default::default() };
+        let mut p = RigidBodyPlant::new(
+            params,
+            &InitialState {
+                position: [0.0, 0.0, 2.0],
+                ..Default::default()
+            },
+        );
+        let hover = p
+            .mixer()
+            .allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
+        let cmd = ActuatorCommand {
+            rotor_speeds: hover.speeds,
+            ..Default::default()
+        };
         for _ in 0..10_000 {
             p.advance(1e-4, 0, &mut |_| cmd);
         }

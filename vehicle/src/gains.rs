@@ -23,7 +23,8 @@ impl PdGains {
     /// Closed-loop matrix of (25): d/dt [e; ė] = [[0, I], [−K_p, −K_v]] [e; ė].
     pub fn closed_loop(&self) -> Matrix6<f64> {
         let mut a = Matrix6::zeros();
-        a.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&Matrix3::identity());
         a.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-self.kp));
         a.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-self.kv));
         a

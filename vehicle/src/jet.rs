@@ -167,8 +167,18 @@ mod tests {
         let j = f(t);
         let d_fd = (f(t + h).v - f(t - h).v) / (2.0 * h);
         let dd_fd = (f(t + h).v - 2.0 * j.v + f(t - h).v) / (h * h);
-        assert!((j.d - d_fd).abs() < 1e-6 * (1.0 + d_fd.abs()), "d {} vs {}", j.d, d_fd);
-        assert!((j.dd - dd_fd).abs() < 1e-4 * (1.0 + dd_fd.abs()), "dd {} vs {}", j.dd, dd_fd);
+        assert!(
+            (j.d - d_fd).abs() < 1e-6 * (1.0 + d_fd.abs()),
+            "d {} vs {}",
+            j.d,
+            d_fd
+        );
+        assert!(
+            (j.dd - dd_fd).abs() < 1e-4 * (1.0 + dd_fd.abs()),
+            "dd {} vs {}",
+            j.dd,
+            dd_fd
+        );
     }
 
     fn tj(t: f64) -> Jet {
@@ -180,7 +190,10 @@ mod tests {
         for &t in &[0.3, 1.1, 2.7] {
             check(|t| tj(t).sin() * tj(t).cos() + tj(t) * tj(t), t);
             check(|t| (tj(t) * tj(t) + Jet::constant(1.0)).sqrt(), t);
-            check(|t| (tj(t).sin() + Jet::constant(0.2)).atan2(tj(t).cos() - Jet::constant(0.5)), t);
+            check(
+                |t| (tj(t).sin() + Jet::constant(0.2)).atan2(tj(t).cos() - Jet::constant(0.5)),
+                t,
+            );
             check(|t| tj(t).sin() / (Jet::constant(2.0) + tj(t).cos()), t);
             check(|t| -(3.0 * tj(t)) - tj(t).cos(), t);
         }

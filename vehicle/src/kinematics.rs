@@ -13,8 +13,16 @@ pub fn rotation_rows<T: Real>(xi: [T; 3]) -> [[T; 3]; 3] {
     let (sth, cth) = (theta.sin(), theta.cos());
     let (sph, cph) = (phi.sin(), phi.cos());
     [
-        [cth * cps, sph * sth * cps - sps * cph, sps * sph + sth * cph * cps],
-        [sps * cth, sph * sth * sps + cph * cps, sth * sps * cph - sph * cps],
+        [
+            cth * cps,
+            sph * sth * cps - sps * cph,
+            sps * sph + sth * cph * cps,
+        ],
+        [
+            sps * cth,
+            sph * sth * sps + cph * cps,
+            sth * sps * cph - sph * cps,
+        ],
         [-sth, sph * cth, cph * cth],
     ]
 }
@@ -70,7 +78,11 @@ fn inertia_partials(inertia: &[f64; 3], xi: &Vector3<f64>) -> [Matrix3<f64>; 3] 
 }
 
 /// J̇ = Σ_i ∂J/∂ξ_i ξ̇_i.
-pub fn inertia_matrix_dot(inertia: &[f64; 3], xi: &Vector3<f64>, xi_dot: &Vector3<f64>) -> Matrix3<f64> {
+pub fn inertia_matrix_dot(
+    inertia: &[f64; 3],
+    xi: &Vector3<f64>,
+    xi_dot: &Vector3<f64>,
+) -> Matrix3<f64> {
     let dj = inertia_partials(inertia, xi);
     dj[0] * xi_dot[0] + dj[1] * xi_dot[1] + dj[2] * xi_dot[2]
 }
@@ -78,7 +90,11 @@ pub fn inertia_matrix_dot(inertia: &[f64; 3], xi: &Vector3<f64>, xi_dot: &Vector
 /// Coriolis matrix C(ξ, ξ̇) of (10) by Christoffel symbols of the first kind:
 /// C_kj = Σ_i ½ (∂J_kj/∂ξ_i + ∂J_ki/∂ξ_j − ∂J_ij/∂ξ_k) ξ̇_i,
 /// so that J ξ̈ + C ξ̇ is the Euler–Lagrange rotational dynamics of (5)–(6) and J̇ − 2C is skew.
-pub fn coriolis_matrix(inertia: &[f64; 3], xi: &Vector3<f64>, xi_dot: &Vector3<f64>) -> Matrix3<f64> {
+pub fn coriolis_matrix(
+    inertia: &[f64; 3],
+    xi: &Vector3<f64>,
+    xi_dot: &Vector3<f64>,
+) -> Matrix3<f64> {
     let dj = inertia_partials(inertia, xi);
     Matrix3::from_fn(|k, j| {
         (0..3)
@@ -144,9 +160,15 @@ mod tests {
             let mn1 = cth * cph * sph * (iyy - izz);
             let mn3 = ixx * sth * sth + iyy * cth * cth * sph * sph + izz * cth * cth * cph * cph;
             let printed_phi_theta_psi = Matrix3::new(
-                ixx, 0.0, -ixx * sth,
-                0.0, iyy * cph * cph + izz * sph * sph, mn1,
-                -ixx * sth, mn1, mn3,
+                ixx,
+                0.0,
+                -ixx * sth,
+                0.0,
+                iyy * cph * cph + izz * sph * sph,
+                mn1,
+                -ixx * sth,
+                mn1,
+                mn3,
             );
             let p = Matrix3::new(0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0);
             let printed = p * printed_phi_theta_psi * p;

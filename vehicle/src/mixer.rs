@@ -47,13 +47,22 @@ impl Mixer {
         for i in 0..n {
             let (angle, spin) = match r.layout {
                 // (9): 1 at −y, 2 at −x, 3 at +y, 4 at +x
-                RotorLayout::QuadPlus => (-std::f64::consts::FRAC_PI_2 * (i as f64 + 1.0), 1.0 - 2.0 * (i % 2) as f64),
+                RotorLayout::QuadPlus => (
+                    -std::f64::consts::FRAC_PI_2 * (i as f64 + 1.0),
+                    1.0 - 2.0 * (i % 2) as f64,
+                ),
                 RotorLayout::QuadX => (FRAC_PI_4 * (2 * i + 1) as f64, 1.0 - 2.0 * (i % 2) as f64),
-                RotorLayout::OctoFlat | RotorLayout::OctoTilted => (FRAC_PI_4 * i as f64, 1.0 - 2.0 * (i % 2) as f64),
+                RotorLayout::OctoFlat | RotorLayout::OctoTilted => {
+                    (FRAC_PI_4 * i as f64, 1.0 - 2.0 * (i % 2) as f64)
+                }
             };
             let (s, c) = f64::sin_cos(angle);
             positions[i] = Vector3::new(lc * c, lc * s, 0.0);
-            let tilt = if r.layout == RotorLayout::OctoTilted { r.tilt_deg.to_radians() * spins_sign(i) } else { 0.0 };
+            let tilt = if r.layout == RotorLayout::OctoTilted {
+                r.tilt_deg.to_radians() * spins_sign(i)
+            } else {
+                0.0
+            };
             // axis e_z rotated by `tilt` about the arm direction e_r
             let tangent = Vector3::new(-s, c, 0.0);
             axes[i] = Vector3::z() * tilt.cos() - tangent * tilt.sin();
@@ -103,7 +112,13 @@ impl Mixer {
 
     /// Body force and body torque of rotor speeds `w`, by (7)–(9).
     pub fn wrench(&self, w: &[f64; MAX_ROTORS]) -> (Vector3<f64>, Vector3<f64>) {
-        let f = SVector::<f64, MAX_ROTORS>::from_fn(|i, _| if i < self.n { self.k * w[i] * w[i] } else { 0.0 });
+        let f = SVector::<f64, MAX_ROTORS>::from_fn(|i, _| {
+            if i < self.n {
+                self.k * w[i] * w[i]
+            } else {
+                0.0
+            }
+        });
         let out = self.alloc * f;
         (out.fixed_rows::<3>(0).into(), out.fixed_rows::<3>(3).into())
     }
@@ -120,7 +135,11 @@ impl Mixer {
         for i in 0..self.n {
             let w = (f[i].max(0.0) / self.k).sqrt();
             // NaN fails both comparisons and lands on the lower limit
-            let clamped = if w <= self.w_max { w.max(self.w_min) } else { self.w_max };
+            let clamped = if w <= self.w_max {
+                w.max(self.w_min)
+            } else {
+                self.w_max
+            };
             saturated |= clamped != w;
             speeds[i] = clamped;
         }
@@ -130,7 +149,7 @@ impl Mixer {
 
 /// Alternating tilt direction of the tilted octorotor.
 fn spins_sign(i: usize) -> f64 {
-    if i % 2 == 0 { 1.0 } else { -1.0 }
+    if i.is_multiple_of(2) { 1.0 } else { -1.0 }
 }
 
 #[cfg(test)]
@@ -138,7 +157,11 @@ mod tests {
     use super::*;
 
     fn rank(m: &SMatrix<f64, 6, MAX_ROTORS>) -> usize {
-        m.svd(false, false).singular_values.iter().filter(|s| **s > 1e-9).count()
+        m.svd(false, false)
+            .singular_values
+            .iter()
+            .filter(|s| **s > 1e-9)
+            .count()
     }
 
     #[test]
@@ -146,7 +169,10 @@ mod tests {
         let p = VehicleParams::m100(RotorLayout::QuadPlus);
         let mixer = Mixer::new(&p);
         let w = [610.0, 590.0, 620.0, 600.0, 0.0, 0.0, 0.0, 0.0];
-        let f: Vec<f64> = w.iter().map(|w| p.rotors.thrust_coefficient * w * w).collect();
+        let f: Vec<f64> = w
+            .iter()
+            .map(|w| p.rotors.thrust_coefficient * w * w)
+            .collect();
         let (force, torque) = mixer.wrench(&w);
         let lc = p.arm_lc;
         assert!((force.z - f[..4].iter().sum::<f64>()).abs() < 1e-12);
@@ -160,11 +186,20 @@ mod tests {
 
     #[test]
     fn allocation_round_trips_inside_the_limits() {
-        for layout in [RotorLayout::QuadPlus, RotorLayout::QuadX, RotorLayout::OctoFlat, RotorLayout::OctoTilted] {
+        for layout in [
+            RotorLayout::QuadPlus,
+            RotorLayout::QuadX,
+            RotorLayout::OctoFlat,
+            RotorLayout::OctoTilted,
+        ] {
             let mut p = VehicleParams::m100(layout);
             p.rotors.tilt_deg = 20.0;
             let mixer = Mixer::new(&p);
-            let lateral = if layout == RotorLayout::OctoTilted { 2.0 } else { 0.0 };
+            let lateral = if layout == RotorLayout::OctoTilted {
+                2.0
+            } else {
+                0.0
+            };
             let force = Vector3::new(lateral, -lateral, p.weight() * 1.1);
             let torque = Vector3::new(0.3, -0.2, 0.05);
             let a = mixer.allocate(&force, &torque);
@@ -180,8 +215,15 @@ mod tests {
         let mut p = VehicleParams::m100(RotorLayout::OctoTilted);
         p.rotors.tilt_deg = 20.0;
         assert_eq!(rank(Mixer::new(&p).allocation_matrix()), 6);
-        for layout in [RotorLayout::QuadPlus, RotorLayout::QuadX, RotorLayout::OctoFlat] {
-            assert_eq!(rank(Mixer::new(&VehicleParams::m100(layout)).allocation_matrix()), 4);
+        for layout in [
+            RotorLayout::QuadPlus,
+            RotorLayout::QuadX,
+            RotorLayout::OctoFlat,
+        ] {
+            assert_eq!(
+                rank(Mixer::new(&VehicleParams::m100(layout)).allocation_matrix()),
+                4
+            );
         }
     }
 

@@ -43,7 +43,9 @@ mod tests {
         // RK4 on (10) with τ = 0: T = ½ ξ̇ᵀ J ξ̇ stays constant (to integration error).
         let mut xi = Vector3::new(0.1, 0.3, -0.2);
         let mut xd = Vector3::new(1.5, -2.0, 3.0);
-        let energy = |xi: &Vector3<f64>, xd: &Vector3<f64>| 0.5 * xd.dot(&(inertia_matrix(&M100_INERTIA, xi) * xd));
+        let energy = |xi: &Vector3<f64>, xd: &Vector3<f64>| {
+            0.5 * xd.dot(&(inertia_matrix(&M100_INERTIA, xi) * xd))
+        };
         let e0 = energy(&xi, &xd);
         let f = |xi: &Vector3<f64>, xd: &Vector3<f64>| {
             lagrangian_euler_accel(&M100_INERTIA, xi, xd, &Vector3::zeros()).unwrap()
@@ -51,8 +53,14 @@ mod tests {
         let h = 1e-4;
         for _ in 0..10_000 {
             let (k1x, k1v) = (xd, f(&xi, &xd));
-            let (k2x, k2v) = (xd + k1v * (h / 2.0), f(&(xi + k1x * (h / 2.0)), &(xd + k1v * (h / 2.0))));
-            let (k3x, k3v) = (xd + k2v * (h / 2.0), f(&(xi + k2x * (h / 2.0)), &(xd + k2v * (h / 2.0))));
+            let (k2x, k2v) = (
+                xd + k1v * (h / 2.0),
+                f(&(xi + k1x * (h / 2.0)), &(xd + k1v * (h / 2.0))),
+            );
+            let (k3x, k3v) = (
+                xd + k2v * (h / 2.0),
+                f(&(xi + k2x * (h / 2.0)), &(xd + k2v * (h / 2.0))),
+            );
             let (k4x, k4v) = (xd + k3v * h, f(&(xi + k3x * h), &(xd + k3v * h)));
             xi += (k1x + 2.0 * k2x + 2.0 * k3x + k4x) * (h / 6.0);
             xd += (k1v + 2.0 * k2v + 2.0 * k3v + k4v) * (h / 6.0);

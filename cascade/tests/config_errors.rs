@@ -1,0 +1,90 @@
+//! Bad configurations are refused with a message naming the field, the value and the range.
+
+use config::FlightConfig;
+
+fn default_text() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/default.toml"
+    ))
+    .unwrap()
+}
+
+fn error_of(text: &str) -> String {
+    FlightConfig::from_toml(text, "test.toml")
+        .expect_err("must be refused")
+        .to_string()
+}
+
+#[test]
+fn every_shipped_config_loads() {
+    for f in [
+        "default",
+        "paper/example1",
+        "paper/octorotor-0level",
+        "paper/octorotor-1level",
+        "paper/experiment",
+    ] {
+        let p = format!("{}/../configs/{f}.toml", env!("CARGO_MANIFEST_DIR"));
+        FlightConfig::load(std::path::Path::new(&p)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
+}
+
+#[test]
+fn unknown_keys_are_errors_naming_the_key() {
+    let e = error_of(&default_text().replace("mass_kg = 2.335", "mass_kg = 2.335\nmass_lb = 5.1"));
+    assert!(e.contains("mass_lb") && e.contains("unknown field"), "{e}");
+    let e = error_of(&default_text().replace("radius_m = 5.0", "radius_m = 5.0\nradius = 5.0"));
+    assert!(e.contains("radius"), "{e}");
+}
+
+#[test]
+fn out_of_range_values_name_field_value_and_range() {
+    let e = error_of(&default_text().replace("mass_kg = 2.335", "mass_kg = -1.0"));
+    assert!(
+        e.contains("vehicle.mass_kg") && e.contains("-1") && e.contains("(0, 1000]"),
+        "{e}"
+    );
+    let e = error_of(&default_text().replace("rate_hz = 1000", "rate_hz = 300"));
+    assert!(e.contains("plant.step_s") && e.contains("divide"), "{e}");
+    let e = error_of(&default_text().replace("speed_max_rad_s = 950.0", "speed_max_rad_s = 50.0"));
+    assert!(
+        e.contains("vehicle.rotors.speed_min_rad_s") && e.contains("100"),
+        "{e}"
+    );
+}
+
+#[test]
+fn nan_values_are_refused() {
+    let e = error_of(&default_text().replace(
+        "position_m = [5.0, 0.0, 2.0]",
+        "position_m = [5.0, nan, 2.0]",
+    ));
+    assert!(
+        e.contains("plant.initial.position_m[1]") && e.contains("NaN"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unstable_gains_are_refused() {
+    let e = error_of(&default_text().replace("kv = [4.0, 4.0, 5.0]", "kv = [4.0, -4.0, 5.0]"));
+    assert!(e.contains("gains.position") && e.contains("stable"), "{e}");
+}
+
+#[test]
+fn inconsistent_sections_are_refused() {
+    let e = error_of(&default_text().replace("outer = \"quad_1level\"", "outer = \"octo_0level\""));
+    assert!(
+        e.contains("controller.outer") && e.contains("quad_1level"),
+        "{e}"
+    );
+    let e = error_of(&default_text().replace("layout = \"quad_x\"", "layout = \"octo_flat\""));
+    assert!(e.contains("vehicle.rotors.layout"), "{e}");
+}
+
+#[test]
+fn malformed_gains_explain_the_accepted_shapes() {
+    let e = error_of(&default_text().replace("kp = 400.0", "kp = [1.0, 2.0]"));
+    assert!(e.contains("3x3") && e.contains("kp"), "{e}");
+}
