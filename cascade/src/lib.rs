@@ -3,6 +3,8 @@
 //! here they are called in order within one process and hand their samples over by value.
 
 pub mod csv;
+#[cfg(feature = "lmi")]
+pub mod gains_cli;
 pub mod plot;
 pub mod sim;
 pub mod summary;

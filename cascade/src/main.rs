@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use cascade::{csv, plot, sim, summary};
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use config::FlightConfig;
 use std::path::PathBuf;
 
@@ -31,6 +31,122 @@ enum Command {
         #[arg(long)]
         no_plots: bool,
     },
+    /// LMI gain design: Theorem 1 certificates and synthesis with Remark 2's specifications.
+    #[command(subcommand)]
+    Gains(GainsCommand),
+}
+
+#[derive(Subcommand)]
+enum GainsCommand {
+    /// Find X > 0 satisfying Theorem 1 (23) for each loop's gains in a config; exit 1 if none.
+    Certify {
+        /// Flight configuration (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// Also check a given X: TOML with [position] and/or [attitude] tables, x = 6x6 rows.
+        #[arg(long)]
+        certificate: Option<PathBuf>,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Synthesize gains from specifications (flags, or the config's `synthesize` tables).
+    Synthesize {
+        /// Loop the flags design.
+        #[arg(long = "loop", value_enum, default_value = "position")]
+        loop_name: LoopArg,
+        #[command(flatten)]
+        spec: SpecArgs,
+        /// Config: source of `synthesize` tables when no flag is given, target of --write.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Write the gains into the config's [gains.<loop>] table (comments are kept).
+        #[arg(long, requires = "config")]
+        write: bool,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LoopArg {
+    Position,
+    Attitude,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum StructureArg {
+    /// Diagonal gains, one 2-state problem per axis.
+    PerAxis,
+    /// Full 3x3 gains, one 6-state problem.
+    Full,
+}
+
+/// Remark 2's specifications (all optional, combinable).
+#[derive(Args)]
+struct SpecArgs {
+    /// Every pole has Re <= -ALPHA (1/s).
+    #[arg(long, value_name = "ALPHA")]
+    decay_rate: Option<f64>,
+    /// Every pole has Re >= -H (1/s): with --decay-rate, a vertical strip.
+    #[arg(long, value_name = "H")]
+    max_decay_rate: Option<f64>,
+    /// |u| <= UMAX for every |[e(0); de(0)]| <= --initial-error (u: the loop's acceleration).
+    #[arg(long, value_name = "UMAX")]
+    max_input: Option<f64>,
+    /// Radius e0 of the initial-error ball of --max-input (default 1).
+    #[arg(long, value_name = "E0")]
+    initial_error: Option<f64>,
+    /// Disk region: centre on the real axis (negative, 1/s).
+    #[arg(
+        long,
+        value_name = "C",
+        allow_negative_numbers = true,
+        requires = "disk_radius"
+    )]
+    disk_center: Option<f64>,
+    /// Disk region: radius (1/s).
+    #[arg(long, value_name = "R", requires = "disk_center")]
+    disk_radius: Option<f64>,
+    /// Conic sector: damping ratio of every pole >= ZETA (0 < ZETA < 1).
+    #[arg(long, value_name = "ZETA")]
+    min_damping: Option<f64>,
+    /// Minimise the H-infinity norm from an acceleration disturbance to the error.
+    #[arg(long)]
+    hinf: bool,
+    /// Gain structure.
+    #[arg(long, value_enum, default_value = "per-axis")]
+    structure: StructureArg,
+}
+
+#[cfg_attr(not(feature = "lmi"), allow(dead_code))]
+impl SpecArgs {
+    fn any(&self) -> bool {
+        self.decay_rate.is_some()
+            || self.max_decay_rate.is_some()
+            || self.max_input.is_some()
+            || self.disk_center.is_some()
+            || self.min_damping.is_some()
+            || self.hinf
+    }
+
+    fn spec(&self) -> gains::Spec {
+        gains::Spec {
+            decay_rate: self.decay_rate,
+            max_decay_rate: self.max_decay_rate,
+            max_input: self.max_input,
+            initial_error: self.initial_error,
+            disk_center: self.disk_center,
+            disk_radius: self.disk_radius,
+            min_damping: self.min_damping,
+            hinf: self.hinf,
+            structure: match self.structure {
+                StructureArg::PerAxis => gains::Structure::PerAxis,
+                StructureArg::Full => gains::Structure::Full,
+            },
+        }
+    }
 }
 
 fn main() -> std::process::ExitCode {
@@ -82,5 +198,42 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Gains(g) => gains(g),
     }
+}
+
+#[cfg(feature = "lmi")]
+fn gains(g: GainsCommand) -> Result<()> {
+    use cascade::gains_cli;
+    match g {
+        GainsCommand::Certify {
+            config,
+            certificate,
+            json,
+        } => {
+            if !gains_cli::certify_cmd(&config, certificate.as_deref(), json)? {
+                anyhow::bail!("not every loop is certified");
+            }
+            Ok(())
+        }
+        GainsCommand::Synthesize {
+            loop_name,
+            spec,
+            config,
+            write,
+            json,
+        } => {
+            let name = match loop_name {
+                LoopArg::Position => "position",
+                LoopArg::Attitude => "attitude",
+            };
+            let job = spec.any().then(|| (name.to_string(), spec.spec()));
+            gains_cli::synthesize_cmd(job, config.as_deref(), write, json)
+        }
+    }
+}
+
+#[cfg(not(feature = "lmi"))]
+fn gains(_: GainsCommand) -> Result<()> {
+    Err(gains::GainsError::NoSolver.into())
 }

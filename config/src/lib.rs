@@ -65,14 +65,33 @@ impl ConfigError {
 }
 
 impl FlightConfig {
-    /// Parses and validates TOML text (`origin` names it in errors).
-    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: FlightConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+    /// Parses TOML text and resolves the gains (solving `synthesize` specs), without the range
+    /// checks of [`FlightConfig::validate`].
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let mut cfg: FlightConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: origin.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
+        cfg.gains.position.resolve("gains.position")?;
+        cfg.gains.attitude.resolve("gains.attitude")?;
+        Ok(cfg)
+    }
+
+    /// Parses and validates TOML text (`origin` names it in errors).
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg = Self::parse(text, origin)?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// Reads and parses a file without the range checks (see [`FlightConfig::parse`]).
+    pub fn load_unchecked(path: &Path) -> Result<Self, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: origin.clone(),
+            source,
+        })?;
+        Self::parse(&text, &origin)
     }
 
     /// Reads, parses and validates a file.
@@ -189,13 +208,72 @@ pub fn default_rotors(kind: VehicleKind) -> vehicle::RotorParams {
 }
 
 impl GainPair {
-    /// The gains as matrices.
-    pub fn pd(&self) -> PdGains {
-        PdGains {
-            kp: self.kp.matrix(),
-            kv: self.kv.matrix(),
+    /// Numbers given directly.
+    pub fn new(kp: Gain, kv: Gain) -> Self {
+        Self {
+            kp: Some(kp),
+            kv: Some(kv),
+            synthesize: None,
+            resolved: Some(PdGains {
+                kp: kp.matrix(),
+                kv: kv.matrix(),
+            }),
         }
     }
+
+    /// The gains in force (resolved at parse time).
+    pub fn pd(&self) -> PdGains {
+        self.resolved
+            .expect("gains are resolved when the config is parsed")
+    }
+
+    /// Fixes the gains in force: `kp`/`kv` as given, or solved from `synthesize`.
+    pub fn resolve(&mut self, field: &str) -> Result<(), ConfigError> {
+        match (&self.kp, &self.kv, &self.synthesize) {
+            (Some(kp), Some(kv), None) => {
+                self.resolved = Some(PdGains {
+                    kp: kp.matrix(),
+                    kv: kv.matrix(),
+                });
+                Ok(())
+            }
+            (None, None, Some(spec)) => {
+                let g = synthesize(spec).map_err(|e| {
+                    ConfigError::invalid(
+                        format!("{field}.synthesize"),
+                        format!("{spec:?}"),
+                        e.to_string(),
+                    )
+                })?;
+                self.resolved = Some(g);
+                Ok(())
+            }
+            _ => Err(ConfigError::invalid(
+                field,
+                format!(
+                    "kp {}, kv {}, synthesize {}",
+                    given(&self.kp),
+                    given(&self.kv),
+                    given(&self.synthesize)
+                ),
+                "give either both kp and kv, or synthesize = { ... } (LMI specs) alone",
+            )),
+        }
+    }
+}
+
+fn given<T>(o: &Option<T>) -> &'static str {
+    if o.is_some() { "given" } else { "missing" }
+}
+
+#[cfg(feature = "lmi")]
+fn synthesize(spec: &gains::Spec) -> Result<PdGains, gains::GainsError> {
+    gains::design::synthesize(spec).map(|d| d.gains)
+}
+
+#[cfg(not(feature = "lmi"))]
+fn synthesize(_: &gains::Spec) -> Result<PdGains, gains::GainsError> {
+    Err(gains::GainsError::NoSolver)
 }
 
 impl TrajectoryConfig {

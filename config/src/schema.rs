@@ -162,14 +162,22 @@ impl Gain {
     }
 }
 
-/// K_p and K_v of one loop.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// K_p and K_v of one loop: given as numbers, or as LMI specifications solved at load.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GainPair {
     /// K_p.
-    pub kp: Gain,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kp: Option<Gain>,
     /// K_v.
-    pub kv: Gain,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kv: Option<Gain>,
+    /// Specifications for Theorem 1 synthesis (Remark 2) instead of `kp`/`kv`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub synthesize: Option<gains::Spec>,
+    /// The gains in force: `kp`/`kv`, or the synthesized ones once solved.
+    #[serde(skip)]
+    pub resolved: Option<vehicle::PdGains>,
 }
 
 /// `[gains]`.

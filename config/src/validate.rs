@@ -34,7 +34,13 @@ fn finite(field: &str, v: &[f64]) -> R {
 }
 
 fn gains(field: &str, g: &GainPair) -> R {
-    let pd = g.pd();
+    let Some(pd) = g.resolved else {
+        return Err(ConfigError::invalid(
+            field,
+            "unresolved",
+            "gains must be resolved before validation",
+        ));
+    };
     finite(&format!("{field}.kp"), pd.kp.as_slice())?;
     finite(&format!("{field}.kv"), pd.kv.as_slice())?;
     let a = pd.spectral_abscissa();
@@ -43,7 +49,7 @@ fn gains(field: &str, g: &GainPair) -> R {
     } else {
         Err(ConfigError::invalid(
             field,
-            format!("kp = {:?}, kv = {:?}", g.kp, g.kv),
+            format!("kp = {:?}, kv = {:?}", pd.kp.as_slice(), pd.kv.as_slice()),
             format!(
                 "the error dynamics ë = −Kp e − Kv ė must be stable (all poles Re < 0); largest Re = {a:.4})"
             ),
