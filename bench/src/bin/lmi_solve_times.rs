@@ -9,6 +9,9 @@ use gains::{Spec, Structure};
 use std::time::Instant;
 use vehicle::PdGains;
 
+/// A named problem to time.
+type Problem = (&'static str, Box<dyn Fn()>);
+
 #[derive(Parser)]
 #[command(about = "LMI solve-time benchmark (single-threaded OpenBLAS)")]
 struct Args {
@@ -21,7 +24,7 @@ fn main() {
     let args = Args::parse();
     let paper = PdGains::diagonal([20.0, 20.0, 30.0], [10.0, 10.0, 28.0]);
     let full = Structure::Full;
-    let problems: Vec<(&str, Box<dyn Fn()>)> = vec![
+    let problems: Vec<Problem> = vec![
         (
             "Theorem 1 certificate (6x6, paper gains)",
             Box::new(move || drop(certify(&paper).unwrap())),
