@@ -3,8 +3,10 @@
 //! here they are called in order within one process and hand their samples over by value.
 
 pub mod csv;
+pub mod fly;
 #[cfg(feature = "lmi")]
 pub mod gains_cli;
+pub mod pipeline;
 pub mod plot;
 pub mod sim;
 pub mod summary;

@@ -31,6 +31,30 @@ enum Command {
         #[arg(long)]
         no_plots: bool,
     },
+    /// Fly a configuration on the real-time multi-process pipeline (iceoryx2 shared memory).
+    Fly {
+        /// Flight configuration (TOML).
+        #[arg(long, default_value = "configs/default.toml")]
+        config: PathBuf,
+        /// Lock-step: the plant steps only when the cycle's command has arrived (deterministic;
+        /// equals `cascade simulate` bit for bit).
+        #[arg(long)]
+        lockstep: bool,
+        /// Override the flight duration, s.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Output folder for log.csv, summary.json and the plots.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+    },
+    /// Run one stage process of the pipeline (the supervisor starts these).
+    Stage {
+        /// Which stage.
+        #[arg(value_enum)]
+        stage: StageArg,
+        #[command(flatten)]
+        args: cascade::pipeline::StageArgs,
+    },
     /// LMI gain design: Theorem 1 certificates and synthesis with Remark 2's specifications.
     #[command(subcommand)]
     Gains(GainsCommand),
@@ -67,6 +91,15 @@ enum GainsCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum StageArg {
+    PlantSim,
+    Estimator,
+    OuterLoop,
+    InnerLoop,
+    Logger,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -150,6 +183,8 @@ impl SpecArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    // iceoryx2 warns that it found no config file on every start: only errors unless asked
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -197,6 +232,17 @@ fn run(cli: Cli) -> Result<()> {
                 if no_plots { "" } else { ", *.png" }
             );
             Ok(())
+        }
+        Command::Fly { config, lockstep, duration, out } => cascade::fly::fly(&config, lockstep, duration, &out),
+        Command::Stage { stage, args } => {
+            let id = match stage {
+                StageArg::PlantSim => protocol::StageId::Plant,
+                StageArg::Estimator => protocol::StageId::Estimator,
+                StageArg::OuterLoop => protocol::StageId::OuterLoop,
+                StageArg::InnerLoop => protocol::StageId::InnerLoop,
+                StageArg::Logger => protocol::StageId::Logger,
+            };
+            cascade::pipeline::run_stage(id, &args).map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))
         }
         Command::Gains(g) => gains(g),
     }

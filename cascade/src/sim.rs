@@ -42,42 +42,30 @@ pub fn simulate(cfg: &FlightConfig) -> FlightLog {
         mut inner,
     } = cfg.build();
     let cycles = cfg.cycles();
-    let substeps = cfg.substeps();
-    let h = 1.0 / (cfg.controller.rate_hz * substeps as f64);
-    let rotors = match cfg.plant.model {
-        config::PlantModel::Reduced => 0,
-        config::PlantModel::RigidBody => cfg.vehicle_params().rotors.layout.count(),
-    };
+    let schedule = cfg.schedule();
+    let h = schedule.step_s();
+    let rotors = cfg.rotor_count();
     let mut records = Vec::with_capacity(cycles as usize + 1);
     for k in 0..=cycles {
-        let mut sample = plant.sample(k);
-        // fixed-rate time base, free of accumulated rounding
-        sample.header.t = k as f64 / cfg.controller.rate_hz;
-        sample.header.sequence = k;
+        let sample = schedule.sample(&plant, k);
         let start = Instant::now();
         let estimate = estimator.step(&sample);
         let setpoint = outer.step(&estimate);
         let command = inner.step(&estimate, &setpoint);
         let compute_ns = start.elapsed().as_nanos() as u64;
-        records.push(Record {
-            plant: sample,
-            estimate,
-            setpoint,
-            command,
-            compute_ns,
-        });
+        records.push(Record { plant: sample, estimate, setpoint, command, compute_ns });
         if k == cycles {
             break;
         }
-        for _ in 0..substeps {
-            if cfg.controller.continuous {
+        if cfg.controller.continuous {
+            for _ in 0..schedule.substeps {
                 plant.advance(h, k, &mut |s| {
                     let e = estimator.evaluate(s);
                     inner.evaluate(&e, &outer.evaluate(&e))
                 });
-            } else {
-                plant.advance(h, k, &mut |_| command);
             }
+        } else {
+            schedule.hold(&mut plant, k, &command);
         }
     }
     FlightLog { records, rotors }

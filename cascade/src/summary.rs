@@ -21,7 +21,8 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
-    fn of(mut v: Vec<u64>) -> Self {
+    /// Percentiles of `v` (all zero when empty).
+    pub fn of(mut v: Vec<u64>) -> Self {
         if v.is_empty() {
             return Self::default();
         }

@@ -126,6 +126,19 @@ impl FlightConfig {
         (1.0 / (self.controller.rate_hz * self.plant.step_s)).round() as u32
     }
 
+    /// The plant's fixed-rate schedule.
+    pub fn schedule(&self) -> plant_sim::Schedule {
+        plant_sim::Schedule { rate_hz: self.controller.rate_hz, substeps: self.substeps() }
+    }
+
+    /// Rotors logged (0 on the reduced plant).
+    pub fn rotor_count(&self) -> usize {
+        match self.plant.model {
+            PlantModel::Reduced => 0,
+            PlantModel::RigidBody => self.vehicle_params().rotors.layout.count(),
+        }
+    }
+
     /// Builds the four stages of the flight.
     pub fn build(&self) -> Stages {
         let p = self.vehicle_params();

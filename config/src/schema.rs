@@ -22,6 +22,52 @@ pub struct FlightConfig {
     /// Evaluation window of the summary.
     #[serde(default)]
     pub summary: SummaryConfig,
+    /// Processes of the real-time pipeline (`cascade fly`).
+    #[serde(default)]
+    pub stages: StagesConfig,
+}
+
+/// `[stages.<name>]`: how the supervisor runs one stage process.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageProcessConfig {
+    /// Executable; default: this `cascade` binary with `stage <name>`. A replacement gets the
+    /// same arguments (`--config F --domain D [--lockstep] [--duration S]`) plus `args`.
+    #[serde(default)]
+    pub executable: Option<String>,
+    /// Extra arguments.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Pin to this CPU core.
+    #[serde(default)]
+    pub core: Option<usize>,
+    /// SCHED_FIFO priority (1–99).
+    #[serde(default)]
+    pub fifo_priority: Option<i32>,
+    /// Lock memory (mlockall).
+    #[serde(default)]
+    pub mlockall: bool,
+}
+
+/// `[stages]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StagesConfig {
+    /// plant-sim (or the hardware driver in its place).
+    #[serde(default)]
+    pub plant: StageProcessConfig,
+    /// estimator.
+    #[serde(default)]
+    pub estimator: StageProcessConfig,
+    /// outer-loop.
+    #[serde(default)]
+    pub outer_loop: StageProcessConfig,
+    /// inner-loop.
+    #[serde(default)]
+    pub inner_loop: StageProcessConfig,
+    /// logger.
+    #[serde(default)]
+    pub logger: StageProcessConfig,
 }
 
 /// Vehicle kind.

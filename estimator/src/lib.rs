@@ -24,7 +24,7 @@ impl PassThrough {
                 t: s.header.t,
                 publish_time_ns: 0,
                 source_time_ns: s.header.publish_time_ns,
-                stage: StageId::Estimator,
+                stage: StageId::Estimator.wire(),
                 flags: 0,
             },
             position: s.position,
@@ -58,5 +58,13 @@ mod tests {
         let b = e.step(&s);
         assert_eq!((a.position, a.euler_rates), (s.position, s.euler_rates));
         assert_eq!((a.header.sequence, b.header.sequence), (0, 1));
+    }
+}
+
+impl protocol::Stage for PassThrough {
+    type Input = PlantSample;
+    type Output = StateEstimate;
+    fn step(&mut self, input: &PlantSample) -> StateEstimate {
+        PassThrough::step(self, input)
     }
 }

@@ -100,7 +100,7 @@ impl InnerLoop {
                 t: sp.header.t,
                 publish_time_ns: 0,
                 source_time_ns: sp.header.source_time_ns,
-                stage: StageId::InnerLoop,
+                stage: StageId::InnerLoop.wire(),
                 flags: fl,
             },
             tau_tilde: tau_tilde.into(),
@@ -116,6 +116,14 @@ impl InnerLoop {
         let out = self.evaluate(state, sp);
         self.sequence += 1;
         out
+    }
+}
+
+impl protocol::Stage for InnerLoop {
+    type Input = protocol::StateAndSetpoint;
+    type Output = ActuatorCommand;
+    fn step(&mut self, input: &protocol::StateAndSetpoint) -> ActuatorCommand {
+        InnerLoop::step(self, &input.state, &input.setpoint)
     }
 }
 

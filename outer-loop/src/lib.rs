@@ -167,7 +167,7 @@ impl OuterLoop {
                 t,
                 publish_time_ns: 0,
                 source_time_ns: state.header.source_time_ns,
-                stage: StageId::OuterLoop,
+                stage: StageId::OuterLoop.wire(),
                 flags: out.flags,
             },
             xi_d: out.xi_d.map(|j| j.v),
@@ -201,6 +201,14 @@ impl OuterLoop {
             force_body: Vector3::new(0.0, 0.0, m * g),
             flags: 0,
         }
+    }
+}
+
+impl protocol::Stage for OuterLoop {
+    type Input = StateEstimate;
+    type Output = AttitudeSetpoint;
+    fn step(&mut self, input: &StateEstimate) -> AttitudeSetpoint {
+        OuterLoop::step(self, input)
     }
 }
 

@@ -42,6 +42,41 @@ pub struct InitialState {
     pub euler_rates: [f64; 3],
 }
 
+/// The plant's fixed-rate schedule: the sample of cycle k (time k/rate, sequence k) and one
+/// control period of integration under a held command. The offline simulator and the plant
+/// process both go through it, so their floating-point operations are the same.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Schedule {
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// RK4 steps per control period.
+    pub substeps: u32,
+}
+
+impl Schedule {
+    /// Step of the integrator, s.
+    pub fn step_s(&self) -> f64 {
+        1.0 / (self.rate_hz * self.substeps as f64)
+    }
+
+    /// The sample of cycle `k`.
+    pub fn sample(&self, plant: &Plant, k: u64) -> PlantSample {
+        let mut s = plant.sample(k);
+        // fixed-rate time base, free of accumulated rounding
+        s.header.t = k as f64 / self.rate_hz;
+        s.header.sequence = k;
+        s
+    }
+
+    /// Integrates one control period of cycle `k` holding `cmd` (zero-order hold).
+    pub fn hold(&self, plant: &mut Plant, k: u64, cmd: &ActuatorCommand) {
+        let h = self.step_s();
+        for _ in 0..self.substeps {
+            plant.advance(h, k, &mut |_| *cmd);
+        }
+    }
+}
+
 /// The plant selected by the configuration.
 #[derive(Clone, Debug)]
 pub enum Plant {

@@ -78,7 +78,7 @@ impl ReducedPlant {
             header: Header {
                 cycle,
                 t,
-                stage: StageId::Plant,
+                stage: StageId::Plant.wire(),
                 ..Default::default()
             },
             position: v3(0),

@@ -168,7 +168,7 @@ impl RigidBodyPlant {
             header: Header {
                 cycle,
                 t,
-                stage: StageId::Plant,
+                stage: StageId::Plant.wire(),
                 ..Default::default()
             },
             position: [x[P], x[P + 1], x[P + 2]],

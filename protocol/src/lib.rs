@@ -1,19 +1,28 @@
 //! The wire contract between the cascade stages.
 //!
-//! Every sample is a plain `#[repr(C)]`, `Copy` struct of fixed size, so the in-process
-//! simulator hands them over by value and the real-time pipeline will hand the very same bytes
-//! over shared memory (the iceoryx2 `ZeroCopySend` derive and service builders are added here
-//! by the pipeline issue). Units are SI; angles in radians; vectors are world-frame unless the
-//! field name says `body`.
+//! Every sample is a plain `#[repr(C)]`, `Copy`, [`ZeroCopySend`] struct of fixed size, so the
+//! in-process simulator hands them over by value and the real-time pipeline hands the very same
+//! bytes over iceoryx2 shared memory. Each type carries an explicit, versioned `type_name`
+//! (iceoryx2 checks only name, size and alignment): bump [`PROTOCOL_VERSION`] and the names
+//! together when a layout changes, and mismatched builds refuse to connect. Units are SI; angles
+//! in radians; vectors are world-frame unless the field name says `body`.
 //!
 //! Data flow of one cycle:
 //! `plant-sim → PlantSample → estimator → StateEstimate → outer-loop → AttitudeSetpoint →
 //! inner-loop → ActuatorCommand → plant-sim`.
 
+use iceoryx2::prelude::ZeroCopySend;
+
+pub mod services;
+
+/// Version of the wire contract; part of every `type_name`.
+pub const PROTOCOL_VERSION: u32 = 1;
+
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
 
-/// Which stage produced a sample.
+/// Which stage produced a sample (stored as `u32` in [`Header::stage`], so a corrupt value
+/// can never be an invalid enum).
 #[repr(u32)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum StageId {
@@ -28,11 +37,44 @@ pub enum StageId {
     OuterLoop = 3,
     /// Attitude inner loop.
     InnerLoop = 4,
+    /// Flight logger.
+    Logger = 5,
+    /// Supervisor.
+    Supervisor = 6,
+}
+
+impl StageId {
+    /// All stages that publish heartbeats, in start order of the supervisor.
+    pub const PROCESSES: [StageId; 5] = [StageId::Logger, StageId::InnerLoop, StageId::OuterLoop, StageId::Estimator, StageId::Plant];
+
+    /// The wire value.
+    pub const fn wire(self) -> u32 {
+        self as u32
+    }
+
+    /// From the wire value.
+    pub fn from_wire(v: u32) -> Option<StageId> {
+        [StageId::Unknown, StageId::Plant, StageId::Estimator, StageId::OuterLoop, StageId::InnerLoop, StageId::Logger, StageId::Supervisor].into_iter().find(|s| s.wire() == v)
+    }
+
+    /// Process name.
+    pub fn name(self) -> &'static str {
+        match self {
+            StageId::Unknown => "unknown",
+            StageId::Plant => "plant-sim",
+            StageId::Estimator => "estimator",
+            StageId::OuterLoop => "outer-loop",
+            StageId::InnerLoop => "inner-loop",
+            StageId::Logger => "logger",
+            StageId::Supervisor => "supervisor",
+        }
+    }
 }
 
 /// Header carried by every sample.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.Header.v1")]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
     pub sequence: u64,
@@ -44,8 +86,8 @@ pub struct Header {
     pub publish_time_ns: u64,
     /// CLOCK_MONOTONIC of the plant sample this one derives from, ns.
     pub source_time_ns: u64,
-    /// Producer.
-    pub stage: StageId,
+    /// Producer, a [`StageId`] wire value.
+    pub stage: u32,
     /// Status bits, see [`flags`].
     pub flags: u32,
 }
@@ -65,7 +107,8 @@ pub mod flags {
 
 /// What the plant publishes each tick: its true state (ground truth until sensors arrive).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.PlantSample.v1")]
 pub struct PlantSample {
     /// Header.
     pub header: Header,
@@ -87,7 +130,8 @@ pub struct PlantSample {
 
 /// The estimator's output: what the controllers fly on.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.StateEstimate.v1")]
 pub struct StateEstimate {
     /// Header.
     pub header: Header,
@@ -103,7 +147,8 @@ pub struct StateEstimate {
 
 /// The outer loop's output: the attitude the inner loop must track and the translational input.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.AttitudeSetpoint.v1")]
 pub struct AttitudeSetpoint {
     /// Header.
     pub header: Header,
@@ -125,7 +170,8 @@ pub struct AttitudeSetpoint {
 
 /// The inner loop's output: what the actuators must do.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.ActuatorCommand.v1")]
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
@@ -146,4 +192,88 @@ impl Header {
     pub fn has(&self, f: u32) -> bool {
         self.flags & f == f
     }
+}
+
+/// Lifecycle state in a [`Heartbeat`].
+pub mod lifecycle {
+    /// Services open, waiting for the first input.
+    pub const READY: u32 = 1;
+    /// Cycling.
+    pub const RUNNING: u32 = 2;
+    /// Finished normally; the counters are final.
+    pub const DONE: u32 = 3;
+    /// Stopped on an error.
+    pub const FAILED: u32 = 4;
+}
+
+/// Liveness and statistics of a stage process, published at start, periodically and at exit.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.Heartbeat.v1")]
+pub struct Heartbeat {
+    /// Header (`stage` says who).
+    pub header: Header,
+    /// [`lifecycle`] state.
+    pub state: u32,
+    /// [`PROTOCOL_VERSION`] of the sender.
+    pub protocol_version: u32,
+    /// OS process id.
+    pub pid: u32,
+    /// Padding, zero.
+    pub reserved: u32,
+    /// Cycles processed.
+    pub cycles: u64,
+    /// Cycles whose work ended after the deadline (the next tick).
+    pub overruns: u64,
+    /// Input samples lost (sequence gaps) or rejected.
+    pub dropped: u64,
+    /// Longest step, ns.
+    pub max_step_ns: u64,
+}
+
+/// Access to the header of any sample type.
+pub trait Sample: Copy {
+    /// The header.
+    fn header(&self) -> &Header;
+    /// The header, mutable (stamping publish times).
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! impl_sample {
+    ($($t:ty),*) => {$(
+        impl Sample for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    )*};
+}
+impl_sample!(PlantSample, StateEstimate, AttitudeSetpoint, ActuatorCommand, Heartbeat);
+
+/// A stage of the cascade: a pure step from its input to its output, with a lifecycle. The
+/// same object runs in the offline simulator (called in order, samples by value) and in a
+/// pipeline process (samples over shared memory).
+pub trait Stage {
+    /// What one cycle consumes.
+    type Input;
+    /// What one cycle produces.
+    type Output: Sample;
+    /// Called once before the first cycle.
+    fn start(&mut self) {}
+    /// One cycle.
+    fn step(&mut self, input: &Self::Input) -> Self::Output;
+    /// Called once after the last cycle.
+    fn stop(&mut self) {}
+}
+
+/// The inner loop's two inputs of one cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StateAndSetpoint {
+    /// State estimate of the cycle.
+    pub state: StateEstimate,
+    /// Setpoint of the cycle.
+    pub setpoint: AttitudeSetpoint,
 }

@@ -1,0 +1,228 @@
+//! The supervisor, `cascade fly`: starts the stages as separate OS processes in dependency
+//! order (logger, inner loop, outer loop, estimator, then the plant that clocks the cycle),
+//! waits until each reports ready, watches heartbeats and exits, stops everything at the end
+//! or on Ctrl-C, and adds each stage's statistics to `summary.json`.
+
+use crate::pipeline::load_config;
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::*;
+use protocol::services::{Channel, Inbox};
+use protocol::{Heartbeat, PROTOCOL_VERSION, StageId, lifecycle};
+use runtime::clock::monotonic_ns;
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+/// How long a stage may take to report ready.
+const READY_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long the other stages may take to finish after the plant's last cycle.
+const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a stage may take to exit after SIGTERM before it is killed.
+const TERM_TIMEOUT: Duration = Duration::from_secs(3);
+
+struct Proc {
+    id: StageId,
+    child: Child,
+    status: Option<std::process::ExitStatus>,
+}
+
+fn stage_config(cfg: &config::FlightConfig, id: StageId) -> &config::StageProcessConfig {
+    let s = &cfg.stages;
+    match id {
+        StageId::Plant => &s.plant,
+        StageId::Estimator => &s.estimator,
+        StageId::OuterLoop => &s.outer_loop,
+        StageId::InnerLoop => &s.inner_loop,
+        _ => &s.logger,
+    }
+}
+
+fn spawn(cfg: &config::FlightConfig, id: StageId, config: &Path, domain: &str, lockstep: bool, duration: Option<f64>, out: &Path) -> Result<Proc> {
+    let sc = stage_config(cfg, id);
+    let mut cmd = match &sc.executable {
+        Some(exe) => Command::new(exe),
+        None => {
+            let mut c = Command::new(std::env::current_exe().context("cannot find the cascade executable")?);
+            c.args(["stage", id.name()]);
+            c
+        }
+    };
+    cmd.arg("--config").arg(config).args(["--domain", domain]);
+    if lockstep {
+        cmd.arg("--lockstep");
+    }
+    if let Some(d) = duration {
+        cmd.arg("--duration").arg(d.to_string());
+    }
+    if id == StageId::Logger {
+        cmd.arg("--out").arg(out);
+    }
+    cmd.args(&sc.args);
+    let child = cmd.spawn().with_context(|| format!("cannot start stage {} ({:?})", id.name(), cmd.get_program()))?;
+    Ok(Proc { id, child, status: None })
+}
+
+fn signal(p: &Proc, sig: i32) {
+    if p.status.is_none() {
+        // SAFETY: plain syscall on a child we spawned and have not reaped.
+        unsafe { libc::kill(p.child.id() as i32, sig) };
+    }
+}
+
+fn reap(procs: &mut [Proc]) -> Result<()> {
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        p.status = p.child.try_wait()?;
+    }
+    Ok(())
+}
+
+fn stop_all(procs: &mut [Proc]) -> Result<()> {
+    for p in procs.iter() {
+        signal(p, libc::SIGTERM);
+    }
+    let until = Instant::now() + TERM_TIMEOUT;
+    while procs.iter().any(|p| p.status.is_none()) && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(20));
+        reap(procs)?;
+    }
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        eprintln!("supervisor: {} did not stop within {TERM_TIMEOUT:?}: killing it", p.id.name());
+        signal(p, libc::SIGKILL);
+        p.status = Some(p.child.wait()?);
+    }
+    Ok(())
+}
+
+struct Monitor {
+    node: Node<ipc::Service>,
+    heartbeats: Inbox<Heartbeat>,
+    last: HashMap<u32, Heartbeat>,
+}
+
+impl Monitor {
+    fn poll(&mut self) -> Result<()> {
+        self.heartbeats.drain_events();
+        while let Some(h) = self.heartbeats.next()? {
+            if h.protocol_version != PROTOCOL_VERSION {
+                bail!("stage {} speaks protocol v{}, this supervisor v{PROTOCOL_VERSION}", h.header.stage, h.protocol_version);
+            }
+            self.last.insert(h.header.stage, h);
+        }
+        Ok(())
+    }
+
+    /// Waits `d`; false on SIGINT/SIGTERM.
+    fn wait(&self, d: Duration) -> bool {
+        self.node.wait(d).is_ok()
+    }
+
+    fn ready(&self, id: StageId) -> bool {
+        self.last.get(&id.wire()).is_some_and(|h| h.state >= lifecycle::READY)
+    }
+}
+
+/// `cascade fly`.
+pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> Result<()> {
+    let cfg = load_config(config, duration)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let domain = format!("fly{}x{}", std::process::id(), monotonic_ns() % 1_000_000_007);
+    let node = NodeBuilder::new().name(&"cascade-supervisor".try_into()?).create::<ipc::Service>().map_err(|e| anyhow::anyhow!("supervisor: cannot create the iceoryx2 node: {e:?}"))?;
+    let _ = node.try_cleanup_dead_nodes();
+    let heartbeats = Inbox::open(&node, &domain, Channel::Heartbeat)?;
+    let mut mon = Monitor { node, heartbeats, last: HashMap::new() };
+    let mut procs: Vec<Proc> = Vec::new();
+    let result = (|| -> Result<bool> {
+        for id in StageId::PROCESSES {
+            procs.push(spawn(&cfg, id, config, &domain, lockstep, duration, out)?);
+            let since = Instant::now();
+            while !mon.ready(id) {
+                if !mon.wait(Duration::from_millis(10)) {
+                    return Ok(false);
+                }
+                mon.poll()?;
+                reap(&mut procs)?;
+                if let Some(p) = procs.iter().find(|p| p.status.is_some()) {
+                    bail!("stage {} exited ({}) before the flight started", p.id.name(), p.status.unwrap());
+                }
+                if since.elapsed() > READY_TIMEOUT {
+                    bail!("stage {} did not report ready within {READY_TIMEOUT:?}", id.name());
+                }
+            }
+        }
+        eprintln!("supervisor: {} stages running in domain {domain} ({})", procs.len(), if lockstep { "lock-step" } else { "real time" });
+        // fly until the plant's last cycle
+        loop {
+            if !mon.wait(Duration::from_millis(20)) {
+                return Ok(false);
+            }
+            mon.poll()?;
+            reap(&mut procs)?;
+            let plant = procs.iter().find(|p| p.id == StageId::Plant).unwrap();
+            if let Some(st) = plant.status {
+                if !st.success() {
+                    bail!("plant-sim failed ({st})");
+                }
+                break;
+            }
+            if let Some(p) = procs.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
+                bail!("stage {} failed ({}) during the flight", p.id.name(), p.status.unwrap());
+            }
+        }
+        // let the others finish the last cycle (the logger writes its files then)
+        let until = Instant::now() + DRAIN_TIMEOUT;
+        while procs.iter().any(|p| p.status.is_none()) && Instant::now() < until {
+            if !mon.wait(Duration::from_millis(20)) {
+                return Ok(false);
+            }
+            mon.poll()?;
+            reap(&mut procs)?;
+        }
+        Ok(true)
+    })();
+    // whatever happened: no stage is left running
+    stop_all(&mut procs)?;
+    let _ = mon.poll();
+    let completed = result?;
+    let stages: Vec<serde_json::Value> = procs
+        .iter()
+        .map(|p| {
+            let h = mon.last.get(&p.id.wire()).copied().unwrap_or_default();
+            serde_json::json!({
+                "stage": p.id.name(), "pid": p.child.id(), "exit": p.status.map(|s| s.to_string()),
+                "cycles": h.cycles, "overruns": h.overruns, "dropped": h.dropped, "max_step_ns": h.max_step_ns,
+            })
+        })
+        .collect();
+    let path = out.join("summary.json");
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        let mut v: serde_json::Value = serde_json::from_str(&text)?;
+        v["pipeline"]["stages"] = serde_json::Value::Array(stages.clone());
+        std::fs::write(&path, serde_json::to_string_pretty(&v)? + "\n")?;
+        print_pipeline(&v);
+    }
+    for s in &stages {
+        println!("  {:<11} pid {:>7}  cycles {:>7}  overruns {:>5}  dropped {:>5}  max step {:>8.1} us  exit {}", s["stage"].as_str().unwrap_or(""), s["pid"], s["cycles"], s["overruns"], s["dropped"], s["max_step_ns"].as_f64().unwrap_or(0.0) / 1e3, s["exit"].as_str().unwrap_or("?"));
+    }
+    if !completed {
+        bail!("flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written");
+    }
+    for p in &procs {
+        if !p.status.is_some_and(|s| s.success()) {
+            bail!("stage {} ended with {:?}", p.id.name(), p.status);
+        }
+    }
+    println!("  wrote {}/{{log.csv, summary.json, *.png}}", out.display());
+    Ok(())
+}
+
+fn print_pipeline(v: &serde_json::Value) {
+    let p = &v["pipeline"];
+    let us = |x: &serde_json::Value| x.as_f64().unwrap_or(0.0) / 1e3;
+    let l = &p["latency_ns"];
+    println!(
+        "flight ({}): {} of {} cycles logged; tracking RMS {:.3e} m over [{}, {}] s, final {:.3e} m",
+        p["mode"].as_str().unwrap_or("?"), p["cycles_logged"], p["cycles_expected"], v["rms_position_error_m"].as_f64().unwrap_or(f64::NAN), v["window_s"][0], v["window_s"][1], v["final_position_error_m"].as_f64().unwrap_or(f64::NAN)
+    );
+    println!("  sensor->actuator latency: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us; gaps {}", us(&l["p50"]), us(&l["p99"]), us(&l["p999"]), us(&l["max"]), p["gaps"]);
+}

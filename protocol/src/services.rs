@@ -1,0 +1,186 @@
+//! Service names and the one place that builds every service, so all processes agree on the
+//! QoS (iceoryx2 fixes it when a service is created).
+//!
+//! Every service lives under `cascade/<domain>/`, so several pipelines (and parallel tests) run
+//! side by side. A pub-sub service and its event service share the name: the publisher notifies
+//! after each sample and the subscriber's WaitSet wakes on it.
+
+use core::fmt::Debug;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+/// What can travel over a channel.
+pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
+impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
+
+/// The channels of the cascade.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Channel {
+    /// plant-sim → estimator, logger: [`crate::PlantSample`].
+    Plant,
+    /// estimator → outer-loop, inner-loop, logger: [`crate::StateEstimate`].
+    State,
+    /// outer-loop → inner-loop, logger: [`crate::AttitudeSetpoint`].
+    Setpoint,
+    /// inner-loop → plant-sim, logger: [`crate::ActuatorCommand`].
+    Command,
+    /// every stage → supervisor: [`crate::Heartbeat`].
+    Heartbeat,
+}
+
+/// QoS of a channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Qos {
+    /// Publishers (1: a second instance of a stage is refused).
+    pub max_publishers: usize,
+    /// Subscribers (the pipeline's own, plus room for monitors and the bench's fan-out).
+    pub max_subscribers: usize,
+    /// Samples a subscriber may hold before the oldest is overwritten (never blocks the
+    /// publisher; losses show as sequence gaps).
+    pub buffer: usize,
+    /// Nodes that may open the service.
+    pub max_nodes: usize,
+}
+
+impl Channel {
+    /// Path below the domain.
+    pub fn path(self) -> &'static str {
+        match self {
+            Channel::Plant => "plant/sample",
+            Channel::State => "estimator/state",
+            Channel::Setpoint => "outer-loop/setpoint",
+            Channel::Command => "inner-loop/command",
+            Channel::Heartbeat => "heartbeat",
+        }
+    }
+
+    /// The channel's QoS: the same in every process.
+    pub fn qos(self) -> Qos {
+        match self {
+            // the logger's buffer must absorb a lock-step burst while it writes
+            Channel::Heartbeat => Qos { max_publishers: 8, max_subscribers: 4, buffer: 64, max_nodes: 32 },
+            _ => Qos { max_publishers: 1, max_subscribers: 16, buffer: 4096, max_nodes: 32 },
+        }
+    }
+}
+
+/// `cascade/<domain>/<channel>`.
+pub fn service_name(domain: &str, channel: Channel) -> String {
+    format!("cascade/{domain}/{}", channel.path())
+}
+
+/// Opening a service failed; the message says why in the user's terms.
+#[derive(Debug)]
+pub struct ServiceError(pub String);
+
+impl core::fmt::Display for ServiceError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ServiceError {}
+
+fn err(what: &str, name: &str, e: impl Debug) -> ServiceError {
+    let detail = format!("{e:?}");
+    let hint = if detail.contains("IncompatibleTypes") || detail.contains("IncompatibleMessagingPattern") {
+        format!(" — the service carries another sample type: protocol version mismatch (this build speaks cascade v{})", crate::PROTOCOL_VERSION)
+    } else if detail.contains("ExceedsMaxSupportedPublishers") || detail.contains("ExceedsMaxNumberOfPublishers") {
+        " — another instance of this stage is already publishing in this domain".to_string()
+    } else {
+        String::new()
+    };
+    ServiceError(format!("{what} {name}: {detail}{hint}"))
+}
+
+/// Opens (or creates) the pub-sub and event services of `channel` with its QoS.
+fn open<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    channel: Channel,
+) -> Result<(iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, iceoryx2::service::port_factory::event::PortFactory<ipc::Service>), ServiceError> {
+    let name = service_name(domain, channel);
+    let sname: ServiceName = name.as_str().try_into().map_err(|e| err("invalid service name", &name, e))?;
+    let q = channel.qos();
+    let pubsub = node
+        .service_builder(&sname)
+        .publish_subscribe::<T>()
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .max_nodes(q.max_nodes)
+        .subscriber_max_buffer_size(q.buffer)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err("cannot open service", &name, e))?;
+    let event = node
+        .service_builder(&sname)
+        .event()
+        .max_notifiers(q.max_publishers)
+        .max_listeners(q.max_subscribers)
+        .max_nodes(q.max_nodes)
+        .open_or_create()
+        .map_err(|e| err("cannot open event service", &name, e))?;
+    Ok((pubsub, event))
+}
+
+/// A publisher that wakes its subscribers.
+pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
+    /// Opens `channel` for publishing.
+    pub fn open(node: &Node<ipc::Service>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+        let (pubsub, event) = open::<T>(node, domain, channel)?;
+        let name = service_name(domain, channel);
+        let publisher = pubsub.publisher_builder().create().map_err(|e| err("cannot publish on", &name, e))?;
+        let notifier = event.notifier_builder().create().map_err(|e| err("cannot notify on", &name, e))?;
+        Ok(Self { publisher, notifier })
+    }
+
+    /// Copies `value` into shared memory, sends it and wakes the subscribers.
+    pub fn send(&self, value: &T) -> Result<(), ServiceError> {
+        let sample = self.publisher.loan_uninit().map_err(|e| err("cannot loan a sample on", "publisher", e))?;
+        sample.write_payload(*value).send().map_err(|e| err("cannot send on", "publisher", e))?;
+        self.notifier.notify().map_err(|e| err("cannot notify", "listeners", e))?;
+        Ok(())
+    }
+}
+
+/// A subscriber with the listener its WaitSet waits on.
+pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    /// The listener to attach to a WaitSet.
+    pub listener: Listener<ipc::Service>,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
+    /// Opens `channel` for receiving.
+    pub fn open(node: &Node<ipc::Service>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+        let (pubsub, event) = open::<T>(node, domain, channel)?;
+        let name = service_name(domain, channel);
+        let subscriber = pubsub.subscriber_builder().create().map_err(|e| err("cannot subscribe to", &name, e))?;
+        let listener = event.listener_builder().create().map_err(|e| err("cannot listen on", &name, e))?;
+        Ok(Self { subscriber, listener })
+    }
+
+    /// The next sample in order, if any (copied out of shared memory).
+    pub fn next(&self) -> Result<Option<T>, ServiceError> {
+        match self.subscriber.receive() {
+            Ok(Some(s)) => Ok(Some(*s.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(err("cannot receive from", "subscriber", e)),
+        }
+    }
+
+    /// Consumes pending wake-ups (the WaitSet would spin otherwise).
+    pub fn drain_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+}
