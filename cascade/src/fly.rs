@@ -38,12 +38,22 @@ fn stage_config(cfg: &config::FlightConfig, id: StageId) -> &config::StageProces
     }
 }
 
-fn spawn(cfg: &config::FlightConfig, id: StageId, config: &Path, domain: &str, lockstep: bool, duration: Option<f64>, out: &Path) -> Result<Proc> {
+fn spawn(
+    cfg: &config::FlightConfig,
+    id: StageId,
+    config: &Path,
+    domain: &str,
+    lockstep: bool,
+    duration: Option<f64>,
+    out: &Path,
+) -> Result<Proc> {
     let sc = stage_config(cfg, id);
     let mut cmd = match &sc.executable {
         Some(exe) => Command::new(exe),
         None => {
-            let mut c = Command::new(std::env::current_exe().context("cannot find the cascade executable")?);
+            let mut c = Command::new(
+                std::env::current_exe().context("cannot find the cascade executable")?,
+            );
             c.args(["stage", id.name()]);
             c
         }
@@ -59,8 +69,14 @@ fn spawn(cfg: &config::FlightConfig, id: StageId, config: &Path, domain: &str, l
         cmd.arg("--out").arg(out);
     }
     cmd.args(&sc.args);
-    let child = cmd.spawn().with_context(|| format!("cannot start stage {} ({:?})", id.name(), cmd.get_program()))?;
-    Ok(Proc { id, child, status: None })
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start stage {} ({:?})", id.name(), cmd.get_program()))?;
+    Ok(Proc {
+        id,
+        child,
+        status: None,
+    })
 }
 
 fn signal(p: &Proc, sig: i32) {
@@ -87,7 +103,10 @@ fn stop_all(procs: &mut [Proc]) -> Result<()> {
         reap(procs)?;
     }
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-        eprintln!("supervisor: {} did not stop within {TERM_TIMEOUT:?}: killing it", p.id.name());
+        eprintln!(
+            "supervisor: {} did not stop within {TERM_TIMEOUT:?}: killing it",
+            p.id.name()
+        );
         signal(p, libc::SIGKILL);
         p.status = Some(p.child.wait()?);
     }
@@ -105,7 +124,11 @@ impl Monitor {
         self.heartbeats.drain_events();
         while let Some(h) = self.heartbeats.next()? {
             if h.protocol_version != PROTOCOL_VERSION {
-                bail!("stage {} speaks protocol v{}, this supervisor v{PROTOCOL_VERSION}", h.header.stage, h.protocol_version);
+                bail!(
+                    "stage {} speaks protocol v{}, this supervisor v{PROTOCOL_VERSION}",
+                    h.header.stage,
+                    h.protocol_version
+                );
             }
             self.last.insert(h.header.stage, h);
         }
@@ -118,19 +141,33 @@ impl Monitor {
     }
 
     fn ready(&self, id: StageId) -> bool {
-        self.last.get(&id.wire()).is_some_and(|h| h.state >= lifecycle::READY)
+        self.last
+            .get(&id.wire())
+            .is_some_and(|h| h.state >= lifecycle::READY)
     }
 }
 
 /// `cascade fly`.
 pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> Result<()> {
     let cfg = load_config(config, duration)?;
+    crate::pipeline::check_flyable(&cfg)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let domain = format!("fly{}x{}", std::process::id(), monotonic_ns() % 1_000_000_007);
-    let node = NodeBuilder::new().name(&"cascade-supervisor".try_into()?).create::<ipc::Service>().map_err(|e| anyhow::anyhow!("supervisor: cannot create the iceoryx2 node: {e:?}"))?;
+    let domain = format!(
+        "fly{}x{}",
+        std::process::id(),
+        monotonic_ns() % 1_000_000_007
+    );
+    let node = NodeBuilder::new()
+        .name(&"cascade-supervisor".try_into()?)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("supervisor: cannot create the iceoryx2 node: {e:?}"))?;
     let _ = node.try_cleanup_dead_nodes();
     let heartbeats = Inbox::open(&node, &domain, Channel::Heartbeat)?;
-    let mut mon = Monitor { node, heartbeats, last: HashMap::new() };
+    let mut mon = Monitor {
+        node,
+        heartbeats,
+        last: HashMap::new(),
+    };
     let mut procs: Vec<Proc> = Vec::new();
     let result = (|| -> Result<bool> {
         for id in StageId::PROCESSES {
@@ -143,14 +180,25 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
                 mon.poll()?;
                 reap(&mut procs)?;
                 if let Some(p) = procs.iter().find(|p| p.status.is_some()) {
-                    bail!("stage {} exited ({}) before the flight started", p.id.name(), p.status.unwrap());
+                    bail!(
+                        "stage {} exited ({}) before the flight started",
+                        p.id.name(),
+                        p.status.unwrap()
+                    );
                 }
                 if since.elapsed() > READY_TIMEOUT {
-                    bail!("stage {} did not report ready within {READY_TIMEOUT:?}", id.name());
+                    bail!(
+                        "stage {} did not report ready within {READY_TIMEOUT:?}",
+                        id.name()
+                    );
                 }
             }
         }
-        eprintln!("supervisor: {} stages running in domain {domain} ({})", procs.len(), if lockstep { "lock-step" } else { "real time" });
+        eprintln!(
+            "supervisor: {} stages running in domain {domain} ({})",
+            procs.len(),
+            if lockstep { "lock-step" } else { "real time" }
+        );
         // fly until the plant's last cycle
         loop {
             if !mon.wait(Duration::from_millis(20)) {
@@ -165,8 +213,15 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
                 }
                 break;
             }
-            if let Some(p) = procs.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
-                bail!("stage {} failed ({}) during the flight", p.id.name(), p.status.unwrap());
+            if let Some(p) = procs
+                .iter()
+                .find(|p| p.status.is_some_and(|s| !s.success()))
+            {
+                bail!(
+                    "stage {} failed ({}) during the flight",
+                    p.id.name(),
+                    p.status.unwrap()
+                );
             }
         }
         // let the others finish the last cycle (the logger writes its files then)
@@ -202,10 +257,21 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
         print_pipeline(&v);
     }
     for s in &stages {
-        println!("  {:<11} pid {:>7}  cycles {:>7}  overruns {:>5}  dropped {:>5}  max step {:>8.1} us  exit {}", s["stage"].as_str().unwrap_or(""), s["pid"], s["cycles"], s["overruns"], s["dropped"], s["max_step_ns"].as_f64().unwrap_or(0.0) / 1e3, s["exit"].as_str().unwrap_or("?"));
+        println!(
+            "  {:<11} pid {:>7}  cycles {:>7}  overruns {:>5}  dropped {:>5}  max step {:>8.1} us  exit {}",
+            s["stage"].as_str().unwrap_or(""),
+            s["pid"],
+            s["cycles"],
+            s["overruns"],
+            s["dropped"],
+            s["max_step_ns"].as_f64().unwrap_or(0.0) / 1e3,
+            s["exit"].as_str().unwrap_or("?")
+        );
     }
     if !completed {
-        bail!("flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written");
+        bail!(
+            "flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written"
+        );
     }
     for p in &procs {
         if !p.status.is_some_and(|s| s.success()) {
@@ -222,7 +288,20 @@ fn print_pipeline(v: &serde_json::Value) {
     let l = &p["latency_ns"];
     println!(
         "flight ({}): {} of {} cycles logged; tracking RMS {:.3e} m over [{}, {}] s, final {:.3e} m",
-        p["mode"].as_str().unwrap_or("?"), p["cycles_logged"], p["cycles_expected"], v["rms_position_error_m"].as_f64().unwrap_or(f64::NAN), v["window_s"][0], v["window_s"][1], v["final_position_error_m"].as_f64().unwrap_or(f64::NAN)
+        p["mode"].as_str().unwrap_or("?"),
+        p["cycles_logged"],
+        p["cycles_expected"],
+        v["rms_position_error_m"].as_f64().unwrap_or(f64::NAN),
+        v["window_s"][0],
+        v["window_s"][1],
+        v["final_position_error_m"].as_f64().unwrap_or(f64::NAN)
     );
-    println!("  sensor->actuator latency: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us; gaps {}", us(&l["p50"]), us(&l["p99"]), us(&l["p999"]), us(&l["max"]), p["gaps"]);
+    println!(
+        "  sensor->actuator latency: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us; gaps {}",
+        us(&l["p50"]),
+        us(&l["p99"]),
+        us(&l["p999"]),
+        us(&l["max"]),
+        p["gaps"]
+    );
 }

@@ -3,7 +3,6 @@
 use anyhow::{Context, Result};
 use cascade::{csv, plot, sim, summary};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use config::FlightConfig;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -30,6 +29,9 @@ enum Command {
         /// Skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+        /// Override the flight duration, s.
+        #[arg(long)]
+        duration: Option<f64>,
     },
     /// Fly a configuration on the real-time multi-process pipeline (iceoryx2 shared memory).
     Fly {
@@ -200,8 +202,9 @@ fn run(cli: Cli) -> Result<()> {
             config,
             out,
             no_plots,
+            duration,
         } => {
-            let cfg = FlightConfig::load(&config)?;
+            let cfg = cascade::pipeline::load_config(&config, duration)?;
             let case = config
                 .file_stem()
                 .map_or("flight".into(), |s| s.to_string_lossy().into_owned());
@@ -233,7 +236,12 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Command::Fly { config, lockstep, duration, out } => cascade::fly::fly(&config, lockstep, duration, &out),
+        Command::Fly {
+            config,
+            lockstep,
+            duration,
+            out,
+        } => cascade::fly::fly(&config, lockstep, duration, &out),
         Command::Stage { stage, args } => {
             let id = match stage {
                 StageArg::PlantSim => protocol::StageId::Plant,
@@ -242,7 +250,8 @@ fn run(cli: Cli) -> Result<()> {
                 StageArg::InnerLoop => protocol::StageId::InnerLoop,
                 StageArg::Logger => protocol::StageId::Logger,
             };
-            cascade::pipeline::run_stage(id, &args).map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))
+            cascade::pipeline::run_stage(id, &args)
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))
         }
         Command::Gains(g) => gains(g),
     }

@@ -12,7 +12,10 @@ use crate::summary::{Percentiles, summarize};
 use anyhow::{Context, Result, bail};
 use config::FlightConfig;
 use protocol::services::{Channel, Inbox, Outbox};
-use protocol::{ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, Stage, StageId, StateAndSetpoint, StateEstimate};
+use protocol::{
+    ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, Stage, StageId, StateAndSetpoint,
+    StateEstimate,
+};
 use runtime::clock::{monotonic_ns, sleep_until_ns};
 use runtime::{Exit, Flow, ProcessOptions, RuntimeError, StageProcess, Stats};
 use serde::Serialize;
@@ -52,6 +55,16 @@ pub fn load_config(path: &Path, duration: Option<f64>) -> Result<FlightConfig> {
     Ok(cfg)
 }
 
+/// Refuses configs the pipeline cannot fly as configured.
+pub fn check_flyable(cfg: &FlightConfig) -> Result<()> {
+    if cfg.controller.continuous {
+        bail!(
+            "config field `controller.continuous` = true: the controller inside every RK4 stage exists only in the in-process simulator (`cascade simulate`); set it to false to fly this config on the pipeline"
+        );
+    }
+    Ok(())
+}
+
 fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
     let s = &cfg.stages;
     let p = match id {
@@ -61,23 +74,44 @@ fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
         StageId::InnerLoop => &s.inner_loop,
         _ => &s.logger,
     };
-    ProcessOptions { core: p.core, fifo_priority: p.fifo_priority, mlockall: p.mlockall }
+    ProcessOptions {
+        core: p.core,
+        fifo_priority: p.fifo_priority,
+        mlockall: p.mlockall,
+    }
 }
 
 /// Runs stage `id` until its last cycle or a signal.
 pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let cfg = load_config(&args.config, args.duration)?;
+    check_flyable(&cfg)?;
     let mut p = StageProcess::new(id, &args.domain, &options(&cfg, id))?;
     let exit = match id {
         StageId::Plant => plant(&mut p, &cfg, args.lockstep)?,
-        StageId::Estimator => pipe(&mut p, &cfg, cfg.build().estimator, Channel::Plant, Channel::State)?,
-        StageId::OuterLoop => pipe(&mut p, &cfg, cfg.build().outer, Channel::State, Channel::Setpoint)?,
+        StageId::Estimator => pipe(
+            &mut p,
+            &cfg,
+            cfg.build().estimator,
+            Channel::Plant,
+            Channel::State,
+        )?,
+        StageId::OuterLoop => pipe(
+            &mut p,
+            &cfg,
+            cfg.build().outer,
+            Channel::State,
+            Channel::Setpoint,
+        )?,
         StageId::InnerLoop => inner(&mut p, &cfg)?,
         StageId::Logger => logger(&mut p, &cfg, args)?,
         other => bail!("{} is not a stage process", other.name()),
     };
     if exit == Exit::Signal {
-        eprintln!("{}: stopped by signal after {} cycles", id.name(), p.stats.cycles);
+        eprintln!(
+            "{}: stopped by signal after {} cycles",
+            id.name(),
+            p.stats.cycles
+        );
     }
     Ok(())
 }
@@ -90,11 +124,21 @@ fn stamp<T: Sample>(mut s: T) -> T {
 fn step_done(stats: &mut Stats, t0: u64, cycle: u64, last: u64) -> Flow {
     stats.cycles += 1;
     stats.max_step_ns = stats.max_step_ns.max(monotonic_ns().saturating_sub(t0));
-    if cycle >= last { Flow::Done } else { Flow::Continue }
+    if cycle >= last {
+        Flow::Done
+    } else {
+        Flow::Continue
+    }
 }
 
 /// A one-input stage: every input sample gives one output sample.
-fn pipe<S>(p: &mut StageProcess, cfg: &FlightConfig, mut stage: S, input: Channel, output: Channel) -> Result<Exit>
+fn pipe<S>(
+    p: &mut StageProcess,
+    cfg: &FlightConfig,
+    mut stage: S,
+    input: Channel,
+    output: Channel,
+) -> Result<Exit>
 where
     S: Stage,
     S::Input: Sample + protocol::services::Payload,
@@ -146,14 +190,25 @@ fn inner(p: &mut StageProcess, cfg: &FlightConfig) -> Result<Exit> {
         if st.header.cycle != sp.header.cycle {
             stats.dropped += 1;
         }
-        outbox.send(&stamp(Stage::step(&mut stage, &StateAndSetpoint { state: st, setpoint: *sp })))?;
+        outbox.send(&stamp(Stage::step(
+            &mut stage,
+            &StateAndSetpoint {
+                state: st,
+                setpoint: *sp,
+            },
+        )))?;
         Ok(step_done(stats, t0, sp.header.cycle, last))
     })?;
     stage.stop();
     Ok(exit)
 }
 
-fn publish(out: &Outbox<PlantSample>, sched: &plant_sim::Schedule, plant: &plant_sim::Plant, k: u64) -> Result<(), RuntimeError> {
+fn publish(
+    out: &Outbox<PlantSample>,
+    sched: &plant_sim::Schedule,
+    plant: &plant_sim::Plant,
+    k: u64,
+) -> Result<(), RuntimeError> {
     let mut s = sched.sample(plant, k);
     let now = monotonic_ns();
     s.header.publish_time_ns = now;
@@ -163,7 +218,12 @@ fn publish(out: &Outbox<PlantSample>, sched: &plant_sim::Schedule, plant: &plant
 }
 
 /// Waits up to `timeout` for the command of `cycle`.
-fn await_command(p: &StageProcess, inbox: &Inbox<ActuatorCommand>, cycle: u64, timeout: Duration) -> Result<ActuatorCommand> {
+fn await_command(
+    p: &StageProcess,
+    inbox: &Inbox<ActuatorCommand>,
+    cycle: u64,
+    timeout: Duration,
+) -> Result<ActuatorCommand> {
     let until = monotonic_ns() + timeout.as_nanos() as u64;
     loop {
         while let Some(c) = inbox.next()? {
@@ -281,48 +341,82 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
     let mut seqs = [None; 4];
     let mut gaps = Stats::default();
     let mut gap_counts = [0u64; 4];
-    let listeners = [&plants.listener, &states.listener, &setpoints.listener, &commands.listener];
+    let listeners = [
+        &plants.listener,
+        &states.listener,
+        &setpoints.listener,
+        &commands.listener,
+    ];
     let exit = p.run_on_wake(&listeners, |stats| {
         plants.drain_events();
         states.drain_events();
         setpoints.drain_events();
         commands.drain_events();
-        let mut mark = |i: usize, bit: u8, seq: u64, have: &mut [u8], complete: &mut usize| -> Option<usize> {
-            let before = gaps.dropped;
-            gaps.track_sequence(&mut seqs[bit.trailing_zeros() as usize], seq);
-            gap_counts[bit.trailing_zeros() as usize] += gaps.dropped - before;
-            (i < n).then(|| {
-                if have[i] & bit == 0 {
-                    have[i] |= bit;
-                    if have[i] == ALL {
-                        *complete += 1;
+        let mut mark =
+            |i: usize, bit: u8, seq: u64, have: &mut [u8], complete: &mut usize| -> Option<usize> {
+                let before = gaps.dropped;
+                gaps.track_sequence(&mut seqs[bit.trailing_zeros() as usize], seq);
+                gap_counts[bit.trailing_zeros() as usize] += gaps.dropped - before;
+                (i < n).then(|| {
+                    if have[i] & bit == 0 {
+                        have[i] |= bit;
+                        if have[i] == ALL {
+                            *complete += 1;
+                        }
                     }
-                }
-                i
-            })
-        };
+                    i
+                })
+            };
         while let Some(s) = plants.next()? {
-            if let Some(i) = mark(s.header.cycle as usize, 1, s.header.sequence, &mut have, &mut complete) {
+            if let Some(i) = mark(
+                s.header.cycle as usize,
+                1,
+                s.header.sequence,
+                &mut have,
+                &mut complete,
+            ) {
                 records[i].plant = s;
             }
         }
         while let Some(s) = states.next()? {
-            if let Some(i) = mark(s.header.cycle as usize, 2, s.header.sequence, &mut have, &mut complete) {
+            if let Some(i) = mark(
+                s.header.cycle as usize,
+                2,
+                s.header.sequence,
+                &mut have,
+                &mut complete,
+            ) {
                 records[i].estimate = s;
             }
         }
         while let Some(s) = setpoints.next()? {
-            if let Some(i) = mark(s.header.cycle as usize, 4, s.header.sequence, &mut have, &mut complete) {
+            if let Some(i) = mark(
+                s.header.cycle as usize,
+                4,
+                s.header.sequence,
+                &mut have,
+                &mut complete,
+            ) {
                 records[i].setpoint = s;
             }
         }
         while let Some(s) = commands.next()? {
-            if let Some(i) = mark(s.header.cycle as usize, 8, s.header.sequence, &mut have, &mut complete) {
+            if let Some(i) = mark(
+                s.header.cycle as usize,
+                8,
+                s.header.sequence,
+                &mut have,
+                &mut complete,
+            ) {
                 records[i].command = s;
             }
         }
         stats.cycles = complete as u64;
-        Ok(if complete == n { Flow::Done } else { Flow::Continue })
+        Ok(if complete == n {
+            Flow::Done
+        } else {
+            Flow::Continue
+        })
     })?;
     // outputs are written after the flight: the loop itself does no I/O
     let kept: Vec<Record> = records
@@ -330,25 +424,61 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
         .zip(&have)
         .filter(|(_, h)| **h == ALL)
         .map(|(mut r, _)| {
-            r.compute_ns = r.command.header.publish_time_ns.saturating_sub(r.plant.header.publish_time_ns);
+            r.compute_ns = r
+                .command
+                .header
+                .publish_time_ns
+                .saturating_sub(r.plant.header.publish_time_ns);
             r
         })
         .collect();
-    let hop = |f: &dyn Fn(&Record) -> (u64, u64)| Percentiles::of(kept.iter().map(|r| { let (a, b) = f(r); b.saturating_sub(a) }).collect());
+    let hop = |f: &dyn Fn(&Record) -> (u64, u64)| {
+        Percentiles::of(
+            kept.iter()
+                .map(|r| {
+                    let (a, b) = f(r);
+                    b.saturating_sub(a)
+                })
+                .collect(),
+        )
+    };
     let stats = PipelineStats {
-        mode: if args.lockstep { "lockstep" } else { "realtime" }.into(),
+        mode: if args.lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        }
+        .into(),
         cycles_logged: kept.len(),
         cycles_expected: n,
         gaps: gap_counts,
         latency_ns: Percentiles::of(kept.iter().map(|r| r.compute_ns).collect()),
         hop_latency_ns: [
-            hop(&|r| (r.plant.header.publish_time_ns, r.estimate.header.publish_time_ns)),
-            hop(&|r| (r.estimate.header.publish_time_ns, r.setpoint.header.publish_time_ns)),
-            hop(&|r| (r.setpoint.header.publish_time_ns, r.command.header.publish_time_ns)),
+            hop(&|r| {
+                (
+                    r.plant.header.publish_time_ns,
+                    r.estimate.header.publish_time_ns,
+                )
+            }),
+            hop(&|r| {
+                (
+                    r.estimate.header.publish_time_ns,
+                    r.setpoint.header.publish_time_ns,
+                )
+            }),
+            hop(&|r| {
+                (
+                    r.setpoint.header.publish_time_ns,
+                    r.command.header.publish_time_ns,
+                )
+            }),
         ],
         stages: Vec::new(),
     };
-    let log = FlightLog { records: kept, rotors: cfg.rotor_count() };
+    let log = FlightLog {
+        records: kept,
+        rotors: cfg.rotor_count(),
+    };
     write_outputs(&out_dir, cfg, &log, &stats)?;
     Ok(exit)
 }
@@ -361,15 +491,30 @@ struct FlySummary<'a> {
     pipeline: &'a PipelineStats,
 }
 
-fn write_outputs(dir: &Path, cfg: &FlightConfig, log: &FlightLog, stats: &PipelineStats) -> Result<()> {
+fn write_outputs(
+    dir: &Path,
+    cfg: &FlightConfig,
+    log: &FlightLog,
+    stats: &PipelineStats,
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let f = std::fs::File::create(dir.join("log.csv")).with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
+    let f = std::fs::File::create(dir.join("log.csv"))
+        .with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
     crate::csv::write(log, f)?;
     let case = "flight";
-    let tracking = summarize(case, cfg, log);
-    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&FlySummary { tracking: &tracking, pipeline: stats })? + "\n")?;
+    let mut tracking = summarize(case, cfg, log);
+    tracking.timing = "sensor->actuator latency (multi-process)";
+    println!("{tracking}");
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(&FlySummary {
+            tracking: &tracking,
+            pipeline: stats,
+        })? + "\n",
+    )?;
     if !log.records.is_empty() {
-        crate::plot::write_all(log, dir, case).map_err(|e| anyhow::anyhow!("plotting failed: {e}"))?;
+        crate::plot::write_all(log, dir, case)
+            .map_err(|e| anyhow::anyhow!("plotting failed: {e}"))?;
     }
     Ok(())
 }

@@ -53,7 +53,13 @@ pub fn simulate(cfg: &FlightConfig) -> FlightLog {
         let setpoint = outer.step(&estimate);
         let command = inner.step(&estimate, &setpoint);
         let compute_ns = start.elapsed().as_nanos() as u64;
-        records.push(Record { plant: sample, estimate, setpoint, command, compute_ns });
+        records.push(Record {
+            plant: sample,
+            estimate,
+            setpoint,
+            command,
+            compute_ns,
+        });
         if k == cycles {
             break;
         }

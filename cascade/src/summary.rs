@@ -91,8 +91,11 @@ pub struct Summary {
     pub diverged_at_s: Option<f64>,
     /// Rotors (rigid-body plant only).
     pub rotors: Option<RotorSummary>,
-    /// Compute time of estimator + outer + inner loop per cycle, ns (this machine, this run).
+    /// Compute time of estimator + outer + inner loop per cycle, ns (this machine, this run);
+    /// in a pipeline flight, the sensor→actuator latency.
     pub compute_ns: Percentiles,
+    /// What `compute_ns` measures.
+    pub timing: &'static str,
 }
 
 /// Time from which `err` stays below `bound` (None when the last sample is not below it).
@@ -177,6 +180,7 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
         diverged_at_s,
         rotors,
         compute_ns: Percentiles::of(r.iter().map(|x| x.compute_ns).collect()),
+        timing: "controller compute per cycle (in-process)",
     }
 }
 
@@ -245,7 +249,8 @@ impl std::fmt::Display for Summary {
         }
         write!(
             f,
-            "  controller compute per cycle (in-process): p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            "  {}: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            self.timing,
             self.compute_ns.p50 as f64 / 1e3,
             self.compute_ns.p99 as f64 / 1e3,
             self.compute_ns.p999 as f64 / 1e3,

@@ -128,7 +128,10 @@ impl FlightConfig {
 
     /// The plant's fixed-rate schedule.
     pub fn schedule(&self) -> plant_sim::Schedule {
-        plant_sim::Schedule { rate_hz: self.controller.rate_hz, substeps: self.substeps() }
+        plant_sim::Schedule {
+            rate_hz: self.controller.rate_hz,
+            substeps: self.substeps(),
+        }
     }
 
     /// Rotors logged (0 on the reduced plant).

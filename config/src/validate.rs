@@ -228,22 +228,40 @@ impl FlightConfig {
             self.simulation.duration_s,
             true,
         )?;
-        for (name, st) in [("plant", &self.stages.plant), ("estimator", &self.stages.estimator), ("outer_loop", &self.stages.outer_loop), ("inner_loop", &self.stages.inner_loop), ("logger", &self.stages.logger)] {
+        for (name, st) in [
+            ("plant", &self.stages.plant),
+            ("estimator", &self.stages.estimator),
+            ("outer_loop", &self.stages.outer_loop),
+            ("inner_loop", &self.stages.inner_loop),
+            ("logger", &self.stages.logger),
+        ] {
             if let Some(p) = st.fifo_priority
                 && !(1..=99).contains(&p)
             {
-                return Err(ConfigError::invalid(format!("stages.{name}.fifo_priority"), p, "allowed range [1, 99]"));
+                return Err(ConfigError::invalid(
+                    format!("stages.{name}.fifo_priority"),
+                    p,
+                    "allowed range [1, 99]",
+                ));
             }
             if let Some(c) = st.core {
                 let n = std::thread::available_parallelism().map_or(1, |n| n.get());
                 if c >= n {
-                    return Err(ConfigError::invalid(format!("stages.{name}.core"), c, format!("this machine has cores 0..{}", n - 1)));
+                    return Err(ConfigError::invalid(
+                        format!("stages.{name}.core"),
+                        c,
+                        format!("this machine has cores 0..{}", n - 1),
+                    ));
                 }
             }
             if let Some(exe) = &st.executable
                 && exe.trim().is_empty()
             {
-                return Err(ConfigError::invalid(format!("stages.{name}.executable"), "\"\"", "a path or a command name"));
+                return Err(ConfigError::invalid(
+                    format!("stages.{name}.executable"),
+                    "\"\"",
+                    "a path or a command name",
+                ));
             }
         }
         self.trajectory.validate()

@@ -42,6 +42,14 @@ impl PassThrough {
     }
 }
 
+impl protocol::Stage for PassThrough {
+    type Input = PlantSample;
+    type Output = StateEstimate;
+    fn step(&mut self, input: &PlantSample) -> StateEstimate {
+        PassThrough::step(self, input)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -58,13 +66,5 @@ mod tests {
         let b = e.step(&s);
         assert_eq!((a.position, a.euler_rates), (s.position, s.euler_rates));
         assert_eq!((a.header.sequence, b.header.sequence), (0, 1));
-    }
-}
-
-impl protocol::Stage for PassThrough {
-    type Input = PlantSample;
-    type Output = StateEstimate;
-    fn step(&mut self, input: &PlantSample) -> StateEstimate {
-        PassThrough::step(self, input)
     }
 }

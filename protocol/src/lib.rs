@@ -45,7 +45,13 @@ pub enum StageId {
 
 impl StageId {
     /// All stages that publish heartbeats, in start order of the supervisor.
-    pub const PROCESSES: [StageId; 5] = [StageId::Logger, StageId::InnerLoop, StageId::OuterLoop, StageId::Estimator, StageId::Plant];
+    pub const PROCESSES: [StageId; 5] = [
+        StageId::Logger,
+        StageId::InnerLoop,
+        StageId::OuterLoop,
+        StageId::Estimator,
+        StageId::Plant,
+    ];
 
     /// The wire value.
     pub const fn wire(self) -> u32 {
@@ -54,7 +60,17 @@ impl StageId {
 
     /// From the wire value.
     pub fn from_wire(v: u32) -> Option<StageId> {
-        [StageId::Unknown, StageId::Plant, StageId::Estimator, StageId::OuterLoop, StageId::InnerLoop, StageId::Logger, StageId::Supervisor].into_iter().find(|s| s.wire() == v)
+        [
+            StageId::Unknown,
+            StageId::Plant,
+            StageId::Estimator,
+            StageId::OuterLoop,
+            StageId::InnerLoop,
+            StageId::Logger,
+            StageId::Supervisor,
+        ]
+        .into_iter()
+        .find(|s| s.wire() == v)
     }
 
     /// Process name.
@@ -251,7 +267,13 @@ macro_rules! impl_sample {
         }
     )*};
 }
-impl_sample!(PlantSample, StateEstimate, AttitudeSetpoint, ActuatorCommand, Heartbeat);
+impl_sample!(
+    PlantSample,
+    StateEstimate,
+    AttitudeSetpoint,
+    ActuatorCommand,
+    Heartbeat
+);
 
 /// A stage of the cascade: a pure step from its input to its output, with a lifecycle. The
 /// same object runs in the offline simulator (called in order, samples by value) and in a

@@ -62,8 +62,18 @@ impl Channel {
     pub fn qos(self) -> Qos {
         match self {
             // the logger's buffer must absorb a lock-step burst while it writes
-            Channel::Heartbeat => Qos { max_publishers: 8, max_subscribers: 4, buffer: 64, max_nodes: 32 },
-            _ => Qos { max_publishers: 1, max_subscribers: 16, buffer: 4096, max_nodes: 32 },
+            Channel::Heartbeat => Qos {
+                max_publishers: 8,
+                max_subscribers: 4,
+                buffer: 64,
+                max_nodes: 32,
+            },
+            _ => Qos {
+                max_publishers: 1,
+                max_subscribers: 16,
+                buffer: 4096,
+                max_nodes: 32,
+            },
         }
     }
 }
@@ -87,9 +97,16 @@ impl std::error::Error for ServiceError {}
 
 fn err(what: &str, name: &str, e: impl Debug) -> ServiceError {
     let detail = format!("{e:?}");
-    let hint = if detail.contains("IncompatibleTypes") || detail.contains("IncompatibleMessagingPattern") {
-        format!(" — the service carries another sample type: protocol version mismatch (this build speaks cascade v{})", crate::PROTOCOL_VERSION)
-    } else if detail.contains("ExceedsMaxSupportedPublishers") || detail.contains("ExceedsMaxNumberOfPublishers") {
+    let hint = if detail.contains("IncompatibleTypes")
+        || detail.contains("IncompatibleMessagingPattern")
+    {
+        format!(
+            " — the service carries another sample type: protocol version mismatch (this build speaks cascade v{})",
+            crate::PROTOCOL_VERSION
+        )
+    } else if detail.contains("ExceedsMaxSupportedPublishers")
+        || detail.contains("ExceedsMaxNumberOfPublishers")
+    {
         " — another instance of this stage is already publishing in this domain".to_string()
     } else {
         String::new()
@@ -97,14 +114,23 @@ fn err(what: &str, name: &str, e: impl Debug) -> ServiceError {
     ServiceError(format!("{what} {name}: {detail}{hint}"))
 }
 
+/// The pub-sub and event services of one channel.
+type Services<T> = (
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+);
+
 /// Opens (or creates) the pub-sub and event services of `channel` with its QoS.
 fn open<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &Node<ipc::Service>,
     domain: &str,
     channel: Channel,
-) -> Result<(iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, iceoryx2::service::port_factory::event::PortFactory<ipc::Service>), ServiceError> {
+) -> Result<Services<T>, ServiceError> {
     let name = service_name(domain, channel);
-    let sname: ServiceName = name.as_str().try_into().map_err(|e| err("invalid service name", &name, e))?;
+    let sname: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| err("invalid service name", &name, e))?;
     let q = channel.qos();
     let pubsub = node
         .service_builder(&sname)
@@ -136,19 +162,40 @@ pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
     /// Opens `channel` for publishing.
-    pub fn open(node: &Node<ipc::Service>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        domain: &str,
+        channel: Channel,
+    ) -> Result<Self, ServiceError> {
         let (pubsub, event) = open::<T>(node, domain, channel)?;
         let name = service_name(domain, channel);
-        let publisher = pubsub.publisher_builder().create().map_err(|e| err("cannot publish on", &name, e))?;
-        let notifier = event.notifier_builder().create().map_err(|e| err("cannot notify on", &name, e))?;
-        Ok(Self { publisher, notifier })
+        let publisher = pubsub
+            .publisher_builder()
+            .create()
+            .map_err(|e| err("cannot publish on", &name, e))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| err("cannot notify on", &name, e))?;
+        Ok(Self {
+            publisher,
+            notifier,
+        })
     }
 
     /// Copies `value` into shared memory, sends it and wakes the subscribers.
     pub fn send(&self, value: &T) -> Result<(), ServiceError> {
-        let sample = self.publisher.loan_uninit().map_err(|e| err("cannot loan a sample on", "publisher", e))?;
-        sample.write_payload(*value).send().map_err(|e| err("cannot send on", "publisher", e))?;
-        self.notifier.notify().map_err(|e| err("cannot notify", "listeners", e))?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| err("cannot loan a sample on", "publisher", e))?;
+        sample
+            .write_payload(*value)
+            .send()
+            .map_err(|e| err("cannot send on", "publisher", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| err("cannot notify", "listeners", e))?;
         Ok(())
     }
 }
@@ -162,12 +209,25 @@ pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static> {
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
     /// Opens `channel` for receiving.
-    pub fn open(node: &Node<ipc::Service>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        domain: &str,
+        channel: Channel,
+    ) -> Result<Self, ServiceError> {
         let (pubsub, event) = open::<T>(node, domain, channel)?;
         let name = service_name(domain, channel);
-        let subscriber = pubsub.subscriber_builder().create().map_err(|e| err("cannot subscribe to", &name, e))?;
-        let listener = event.listener_builder().create().map_err(|e| err("cannot listen on", &name, e))?;
-        Ok(Self { subscriber, listener })
+        let subscriber = pubsub
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("cannot subscribe to", &name, e))?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| err("cannot listen on", &name, e))?;
+        Ok(Self {
+            subscriber,
+            listener,
+        })
     }
 
     /// The next sample in order, if any (copied out of shared memory).

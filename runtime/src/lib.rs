@@ -100,28 +100,60 @@ impl StageProcess {
     /// Creates the node `cascade-<stage>` (cleaning dead nodes of earlier crashes) and the
     /// heartbeat publisher, after applying the process options.
     pub fn new(id: StageId, domain: &str, opts: &ProcessOptions) -> Result<Self, RuntimeError> {
-        opts.apply().map_err(|e| RuntimeError(format!("{}: {e}", id.name())))?;
-        let name: NodeName = format!("cascade-{}", id.name()).as_str().try_into().map_err(|e| RuntimeError(format!("node name: {e:?}")))?;
-        let node = NodeBuilder::new().name(&name).create::<ipc::Service>().map_err(|e| RuntimeError(format!("{}: cannot create the iceoryx2 node: {e:?}", id.name())))?;
+        opts.apply()
+            .map_err(|e| RuntimeError(format!("{}: {e}", id.name())))?;
+        let name: NodeName = format!("cascade-{}", id.name())
+            .as_str()
+            .try_into()
+            .map_err(|e| RuntimeError(format!("node name: {e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .create::<ipc::Service>()
+            .map_err(|e| {
+                RuntimeError(format!(
+                    "{}: cannot create the iceoryx2 node: {e:?}",
+                    id.name()
+                ))
+            })?;
         let _ = node.try_cleanup_dead_nodes();
         let heartbeat = Outbox::open(&node, domain, Channel::Heartbeat)?;
-        Ok(Self { id, domain: domain.to_string(), node, heartbeat, stats: Stats::default(), beats: 0 })
+        Ok(Self {
+            id,
+            domain: domain.to_string(),
+            node,
+            heartbeat,
+            stats: Stats::default(),
+            beats: 0,
+        })
     }
 
     /// Opens an input channel.
-    pub fn inbox<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(&self, channel: Channel) -> Result<Inbox<T>, RuntimeError> {
-        Inbox::open(&self.node, &self.domain, channel).map_err(|e| RuntimeError(format!("{}: {e}", self.id.name())))
+    pub fn inbox<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(
+        &self,
+        channel: Channel,
+    ) -> Result<Inbox<T>, RuntimeError> {
+        Inbox::open(&self.node, &self.domain, channel)
+            .map_err(|e| RuntimeError(format!("{}: {e}", self.id.name())))
     }
 
     /// Opens an output channel (refused if another instance of the stage publishes on it).
-    pub fn outbox<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(&self, channel: Channel) -> Result<Outbox<T>, RuntimeError> {
-        Outbox::open(&self.node, &self.domain, channel).map_err(|e| RuntimeError(format!("{}: {e}", self.id.name())))
+    pub fn outbox<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(
+        &self,
+        channel: Channel,
+    ) -> Result<Outbox<T>, RuntimeError> {
+        Outbox::open(&self.node, &self.domain, channel)
+            .map_err(|e| RuntimeError(format!("{}: {e}", self.id.name())))
     }
 
     /// Publishes a heartbeat in `state` with the current counters.
     pub fn beat(&mut self, state: u32) {
         let hb = Heartbeat {
-            header: Header { sequence: self.beats, publish_time_ns: clock::monotonic_ns(), stage: self.id.wire(), ..Default::default() },
+            header: Header {
+                sequence: self.beats,
+                publish_time_ns: clock::monotonic_ns(),
+                stage: self.id.wire(),
+                ..Default::default()
+            },
             state,
             protocol_version: PROTOCOL_VERSION,
             pid: std::process::id(),
@@ -164,12 +196,16 @@ impl StageProcess {
     ) -> Result<Exit, RuntimeError> {
         let who = self.id.name();
         let ws = move |e: &dyn core::fmt::Debug| RuntimeError(format!("{who}: waitset: {e:?}"));
-        let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| ws(&e))?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| ws(&e))?;
         let mut guards = Vec::with_capacity(listeners.len());
         for l in listeners {
             guards.push(waitset.attach_notification(*l).map_err(|e| ws(&e))?);
         }
-        let tick = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(|e| ws(&e))?;
+        let tick = waitset
+            .attach_interval(HEARTBEAT_PERIOD)
+            .map_err(|e| ws(&e))?;
         self.beat(lifecycle::READY);
         // samples that arrived before the WaitSet existed
         if on_wake(&mut self.stats)? == Flow::Done {
@@ -188,7 +224,9 @@ impl StageProcess {
                 CallbackProgression::Continue
             });
             match run {
-                Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => return Ok(Exit::Signal),
+                Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+                    return Ok(Exit::Signal);
+                }
                 Ok(_) => {}
                 Err(e) => return Err(ws(&e)),
             }

@@ -1,0 +1,301 @@
+//! The multi-process pipeline end to end: separate OS processes over iceoryx2. These tests
+//! share the machine's iceoryx2 directories, so they run one at a time (a lock). No test
+//! asserts a timing.
+
+use iceoryx2::prelude::ZeroCopySend;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn cascade() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cascade"));
+    c.current_dir(root());
+    c
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cascade-pipe-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "status {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// Every file iceoryx2 keeps, except its machine-wide management file.
+fn iceoryx_files() -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let mut stack = vec![PathBuf::from(dir)];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else if !p.to_string_lossy().ends_with("global_mgmt") {
+                    out.insert(p.to_string_lossy().into_owned());
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A copy of `config` with ZOH (the pipeline cannot evaluate inside the plant's RK4 stages).
+fn zoh_copy(config: &str, dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(root().join(config))
+        .unwrap()
+        .replace("continuous = true", "continuous = false");
+    let p = dir.join(Path::new(config).file_name().unwrap());
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn lockstep_flights_equal_the_in_process_simulator_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("lockstep");
+    for (config, duration) in [
+        ("configs/default.toml", "3"),
+        ("configs/paper/example1.toml", "2"),
+        ("configs/paper/octorotor-1level.toml", "1"),
+        ("configs/lmi-designed.toml", "1"),
+    ] {
+        let cfg = zoh_copy(config, &dir);
+        let (sim, fly) = (dir.join("sim"), dir.join("fly"));
+        ok(&cascade()
+            .args(["simulate", "--no-plots", "--duration", duration, "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&sim)
+            .output()
+            .unwrap());
+        ok(&cascade()
+            .args(["fly", "--lockstep", "--duration", duration, "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&fly)
+            .output()
+            .unwrap());
+        let (a, b) = (
+            std::fs::read(sim.join("log.csv")).unwrap(),
+            std::fs::read(fly.join("log.csv")).unwrap(),
+        );
+        assert!(
+            a.len() > 1000 && a == b,
+            "{config}: lock-step log differs from simulate ({} vs {} bytes)",
+            a.len(),
+            b.len()
+        );
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(fly.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(
+            s["pipeline"]["cycles_logged"],
+            s["pipeline"]["cycles_expected"]
+        );
+        let stages = s["pipeline"]["stages"].as_array().unwrap();
+        assert_eq!(stages.len(), 5);
+        let pids: BTreeSet<u64> = stages
+            .iter()
+            .map(|st| st["pid"].as_u64().unwrap())
+            .collect();
+        assert_eq!(pids.len(), 5, "five separate processes");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn continuous_configs_are_refused_by_the_pipeline() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("continuous");
+    let o = cascade()
+        .args([
+            "fly",
+            "--lockstep",
+            "--duration",
+            "1",
+            "--config",
+            "configs/paper/example1.toml",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("controller.continuous") && err.contains("false"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_short_real_time_flight_converges() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("realtime");
+    // starts 0.9 m off the path
+    let o = cascade()
+        .args([
+            "fly",
+            "--duration",
+            "4",
+            "--config",
+            "configs/lmi-designed.toml",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    ok(&o);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["pipeline"]["mode"], "realtime");
+    let logged = s["pipeline"]["cycles_logged"].as_f64().unwrap();
+    assert!(
+        logged >= 0.9 * s["pipeline"]["cycles_expected"].as_f64().unwrap(),
+        "{s}"
+    );
+    let final_err = s["final_position_error_m"].as_f64().unwrap();
+    assert!(
+        final_err < 0.05,
+        "real-time flight did not converge: final error {final_err} m"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn ctrl_c_and_the_end_of_a_flight_leave_no_process_and_no_iceoryx2_files() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("ctrlc");
+    // a first flight creates iceoryx2's machine-wide files; everything after must be transient
+    ok(&cascade()
+        .args(["fly", "--lockstep", "--duration", "0.5", "--out"])
+        .arg(dir.join("warm"))
+        .output()
+        .unwrap());
+    let before = iceoryx_files();
+    ok(&cascade()
+        .args(["fly", "--lockstep", "--duration", "1", "--out"])
+        .arg(dir.join("end"))
+        .output()
+        .unwrap());
+    assert_eq!(iceoryx_files(), before, "files left after a normal end");
+
+    // Ctrl-C: SIGINT to the whole process group, as a terminal does
+    use std::os::unix::process::CommandExt;
+    let child = cascade()
+        .args(["fly", "--duration", "60", "--out"])
+        .arg(dir.join("int"))
+        .process_group(0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pgid = child.id() as i32;
+    let log = dir.join("int").join("log.csv");
+    let since = Instant::now();
+    // wait until the flight is under way (the supervisor prints when all stages run)
+    while !dir.join("int").exists() && since.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: signalling the process group we created.
+    unsafe { libc::kill(-pgid, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("interrupted"), "{err}");
+    // SAFETY: probing the process group; ESRCH means no member is left.
+    let alive = unsafe { libc::kill(-pgid, 0) } == 0;
+    assert!(!alive, "a stage survived Ctrl-C");
+    let rows = std::fs::read_to_string(&log)
+        .map(|t| t.lines().count())
+        .unwrap_or(0);
+    assert!(
+        rows > 100,
+        "the log of an interrupted flight is written ({rows} rows)"
+    );
+    assert_eq!(iceoryx_files(), before, "files left after Ctrl-C");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn stage(name: &str, domain: &str) -> Command {
+    let mut c = cascade();
+    c.args([
+        "stage",
+        name,
+        "--config",
+        "configs/default.toml",
+        "--domain",
+        domain,
+    ])
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped());
+    c
+}
+
+#[test]
+fn a_stage_started_twice_is_refused() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let domain = format!("twice{}", std::process::id());
+    let mut first = stage("estimator", &domain).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let second = stage("estimator", &domain).output().unwrap();
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        err.contains("another instance of this stage is already publishing"),
+        "{err}"
+    );
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(first.id() as i32, libc::SIGTERM) };
+    assert!(
+        first.wait().unwrap().success(),
+        "the first instance stops cleanly on SIGTERM"
+    );
+}
+
+/// A sample of another protocol version: same size, another type name.
+#[derive(Clone, Copy, Debug)]
+#[repr(C)]
+#[derive(ZeroCopySend)]
+#[type_name("cascade.PlantSample.v999")]
+struct FuturePlantSample {
+    bytes: [u8; std::mem::size_of::<protocol::PlantSample>()],
+}
+
+#[test]
+fn a_protocol_version_mismatch_is_refused_with_a_clear_message() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    use iceoryx2::prelude::{NodeBuilder, ipc};
+    let domain = format!("mismatch{}", std::process::id());
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name = protocol::services::service_name(&domain, protocol::services::Channel::Plant);
+    let _future = node
+        .service_builder(&name.as_str().try_into().unwrap())
+        .publish_subscribe::<FuturePlantSample>()
+        .open_or_create()
+        .unwrap();
+    let o = stage("estimator", &domain).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("protocol version mismatch"), "{err}");
+}
