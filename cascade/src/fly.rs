@@ -150,7 +150,7 @@ impl Monitor {
 /// `cascade fly`.
 pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> Result<()> {
     let cfg = load_config(config, duration)?;
-    crate::pipeline::check_flyable(&cfg)?;
+    crate::pipeline::check_flyable(&cfg, lockstep)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let domain = format!(
         "fly{}x{}",

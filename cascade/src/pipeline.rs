@@ -11,6 +11,7 @@ use crate::sim::{FlightLog, Record};
 use crate::summary::{Percentiles, summarize};
 use anyhow::{Context, Result, bail};
 use config::FlightConfig;
+use protocol::flags;
 use protocol::services::{Channel, Inbox, Outbox};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, Stage, StageId, StateAndSetpoint,
@@ -56,13 +57,17 @@ pub fn load_config(path: &Path, duration: Option<f64>) -> Result<FlightConfig> {
 }
 
 /// Refuses configs the pipeline cannot fly as configured.
-pub fn check_flyable(cfg: &FlightConfig) -> Result<()> {
-    if cfg.controller.continuous {
+pub fn check_flyable(cfg: &FlightConfig, lockstep: bool) -> Result<()> {
+    if cfg.controller.continuous && !lockstep {
         bail!(
-            "config field `controller.continuous` = true: the controller inside every RK4 stage exists only in the in-process simulator (`cascade simulate`); set it to false to fly this config on the pipeline"
+            "config field `controller.continuous` = true: evaluating the controller inside every RK4 stage cannot run in real time; fly it with --lockstep, or set it to false"
         );
     }
     Ok(())
+}
+
+fn is_evaluation<T: Sample>(s: &T) -> bool {
+    s.header().flags & flags::EVALUATION != 0
 }
 
 fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
@@ -84,7 +89,7 @@ fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
 /// Runs stage `id` until its last cycle or a signal.
 pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let cfg = load_config(&args.config, args.duration)?;
-    check_flyable(&cfg)?;
+    check_flyable(&cfg, args.lockstep)?;
     let mut p = StageProcess::new(id, &args.domain, &options(&cfg, id))?;
     let exit = match id {
         StageId::Plant => plant(&mut p, &cfg, args.lockstep)?,
@@ -150,6 +155,12 @@ where
     let mut seq = None;
     stage.start();
     let exit = p.run_on(&inbox, |stats, s| {
+        if is_evaluation(s) {
+            let mut o = stage.evaluate(s);
+            o.header_mut().flags |= flags::EVALUATION;
+            outbox.send(&stamp(o))?;
+            return Ok(Flow::Continue);
+        }
         let t0 = monotonic_ns();
         stats.track_sequence(&mut seq, s.header().sequence);
         outbox.send(&stamp(stage.step(s)))?;
@@ -170,6 +181,22 @@ fn inner(p: &mut StageProcess, cfg: &FlightConfig) -> Result<Exit> {
     let mut state: Option<StateEstimate> = None;
     stage.start();
     let exit = p.run_on(&setpoints, |stats, sp| {
+        if is_evaluation(sp) {
+            // lock-step: the newest estimate is the one this evaluation was made from
+            states.drain_events();
+            while let Some(s) = states.next()? {
+                state = Some(s);
+            }
+            let st = state.unwrap_or_default();
+            outbox.send(&stamp(Stage::evaluate(
+                &stage,
+                &StateAndSetpoint {
+                    state: st,
+                    setpoint: *sp,
+                },
+            )))?;
+            return Ok(Flow::Continue);
+        }
         let t0 = monotonic_ns();
         stats.track_sequence(&mut seq, sp.header.sequence);
         // the estimate of this cycle was published before the outer loop ran on it
@@ -177,7 +204,9 @@ fn inner(p: &mut StageProcess, cfg: &FlightConfig) -> Result<Exit> {
         while state.is_none_or(|s| s.header.cycle < sp.header.cycle) {
             match states.next()? {
                 Some(s) => {
-                    stats.track_sequence(&mut state_seq, s.header.sequence);
+                    if !is_evaluation(&s) {
+                        stats.track_sequence(&mut state_seq, s.header.sequence);
+                    }
                     state = Some(s);
                 }
                 None => break,
@@ -217,6 +246,31 @@ fn publish(
     Ok(())
 }
 
+/// Sends `s` as an evaluation and waits for the stages' answer.
+fn evaluate_remote(
+    out: &Outbox<PlantSample>,
+    commands: &Inbox<ActuatorCommand>,
+    s: &PlantSample,
+) -> Result<ActuatorCommand> {
+    let mut s = *s;
+    s.header.flags |= flags::EVALUATION;
+    out.send(&stamp(s))?;
+    let until = monotonic_ns() + 10_000_000_000;
+    loop {
+        while let Some(c) = commands.next()? {
+            if is_evaluation(&c) {
+                return Ok(c);
+            }
+        }
+        if monotonic_ns() > until {
+            bail!("no answer to an evaluation within 10 s: is the inner loop running?");
+        }
+        let _ = commands
+            .listener
+            .timed_wait(|_| {}, Duration::from_millis(5));
+    }
+}
+
 /// Waits up to `timeout` for the command of `cycle`.
 fn await_command(
     p: &StageProcess,
@@ -250,6 +304,7 @@ fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exi
     let last = cfg.cycles();
     p.beat(protocol::lifecycle::READY);
     publish(&out, &sched, &plant, 0)?;
+    let continuous = cfg.controller.continuous;
     if lockstep {
         let mut k = 0u64;
         let mut seq = None;
@@ -263,7 +318,26 @@ fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exi
             if k == last {
                 return Ok(step_done(stats, t0, k, last));
             }
-            sched.hold(&mut plant, k, cmd);
+            if continuous {
+                // the controller inside every RK4 stage, one round trip per evaluation
+                let mut failure = None;
+                for _ in 0..sched.substeps {
+                    plant.advance(sched.step_s(), k, &mut |s| match evaluate_remote(
+                        &out, &commands, s,
+                    ) {
+                        Ok(c) => c,
+                        Err(e) => {
+                            failure.get_or_insert(e);
+                            ActuatorCommand::default()
+                        }
+                    });
+                }
+                if let Some(e) = failure {
+                    return Err(RuntimeError(format!("plant-sim: {e}")));
+                }
+            } else {
+                sched.hold(&mut plant, k, cmd);
+            }
             k += 1;
             publish(&out, &sched, &plant, k)?;
             Ok(step_done(stats, t0, k - 1, last))
@@ -368,6 +442,9 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
                 })
             };
         while let Some(s) = plants.next()? {
+            if is_evaluation(&s) {
+                continue;
+            }
             if let Some(i) = mark(
                 s.header.cycle as usize,
                 1,
@@ -379,6 +456,9 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
             }
         }
         while let Some(s) = states.next()? {
+            if is_evaluation(&s) {
+                continue;
+            }
             if let Some(i) = mark(
                 s.header.cycle as usize,
                 2,
@@ -390,6 +470,9 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
             }
         }
         while let Some(s) = setpoints.next()? {
+            if is_evaluation(&s) {
+                continue;
+            }
             if let Some(i) = mark(
                 s.header.cycle as usize,
                 4,
@@ -401,6 +484,9 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
             }
         }
         while let Some(s) = commands.next()? {
+            if is_evaluation(&s) {
+                continue;
+            }
             if let Some(i) = mark(
                 s.header.cycle as usize,
                 8,

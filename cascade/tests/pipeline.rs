@@ -122,13 +122,52 @@ fn lockstep_flights_equal_the_in_process_simulator_bit_for_bit() {
 }
 
 #[test]
-fn continuous_configs_are_refused_by_the_pipeline() {
+fn continuous_time_configs_fly_lock_step_equal_to_the_simulator_and_are_refused_in_real_time() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("continuous");
+    for config in [
+        "configs/paper/example1.toml",
+        "configs/paper/octorotor-1level.toml",
+    ] {
+        let (sim, fly) = (dir.join("sim"), dir.join("fly"));
+        ok(&cascade()
+            .args([
+                "simulate",
+                "--no-plots",
+                "--duration",
+                "0.3",
+                "--config",
+                config,
+                "--out",
+            ])
+            .arg(&sim)
+            .output()
+            .unwrap());
+        ok(&cascade()
+            .args([
+                "fly",
+                "--lockstep",
+                "--duration",
+                "0.3",
+                "--config",
+                config,
+                "--out",
+            ])
+            .arg(&fly)
+            .output()
+            .unwrap());
+        let (a, b) = (
+            std::fs::read(sim.join("log.csv")).unwrap(),
+            std::fs::read(fly.join("log.csv")).unwrap(),
+        );
+        assert!(
+            a.len() > 1000 && a == b,
+            "{config}: continuous lock-step log differs from simulate"
+        );
+    }
     let o = cascade()
         .args([
             "fly",
-            "--lockstep",
             "--duration",
             "1",
             "--config",
@@ -141,7 +180,7 @@ fn continuous_configs_are_refused_by_the_pipeline() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("controller.continuous") && err.contains("false"),
+        err.contains("controller.continuous") && err.contains("--lockstep"),
         "{err}"
     );
     std::fs::remove_dir_all(&dir).ok();

@@ -48,6 +48,9 @@ impl protocol::Stage for PassThrough {
     fn step(&mut self, input: &PlantSample) -> StateEstimate {
         PassThrough::step(self, input)
     }
+    fn evaluate(&self, input: &PlantSample) -> StateEstimate {
+        PassThrough::evaluate(self, input)
+    }
 }
 
 #[cfg(test)]

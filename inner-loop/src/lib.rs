@@ -125,6 +125,9 @@ impl protocol::Stage for InnerLoop {
     fn step(&mut self, input: &protocol::StateAndSetpoint) -> ActuatorCommand {
         InnerLoop::step(self, &input.state, &input.setpoint)
     }
+    fn evaluate(&self, input: &protocol::StateAndSetpoint) -> ActuatorCommand {
+        InnerLoop::evaluate(self, &input.state, &input.setpoint)
+    }
 }
 
 #[cfg(test)]

@@ -210,6 +210,9 @@ impl protocol::Stage for OuterLoop {
     fn step(&mut self, input: &StateEstimate) -> AttitudeSetpoint {
         OuterLoop::step(self, input)
     }
+    fn evaluate(&self, input: &StateEstimate) -> AttitudeSetpoint {
+        OuterLoop::evaluate(self, input)
+    }
 }
 
 #[cfg(test)]

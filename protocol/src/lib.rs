@@ -119,6 +119,10 @@ pub mod flags {
     pub const INVALID_INPUT: u32 = 1 << 2;
     /// A rotor speed command was clamped to its limits.
     pub const ROTOR_SATURATED: u32 = 1 << 3;
+    /// Not a cycle but an intermediate evaluation of the continuous-time closed loop (lock-step
+    /// flights of `controller.continuous` configs): stages answer with `Stage::evaluate`,
+    /// which changes no state, and the logger ignores it.
+    pub const EVALUATION: u32 = 1 << 8;
 }
 
 /// What the plant publishes each tick: its true state (ground truth until sensors arrive).
@@ -287,6 +291,8 @@ pub trait Stage {
     fn start(&mut self) {}
     /// One cycle.
     fn step(&mut self, input: &Self::Input) -> Self::Output;
+    /// The output for `input` without advancing the stage (continuous-time evaluation).
+    fn evaluate(&self, input: &Self::Input) -> Self::Output;
     /// Called once after the last cycle.
     fn stop(&mut self) {}
 }
