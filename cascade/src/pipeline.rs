@@ -401,6 +401,43 @@ pub struct PipelineStats {
 
 const ALL: u8 = 0b1111;
 
+/// The logger's bookkeeping: which of the four samples each cycle has, and sequence gaps.
+struct Book {
+    have: Vec<u8>,
+    complete: usize,
+    seqs: [Option<u64>; 4],
+    gaps: [u64; 4],
+}
+
+impl Book {
+    /// Takes every pending sample of channel `ch` (0..4), handing cycle-indexed ones to `put`.
+    fn drain<T: Sample + protocol::services::Payload>(
+        &mut self,
+        inbox: &Inbox<T>,
+        ch: usize,
+        mut put: impl FnMut(usize, T),
+    ) -> Result<(), RuntimeError> {
+        inbox.drain_events();
+        while let Some(s) = inbox.next()? {
+            if is_evaluation(&s) {
+                continue;
+            }
+            let mut gaps = Stats::default();
+            gaps.track_sequence(&mut self.seqs[ch], s.header().sequence);
+            self.gaps[ch] += gaps.dropped;
+            let i = s.header().cycle as usize;
+            if i < self.have.len() && self.have[i] & (1 << ch) == 0 {
+                self.have[i] |= 1 << ch;
+                if self.have[i] == ALL {
+                    self.complete += 1;
+                }
+                put(i, s);
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The logger: records every channel, writes `log.csv`, `summary.json` and the plots.
 fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<Exit> {
     let out_dir = args.out.clone().context("the logger needs --out DIR")?;
@@ -410,11 +447,12 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
     let commands: Inbox<ActuatorCommand> = p.inbox(Channel::Command)?;
     let n = cfg.cycles() as usize + 1;
     let mut records = vec![Record::default(); n];
-    let mut have = vec![0u8; n];
-    let mut complete = 0usize;
-    let mut seqs = [None; 4];
-    let mut gaps = Stats::default();
-    let mut gap_counts = [0u64; 4];
+    let mut book = Book {
+        have: vec![0u8; n],
+        complete: 0,
+        seqs: [None; 4],
+        gaps: [0; 4],
+    };
     let listeners = [
         &plants.listener,
         &states.listener,
@@ -422,81 +460,11 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
         &commands.listener,
     ];
     let exit = p.run_on_wake(&listeners, |stats| {
-        plants.drain_events();
-        states.drain_events();
-        setpoints.drain_events();
-        commands.drain_events();
-        let mut mark =
-            |i: usize, bit: u8, seq: u64, have: &mut [u8], complete: &mut usize| -> Option<usize> {
-                let before = gaps.dropped;
-                gaps.track_sequence(&mut seqs[bit.trailing_zeros() as usize], seq);
-                gap_counts[bit.trailing_zeros() as usize] += gaps.dropped - before;
-                (i < n).then(|| {
-                    if have[i] & bit == 0 {
-                        have[i] |= bit;
-                        if have[i] == ALL {
-                            *complete += 1;
-                        }
-                    }
-                    i
-                })
-            };
-        while let Some(s) = plants.next()? {
-            if is_evaluation(&s) {
-                continue;
-            }
-            if let Some(i) = mark(
-                s.header.cycle as usize,
-                1,
-                s.header.sequence,
-                &mut have,
-                &mut complete,
-            ) {
-                records[i].plant = s;
-            }
-        }
-        while let Some(s) = states.next()? {
-            if is_evaluation(&s) {
-                continue;
-            }
-            if let Some(i) = mark(
-                s.header.cycle as usize,
-                2,
-                s.header.sequence,
-                &mut have,
-                &mut complete,
-            ) {
-                records[i].estimate = s;
-            }
-        }
-        while let Some(s) = setpoints.next()? {
-            if is_evaluation(&s) {
-                continue;
-            }
-            if let Some(i) = mark(
-                s.header.cycle as usize,
-                4,
-                s.header.sequence,
-                &mut have,
-                &mut complete,
-            ) {
-                records[i].setpoint = s;
-            }
-        }
-        while let Some(s) = commands.next()? {
-            if is_evaluation(&s) {
-                continue;
-            }
-            if let Some(i) = mark(
-                s.header.cycle as usize,
-                8,
-                s.header.sequence,
-                &mut have,
-                &mut complete,
-            ) {
-                records[i].command = s;
-            }
-        }
+        book.drain(&plants, 0, |i, s| records[i].plant = s)?;
+        book.drain(&states, 1, |i, s| records[i].estimate = s)?;
+        book.drain(&setpoints, 2, |i, s| records[i].setpoint = s)?;
+        book.drain(&commands, 3, |i, s| records[i].command = s)?;
+        let complete = book.complete;
         stats.cycles = complete as u64;
         Ok(if complete == n {
             Flow::Done
@@ -505,6 +473,7 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
         })
     })?;
     // outputs are written after the flight: the loop itself does no I/O
+    let (have, gap_counts) = (book.have, book.gaps);
     let kept: Vec<Record> = records
         .into_iter()
         .zip(&have)
