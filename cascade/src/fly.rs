@@ -18,6 +18,8 @@ use std::time::{Duration, Instant};
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long the other stages may take to finish after the plant's last cycle.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
+/// A running stage silent for this long is taken as hung (stages beat every 200 ms).
+const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long a stage may take to exit after SIGTERM before it is killed.
 const TERM_TIMEOUT: Duration = Duration::from_secs(3);
 
@@ -117,6 +119,8 @@ struct Monitor {
     node: Node<ipc::Service>,
     heartbeats: Inbox<Heartbeat>,
     last: HashMap<u32, Heartbeat>,
+    /// When each stage's last heartbeat arrived.
+    seen: HashMap<u32, Instant>,
 }
 
 impl Monitor {
@@ -131,6 +135,7 @@ impl Monitor {
                 );
             }
             self.last.insert(h.header.stage, h);
+            self.seen.insert(h.header.stage, Instant::now());
         }
         Ok(())
     }
@@ -138,6 +143,19 @@ impl Monitor {
     /// Waits `d`; false on SIGINT/SIGTERM.
     fn wait(&self, d: Duration) -> bool {
         self.node.wait(d).is_ok()
+    }
+
+    /// A running stage whose heartbeats stopped.
+    fn silent(&self, procs: &[Proc]) -> Option<StageId> {
+        procs
+            .iter()
+            .filter(|p| p.status.is_none())
+            .map(|p| p.id)
+            .find(|id| {
+                self.seen
+                    .get(&id.wire())
+                    .is_some_and(|t| t.elapsed() > HEARTBEAT_TIMEOUT)
+            })
     }
 
     fn ready(&self, id: StageId) -> bool {
@@ -167,6 +185,7 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
         node,
         heartbeats,
         last: HashMap::new(),
+        seen: HashMap::new(),
     };
     let mut procs: Vec<Proc> = Vec::new();
     let result = (|| -> Result<bool> {
@@ -221,6 +240,12 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
                     "stage {} failed ({}) during the flight",
                     p.id.name(),
                     p.status.unwrap()
+                );
+            }
+            if let Some(id) = mon.silent(&procs) {
+                bail!(
+                    "stage {} sent no heartbeat for {HEARTBEAT_TIMEOUT:?}: hung; the flight was stopped",
+                    id.name()
                 );
             }
         }

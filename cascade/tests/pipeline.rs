@@ -276,6 +276,63 @@ fn ctrl_c_and_the_end_of_a_flight_leave_no_process_and_no_iceoryx2_files() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+#[test]
+fn a_hung_stage_is_detected_by_its_missing_heartbeats() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("hung");
+    use std::os::unix::process::CommandExt;
+    let child = cascade()
+        .args(["fly", "--duration", "60", "--out"])
+        .arg(&dir)
+        .process_group(0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pgid = child.id() as i32;
+    // wait for the flight, then freeze the outer loop (SIGSTOP: alive but silent)
+    let since = Instant::now();
+    let outer = loop {
+        let ps = Command::new("pgrep")
+            .args(["-g", &pgid.to_string(), "-f", "stage outer-loop"])
+            .output()
+            .unwrap();
+        if let Some(pid) = String::from_utf8_lossy(&ps.stdout)
+            .split_whitespace()
+            .next()
+        {
+            break pid.parse::<i32>().unwrap();
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(30),
+            "no outer-loop process"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_millis(1000));
+    // SAFETY: signalling a process of the group we created.
+    unsafe { libc::kill(outer, libc::SIGSTOP) };
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("outer-loop") && err.contains("heartbeat"),
+        "{err}"
+    );
+    // SAFETY: probing the process group.
+    assert!(
+        unsafe { libc::kill(-pgid, 0) } != 0,
+        "every stage was stopped"
+    );
+    // the frozen stage had to be killed: the next flight cleans its stale resources and flies
+    ok(&cascade()
+        .args(["fly", "--lockstep", "--duration", "0.2", "--out"])
+        .arg(dir.join("after"))
+        .output()
+        .unwrap());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 fn stage(name: &str, domain: &str) -> Command {
     let mut c = cascade();
     c.args([
