@@ -29,17 +29,6 @@ struct Proc {
     status: Option<std::process::ExitStatus>,
 }
 
-fn stage_config(cfg: &config::FlightConfig, id: StageId) -> &config::StageProcessConfig {
-    let s = &cfg.stages;
-    match id {
-        StageId::Plant => &s.plant,
-        StageId::Estimator => &s.estimator,
-        StageId::OuterLoop => &s.outer_loop,
-        StageId::InnerLoop => &s.inner_loop,
-        _ => &s.logger,
-    }
-}
-
 fn spawn(
     cfg: &config::FlightConfig,
     id: StageId,
@@ -49,7 +38,7 @@ fn spawn(
     duration: Option<f64>,
     out: &Path,
 ) -> Result<Proc> {
-    let sc = stage_config(cfg, id);
+    let sc = cfg.stages.of(id);
     let mut cmd = match &sc.executable {
         Some(exe) => Command::new(exe),
         None => {

@@ -71,14 +71,7 @@ fn is_evaluation<T: Sample>(s: &T) -> bool {
 }
 
 fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
-    let s = &cfg.stages;
-    let p = match id {
-        StageId::Plant => &s.plant,
-        StageId::Estimator => &s.estimator,
-        StageId::OuterLoop => &s.outer_loop,
-        StageId::InnerLoop => &s.inner_loop,
-        _ => &s.logger,
-    };
+    let p = cfg.stages.of(id);
     ProcessOptions {
         core: p.core,
         fifo_priority: p.fifo_priority,

@@ -207,6 +207,20 @@ pub struct Stages {
     pub inner: InnerLoop,
 }
 
+impl StagesConfig {
+    /// The process settings of stage `id` (`[stages.<name>]`).
+    pub fn of(&self, id: protocol::StageId) -> &StageProcessConfig {
+        use protocol::StageId;
+        match id {
+            StageId::Plant => &self.plant,
+            StageId::Estimator => &self.estimator,
+            StageId::OuterLoop => &self.outer_loop,
+            StageId::InnerLoop => &self.inner_loop,
+            _ => &self.logger,
+        }
+    }
+}
+
 /// Default rotors for a vehicle kind.
 pub fn default_rotors(kind: VehicleKind) -> vehicle::RotorParams {
     let layout = match kind {
