@@ -28,6 +28,28 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// Waits until a process of group `pgid` matches `pattern`; returns its pid.
+fn wait_for_process(pgid: i32, pattern: &str) -> i32 {
+    let since = Instant::now();
+    loop {
+        let ps = Command::new("pgrep")
+            .args(["-g", &pgid.to_string(), "-f", pattern])
+            .output()
+            .unwrap();
+        if let Some(pid) = String::from_utf8_lossy(&ps.stdout)
+            .split_whitespace()
+            .next()
+        {
+            return pid.parse().unwrap();
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs(60),
+            "no process matching {pattern}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 fn ok(o: &Output) {
     assert!(
         o.status.success(),
@@ -250,12 +272,9 @@ fn ctrl_c_and_the_end_of_a_flight_leave_no_process_and_no_iceoryx2_files() {
         .unwrap();
     let pgid = child.id() as i32;
     let log = dir.join("int").join("log.csv");
-    let since = Instant::now();
-    // wait until the flight is under way (the supervisor prints when all stages run)
-    while !dir.join("int").exists() && since.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(1500));
+    // the supervisor starts the plant only once every other stage is ready
+    wait_for_process(pgid, "stage plant-sim");
+    std::thread::sleep(Duration::from_millis(1000));
     // SAFETY: signalling the process group we created.
     unsafe { libc::kill(-pgid, libc::SIGINT) };
     let out = child.wait_with_output().unwrap();
@@ -290,25 +309,10 @@ fn a_hung_stage_is_detected_by_its_missing_heartbeats() {
         .spawn()
         .unwrap();
     let pgid = child.id() as i32;
-    // wait for the flight, then freeze the outer loop (SIGSTOP: alive but silent)
-    let since = Instant::now();
-    let outer = loop {
-        let ps = Command::new("pgrep")
-            .args(["-g", &pgid.to_string(), "-f", "stage outer-loop"])
-            .output()
-            .unwrap();
-        if let Some(pid) = String::from_utf8_lossy(&ps.stdout)
-            .split_whitespace()
-            .next()
-        {
-            break pid.parse::<i32>().unwrap();
-        }
-        assert!(
-            since.elapsed() < Duration::from_secs(30),
-            "no outer-loop process"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    // wait for the flight (the plant starts last), then freeze the outer loop (SIGSTOP: alive
+    // but silent)
+    wait_for_process(pgid, "stage plant-sim");
+    let outer = wait_for_process(pgid, "stage outer-loop");
     std::thread::sleep(Duration::from_millis(1000));
     // SAFETY: signalling a process of the group we created.
     unsafe { libc::kill(outer, libc::SIGSTOP) };
@@ -382,6 +386,7 @@ struct FuturePlantSample {
 fn a_protocol_version_mismatch_is_refused_with_a_clear_message() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use iceoryx2::prelude::{NodeBuilder, ipc};
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let domain = format!("mismatch{}", std::process::id());
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
     let name = protocol::services::service_name(&domain, protocol::services::Channel::Plant);
