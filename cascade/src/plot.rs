@@ -95,6 +95,28 @@ fn column(log: &FlightLog, f: impl Fn(&crate::sim::Record) -> f64) -> Vec<f64> {
     log.records.iter().step_by(step).map(f).collect()
 }
 
+/// One panel per axis: the actual value against the desired one, `pick(record, axis)`.
+fn tracking_figure(
+    path: &Path,
+    t: &[f64],
+    names: &[&str; 3],
+    title: &dyn Fn(usize) -> String,
+    log: &FlightLog,
+    pick: &dyn Fn(&crate::sim::Record, usize) -> (f64, f64),
+) -> Res {
+    let root = BitMapBackend::new(path, (1000, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    for (i, a) in root.split_evenly((3, 1)).iter().enumerate() {
+        let series = [
+            (names[i], column(log, |r| pick(r, i).0)),
+            ("desired", column(log, |r| pick(r, i).1)),
+        ];
+        panel(a, &title(i), t, &series)?;
+    }
+    root.present()?;
+    Ok(())
+}
+
 /// Writes all plots of `log` into `dir`.
 pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     register_fonts();
@@ -102,39 +124,22 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     let axes = ["x", "y", "z"];
     let angles = ["psi", "theta", "phi"];
 
-    let path = dir.join("position.png");
-    let root = BitMapBackend::new(&path, (1000, 900)).into_drawing_area();
-    root.fill(&WHITE)?;
-    for (i, a) in root.split_evenly((3, 1)).iter().enumerate() {
-        let title = format!("{case}: {} vs {}_d [m]", axes[i], axes[i]);
-        panel(
-            a,
-            &title,
-            &t,
-            &[
-                (axes[i], column(log, |r| r.plant.position[i])),
-                ("desired", column(log, |r| r.setpoint.position_d[i])),
-            ],
-        )?;
-    }
-    root.present()?;
-
-    let path = dir.join("angles.png");
-    let root = BitMapBackend::new(&path, (1000, 900)).into_drawing_area();
-    root.fill(&WHITE)?;
-    for (i, a) in root.split_evenly((3, 1)).iter().enumerate() {
-        let title = format!("{} vs {}_d [rad]", angles[i], angles[i]);
-        panel(
-            a,
-            &title,
-            &t,
-            &[
-                (angles[i], column(log, |r| r.plant.euler[i])),
-                ("desired", column(log, |r| r.setpoint.xi_d[i])),
-            ],
-        )?;
-    }
-    root.present()?;
+    tracking_figure(
+        &dir.join("position.png"),
+        &t,
+        &axes,
+        &|i| format!("{case}: {} vs {}_d [m]", axes[i], axes[i]),
+        log,
+        &|r, i| (r.plant.position[i], r.setpoint.position_d[i]),
+    )?;
+    tracking_figure(
+        &dir.join("angles.png"),
+        &t,
+        &angles,
+        &|i| format!("{} vs {}_d [rad]", angles[i], angles[i]),
+        log,
+        &|r, i| (r.plant.euler[i], r.setpoint.xi_d[i]),
+    )?;
 
     let path = dir.join("controls.png");
     let root = BitMapBackend::new(&path, (1000, 1100)).into_drawing_area();

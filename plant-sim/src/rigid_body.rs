@@ -198,14 +198,20 @@ impl RigidBodyPlant {
             last = control(&self.sample_of(x, t, cycle));
             self.derivative(x, &last)
         });
-        let n = x.fixed_rows::<4>(Q).norm();
-        x.fixed_rows_mut::<4>(Q).unscale_mut(n);
         if self.params.rotors.time_constant_s <= 0.0 {
             let w = self.rotor_speeds(&x, &last);
             for i in 0..self.mixer.count() {
                 x[ROT + i] = w[i];
             }
         }
+        self.finish_step(x, h);
+    }
+
+    /// Accepts the state after a step of size `h`: renormalises the quaternion and updates
+    /// the Euler angles used for unwrapping.
+    fn finish_step(&mut self, mut x: State, h: f64) {
+        let n = x.fixed_rows::<4>(Q).norm();
+        x.fixed_rows_mut::<4>(Q).unscale_mut(n);
         self.x = x;
         self.t += h;
         let r = Self::quaternion(&self.x).to_rotation_matrix().into_inner();
@@ -215,15 +221,10 @@ impl RigidBodyPlant {
     /// Advances with a given body wrench, bypassing the rotors (for model cross-checks).
     pub fn advance_with_wrench(&mut self, h: f64, force_b: &Vector3<f64>, torque_b: &Vector3<f64>) {
         let idle = [0.0; MAX_ROTORS];
-        let mut x = rk4(self.t, &self.x, h, |_, x| {
+        let x = rk4(self.t, &self.x, h, |_, x| {
             self.dynamics(x, force_b, torque_b, &idle)
         });
-        let n = x.fixed_rows::<4>(Q).norm();
-        x.fixed_rows_mut::<4>(Q).unscale_mut(n);
-        self.x = x;
-        self.t += h;
-        let r = Self::quaternion(&self.x).to_rotation_matrix().into_inner();
-        self.euler = euler_of(&r, &self.euler);
+        self.finish_step(x, h);
     }
 }
 
