@@ -1,6 +1,25 @@
-//! Benchmarks. `lmi-solve-times` measures the gain-design solves of the `gains` crate; the
-//! pipeline's per-cycle latency and jitter benchmark (`cascade bench`) comes with the bench
-//! issue. Results are percentiles from hdrhistogram, alternatives compared in the same run.
+//! Benchmarks. `cascade bench` runs the real multi-process pipeline per variant (iceoryx2, the
+//! same stages over Unix or UDP sockets, other placements and wait strategies) and the
+//! machine's floors (timer, cyclictest, compute only) in one run, from the stages' own
+//! timestamps; `lmi-solve-times` measures the gain-design solves of the `gains` crate.
+//! Results are percentiles from hdrhistogram, alternatives compared in the same run as ratios.
+
+pub mod floor;
+pub mod report;
+pub mod run;
+pub mod timing;
+
+/// Registers the bundled font for the plots (no system font libraries needed).
+pub fn register_fonts() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            plotters::style::FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
 
 use hdrhistogram::Histogram;
 

@@ -176,9 +176,23 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
         last: HashMap::new(),
         seen: HashMap::new(),
     };
+    // the supervisor keeps off the control core like the logger
+    if let Some(mask) = runtime::process::options_for(&cfg, StageId::Logger, lockstep).cores {
+        let _ = runtime::process::set_affinity(mask);
+    }
+    if cfg.pipeline.fifo == config::FifoChoice::Auto && !runtime::process::fifo_permitted() {
+        eprintln!(
+            "supervisor: warning: SCHED_FIFO is not permitted for this user; the stages run on the normal scheduler (pipeline.fifo = \"auto\"); latency tails will be longer"
+        );
+    }
+    let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();
+    if cfg.pipeline.fanout > 0 {
+        // subscribed before the estimator publishes
+        order.insert(1, StageId::Fanout);
+    }
     let mut procs: Vec<Proc> = Vec::new();
     let result = (|| -> Result<bool> {
-        for id in StageId::PROCESSES {
+        for &id in &order {
             procs.push(spawn(&cfg, id, config, &domain, lockstep, duration, out)?);
             let since = Instant::now();
             while !mon.ready(id) {
@@ -188,6 +202,11 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
                 mon.poll()?;
                 reap(&mut procs)?;
                 if let Some(p) = procs.iter().find(|p| p.status.is_some()) {
+                    // once the plant runs, the flight is under way: a short lock-step flight
+                    // may end before its READY is even seen
+                    if id == StageId::Plant && p.status.is_some_and(|s| s.success()) {
+                        break;
+                    }
                     bail!(
                         "stage {} exited ({}) before the flight started",
                         p.id.name(),
@@ -251,6 +270,7 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
     })();
     // whatever happened: no stage is left running
     stop_all(&mut procs)?;
+    runtime::transport::cleanup(&domain);
     let _ = mon.poll();
     let completed = result?;
     let stages: Vec<serde_json::Value> = procs

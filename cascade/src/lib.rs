@@ -2,6 +2,7 @@
 //! flight log, summary and plots. The stages are the same objects the real-time pipeline runs;
 //! here they are called in order within one process and hand their samples over by value.
 
+pub mod bench_cli;
 pub mod csv;
 pub mod fly;
 #[cfg(feature = "lmi")]

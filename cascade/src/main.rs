@@ -60,6 +60,9 @@ enum Command {
     /// LMI gain design: Theorem 1 certificates and synthesis with Remark 2's specifications.
     #[command(subcommand)]
     Gains(GainsCommand),
+    /// Latency and jitter of the real-time pipeline: percentiles per cycle, the transports,
+    /// placements and the machine's floors compared in one run.
+    Bench(cascade::bench_cli::BenchArgs),
 }
 
 #[derive(Subcommand)]
@@ -102,6 +105,8 @@ enum StageArg {
     OuterLoop,
     InnerLoop,
     Logger,
+    /// Extra state-channel subscribers (`pipeline.fanout`), for the bench.
+    Fanout,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -249,11 +254,13 @@ fn run(cli: Cli) -> Result<()> {
                 StageArg::OuterLoop => protocol::StageId::OuterLoop,
                 StageArg::InnerLoop => protocol::StageId::InnerLoop,
                 StageArg::Logger => protocol::StageId::Logger,
+                StageArg::Fanout => protocol::StageId::Fanout,
             };
             cascade::pipeline::run_stage(id, &args)
                 .map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))
         }
         Command::Gains(g) => gains(g),
+        Command::Bench(b) => cascade::bench_cli::bench(&b),
     }
 }
 

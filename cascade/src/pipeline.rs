@@ -10,15 +10,18 @@
 use crate::sim::{FlightLog, Record};
 use crate::summary::{Percentiles, summarize};
 use anyhow::{Context, Result, bail};
-use config::FlightConfig;
+use config::{FlightConfig, TransportChoice, WaitChoice, WakeChoice};
 use protocol::flags;
-use protocol::services::{Channel, Inbox, Outbox};
+use protocol::services::{Channel, Payload};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, Stage, StageId, StateAndSetpoint,
     StateEstimate,
 };
 use runtime::clock::{monotonic_ns, sleep_until_ns};
-use runtime::{Exit, Flow, ProcessOptions, RuntimeError, StageProcess, Stats};
+use runtime::transport::{
+    Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy, Wake,
+};
+use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats, process};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -70,12 +73,16 @@ fn is_evaluation<T: Sample>(s: &T) -> bool {
     s.header().flags & flags::EVALUATION != 0
 }
 
-fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
-    let p = cfg.stages.of(id);
-    ProcessOptions {
-        core: p.core,
-        fifo_priority: p.fifo_priority,
-        mlockall: p.mlockall,
+/// How event-driven stages wait (always blocking in lock-step, where inputs come at once).
+pub fn wait_policy(cfg: &FlightConfig, lockstep: bool) -> WaitPolicy {
+    let pl = &cfg.pipeline;
+    match pl.wait {
+        WaitChoice::Spin if !lockstep => WaitPolicy::Spin {
+            period_ns: (1e9 / cfg.controller.rate_hz).round() as u64,
+            lead_ns: (pl.spin_lead_us * 1e3) as u64,
+            budget_ns: (pl.spin_budget_us * 1e3) as u64,
+        },
+        _ => WaitPolicy::Block,
     }
 }
 
@@ -83,26 +90,29 @@ fn options(cfg: &FlightConfig, id: StageId) -> ProcessOptions {
 pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let cfg = load_config(&args.config, args.duration)?;
     check_flyable(&cfg, args.lockstep)?;
-    let mut p = StageProcess::new(id, &args.domain, &options(&cfg, id))?;
-    let exit = match id {
-        StageId::Plant => plant(&mut p, &cfg, args.lockstep)?,
-        StageId::Estimator => pipe(
-            &mut p,
-            &cfg,
-            cfg.build().estimator,
-            Channel::Plant,
-            Channel::State,
-        )?,
-        StageId::OuterLoop => pipe(
-            &mut p,
-            &cfg,
-            cfg.build().outer,
-            Channel::State,
-            Channel::Setpoint,
-        )?,
-        StageId::InnerLoop => inner(&mut p, &cfg)?,
-        StageId::Logger => logger(&mut p, &cfg, args)?,
-        other => bail!("{} is not a stage process", other.name()),
+    let mut p = StageProcess::new(
+        id,
+        &args.domain,
+        &process::options_for(&cfg, id, args.lockstep),
+    )?;
+    let fanout = cfg.pipeline.fanout;
+    let exit = match cfg.pipeline.transport {
+        TransportChoice::Iceoryx2 => {
+            let wake = match cfg.pipeline.wake {
+                WakeChoice::Doorbell => Wake::Doorbell,
+                WakeChoice::Event => Wake::Event,
+            };
+            let x = Iceoryx2::new(p.node.clone(), &args.domain, wake)?;
+            run_with(&mut p, &x, id, &cfg, args)?
+        }
+        TransportChoice::Uds => {
+            let x = Sockets::new(SocketKind::Unix, &args.domain, fanout)?;
+            run_with(&mut p, &x, id, &cfg, args)?
+        }
+        TransportChoice::Udp => {
+            let x = Sockets::new(SocketKind::Udp, &args.domain, fanout)?;
+            run_with(&mut p, &x, id, &cfg, args)?
+        }
     };
     if exit == Exit::Signal {
         eprintln!(
@@ -114,8 +124,33 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     Ok(())
 }
 
-fn stamp<T: Sample>(mut s: T) -> T {
-    s.header_mut().publish_time_ns = monotonic_ns();
+fn run_with<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    id: StageId,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
+    let wait = wait_policy(cfg, args.lockstep);
+    let b = cfg.build();
+    Ok(match id {
+        StageId::Plant => plant(p, x, cfg, args.lockstep)?,
+        StageId::Estimator => pipe(p, x, wait, cfg, b.estimator, Channel::Plant, Channel::State)?,
+        StageId::OuterLoop => pipe(p, x, wait, cfg, b.outer, Channel::State, Channel::Setpoint)?,
+        StageId::InnerLoop => inner(p, x, wait, cfg)?,
+        StageId::Logger => logger(p, x, cfg, args)?,
+        StageId::Fanout => fanout(p, x, cfg)?,
+        other => bail!("{} is not a stage process", other.name()),
+    })
+}
+
+/// Stamps the timing fields of an output made from an input published at `input_ns` and taken
+/// at `wake_ns`.
+fn stamp<T: Sample>(mut s: T, input_ns: u64, wake_ns: u64) -> T {
+    let h = s.header_mut();
+    h.scheduled_time_ns = input_ns;
+    h.wake_time_ns = wake_ns;
+    h.publish_time_ns = monotonic_ns();
     s
 }
 
@@ -130,8 +165,10 @@ fn step_done(stats: &mut Stats, t0: u64, cycle: u64, last: u64) -> Flow {
 }
 
 /// A one-input stage: every input sample gives one output sample.
-fn pipe<S>(
+fn pipe<S, X: Transport>(
     p: &mut StageProcess,
+    x: &X,
+    wait: WaitPolicy,
     cfg: &FlightConfig,
     mut stage: S,
     input: Channel,
@@ -139,63 +176,66 @@ fn pipe<S>(
 ) -> Result<Exit>
 where
     S: Stage,
-    S::Input: Sample + protocol::services::Payload,
-    S::Output: protocol::services::Payload,
+    S::Input: Sample + Payload,
+    S::Output: Payload,
 {
-    let inbox: Inbox<S::Input> = p.inbox(input)?;
-    let outbox: Outbox<S::Output> = p.outbox(output)?;
+    let rx: X::Rx<S::Input> = x.subscriber(input, p.id.name(), true)?;
+    let mut tx: X::Tx<S::Output> = x.publisher(output)?;
     let last = cfg.cycles();
     let mut seq = None;
     stage.start();
-    let exit = p.run_on(&inbox, |stats, s| {
+    let exit = p.run_on(&rx, wait, |stats, s, wake| {
+        let input_ns = s.header().publish_time_ns;
         if is_evaluation(s) {
             let mut o = stage.evaluate(s);
             o.header_mut().flags |= flags::EVALUATION;
-            outbox.send(&stamp(o))?;
+            tx.send(&stamp(o, input_ns, wake))?;
             return Ok(Flow::Continue);
         }
-        let t0 = monotonic_ns();
         stats.track_sequence(&mut seq, s.header().sequence);
-        outbox.send(&stamp(stage.step(s)))?;
-        Ok(step_done(stats, t0, s.header().cycle, last))
+        let out = stamp(stage.step(s), input_ns, wake);
+        tx.send(&out)?;
+        Ok(step_done(stats, wake, s.header().cycle, last))
     })?;
     stage.stop();
     Ok(exit)
 }
 
-/// The inner loop: triggered by the setpoint of cycle k, paired with the estimate of cycle k.
-fn inner(p: &mut StageProcess, cfg: &FlightConfig) -> Result<Exit> {
-    let setpoints: Inbox<AttitudeSetpoint> = p.inbox(Channel::Setpoint)?;
-    let states: Inbox<StateEstimate> = p.inbox(Channel::State)?;
-    let outbox: Outbox<ActuatorCommand> = p.outbox(Channel::Command)?;
+/// The inner loop: triggered by the setpoint of cycle k, paired with the estimate of cycle k
+/// (polled: the estimator does not wake the inner loop).
+fn inner<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    wait: WaitPolicy,
+    cfg: &FlightConfig,
+) -> Result<Exit> {
+    let me = p.id.name();
+    let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, true)?;
+    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
+    let mut tx: X::Tx<ActuatorCommand> = x.publisher(Channel::Command)?;
     let mut stage = cfg.build().inner;
     let last = cfg.cycles();
     let (mut seq, mut state_seq) = (None, None);
     let mut state: Option<StateEstimate> = None;
     stage.start();
-    let exit = p.run_on(&setpoints, |stats, sp| {
+    let exit = p.run_on(&setpoints, wait, |stats, sp, wake| {
+        let input_ns = sp.header.publish_time_ns;
         if is_evaluation(sp) {
             // lock-step: the newest estimate is the one this evaluation was made from
-            states.drain_events();
-            while let Some(s) = states.next()? {
+            while let Some(s) = states.try_next()? {
                 state = Some(s);
             }
-            let st = state.unwrap_or_default();
-            outbox.send(&stamp(Stage::evaluate(
-                &stage,
-                &StateAndSetpoint {
-                    state: st,
-                    setpoint: *sp,
-                },
-            )))?;
+            let both = StateAndSetpoint {
+                state: state.unwrap_or_default(),
+                setpoint: *sp,
+            };
+            tx.send(&stamp(Stage::evaluate(&stage, &both), input_ns, wake))?;
             return Ok(Flow::Continue);
         }
-        let t0 = monotonic_ns();
         stats.track_sequence(&mut seq, sp.header.sequence);
         // the estimate of this cycle was published before the outer loop ran on it
-        states.drain_events();
         while state.is_none_or(|s| s.header.cycle < sp.header.cycle) {
-            match states.next()? {
+            match states.try_next()? {
                 Some(s) => {
                     if !is_evaluation(&s) {
                         stats.track_sequence(&mut state_seq, s.header.sequence);
@@ -212,45 +252,48 @@ fn inner(p: &mut StageProcess, cfg: &FlightConfig) -> Result<Exit> {
         if st.header.cycle != sp.header.cycle {
             stats.dropped += 1;
         }
-        outbox.send(&stamp(Stage::step(
-            &mut stage,
-            &StateAndSetpoint {
-                state: st,
-                setpoint: *sp,
-            },
-        )))?;
-        Ok(step_done(stats, t0, sp.header.cycle, last))
+        let both = StateAndSetpoint {
+            state: st,
+            setpoint: *sp,
+        };
+        tx.send(&stamp(Stage::step(&mut stage, &both), input_ns, wake))?;
+        Ok(step_done(stats, wake, sp.header.cycle, last))
     })?;
     stage.stop();
     Ok(exit)
 }
 
-fn publish(
-    out: &Outbox<PlantSample>,
+/// Publishes plant sample `k`, due at `scheduled_ns`, started at `wake_ns`.
+fn publish<P: Publish<PlantSample>>(
+    tx: &mut P,
     sched: &plant_sim::Schedule,
     plant: &plant_sim::Plant,
     k: u64,
+    scheduled_ns: u64,
+    wake_ns: u64,
 ) -> Result<(), RuntimeError> {
     let mut s = sched.sample(plant, k);
     let now = monotonic_ns();
+    s.header.scheduled_time_ns = scheduled_ns;
+    s.header.wake_time_ns = wake_ns;
     s.header.publish_time_ns = now;
     s.header.source_time_ns = now;
-    out.send(&s)?;
-    Ok(())
+    tx.send(&s)
 }
 
 /// Sends `s` as an evaluation and waits for the stages' answer.
-fn evaluate_remote(
-    out: &Outbox<PlantSample>,
-    commands: &Inbox<ActuatorCommand>,
+fn evaluate_remote<P: Publish<PlantSample>, R: Subscribe<ActuatorCommand>>(
+    tx: &mut P,
+    commands: &R,
     s: &PlantSample,
 ) -> Result<ActuatorCommand> {
     let mut s = *s;
     s.header.flags |= flags::EVALUATION;
-    out.send(&stamp(s))?;
-    let until = monotonic_ns() + 10_000_000_000;
+    let now = monotonic_ns();
+    tx.send(&stamp(s, now, now))?;
+    let until = now + 10_000_000_000;
     loop {
-        while let Some(c) = commands.next()? {
+        while let Some(c) = commands.wait(Duration::from_millis(5))? {
             if is_evaluation(&c) {
                 return Ok(c);
             }
@@ -258,22 +301,19 @@ fn evaluate_remote(
         if monotonic_ns() > until {
             bail!("no answer to an evaluation within 10 s: is the inner loop running?");
         }
-        let _ = commands
-            .listener
-            .timed_wait(|_| {}, Duration::from_millis(5));
     }
 }
 
 /// Waits up to `timeout` for the command of `cycle`.
-fn await_command(
+fn await_command<R: Subscribe<ActuatorCommand>>(
     p: &StageProcess,
-    inbox: &Inbox<ActuatorCommand>,
+    rx: &R,
     cycle: u64,
     timeout: Duration,
 ) -> Result<ActuatorCommand> {
     let until = monotonic_ns() + timeout.as_nanos() as u64;
     loop {
-        while let Some(c) = inbox.next()? {
+        while let Some(c) = rx.wait(Duration::from_millis(5))? {
             if c.header.cycle == cycle {
                 return Ok(c);
             }
@@ -284,39 +324,43 @@ fn await_command(
         if monotonic_ns() > until {
             bail!("no command for cycle {cycle} within {timeout:?}: is the inner loop running?");
         }
-        let _ = inbox.listener.timed_wait(|_| {}, Duration::from_millis(5));
     }
 }
 
 /// The plant: the cycle's clock.
-fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exit> {
-    let out: Outbox<PlantSample> = p.outbox(Channel::Plant)?;
-    let commands: Inbox<ActuatorCommand> = p.inbox(Channel::Command)?;
+fn plant<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    lockstep: bool,
+) -> Result<Exit> {
+    let mut tx: X::Tx<PlantSample> = x.publisher(Channel::Plant)?;
+    let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
     let mut plant = cfg.build().plant;
     let sched = cfg.schedule();
     let last = cfg.cycles();
     p.beat(protocol::lifecycle::READY);
-    publish(&out, &sched, &plant, 0)?;
+    let now = monotonic_ns();
+    publish(&mut tx, &sched, &plant, 0, now, now)?;
     let continuous = cfg.controller.continuous;
     if lockstep {
         let mut k = 0u64;
         let mut seq = None;
-        return Ok(p.run_on(&commands, |stats, cmd| {
-            let t0 = monotonic_ns();
+        return Ok(p.run_on(&commands, WaitPolicy::Block, |stats, cmd, wake| {
             stats.track_sequence(&mut seq, cmd.header.sequence);
             if cmd.header.cycle != k {
                 stats.dropped += 1;
                 return Ok(Flow::Continue);
             }
             if k == last {
-                return Ok(step_done(stats, t0, k, last));
+                return Ok(step_done(stats, wake, k, last));
             }
             if continuous {
                 // the controller inside every RK4 stage, one round trip per evaluation
                 let mut failure = None;
                 for _ in 0..sched.substeps {
                     plant.advance(sched.step_s(), k, &mut |s| match evaluate_remote(
-                        &out, &commands, s,
+                        &mut tx, &commands, s,
                     ) {
                         Ok(c) => c,
                         Err(e) => {
@@ -332,10 +376,12 @@ fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exi
                 sched.hold(&mut plant, k, cmd);
             }
             k += 1;
-            publish(&out, &sched, &plant, k)?;
-            Ok(step_done(stats, t0, k - 1, last))
+            let now = monotonic_ns();
+            publish(&mut tx, &sched, &plant, k, cmd.header.publish_time_ns, now)?;
+            Ok(step_done(stats, wake, k - 1, last))
         })?);
     }
+    // real time: after the first, commands are read at each tick, never waited for
     let mut latest = await_command(p, &commands, 0, Duration::from_secs(10))?;
     let period = (1e9 / cfg.controller.rate_hz).round() as u64;
     let start = monotonic_ns();
@@ -351,8 +397,8 @@ fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exi
             p.stats.overruns += 1;
         }
         sleep_until_ns(deadline);
-        commands.drain_events();
-        while let Some(c) = commands.next()? {
+        let wake = monotonic_ns();
+        while let Some(c) = commands.try_next()? {
             p.stats.track_sequence(&mut seq, c.header.sequence);
             latest = c;
         }
@@ -360,7 +406,7 @@ fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exi
         if latest.header.cycle < k {
             p.stats.overruns += 1;
         }
-        publish(&out, &sched, &plant, k + 1)?;
+        publish(&mut tx, &sched, &plant, k + 1, deadline, wake)?;
         p.stats.cycles += 1;
         if deadline - last_beat >= runtime::HEARTBEAT_PERIOD.as_nanos() as u64 {
             last_beat = deadline;
@@ -371,6 +417,33 @@ fn plant(p: &mut StageProcess, cfg: &FlightConfig, lockstep: bool) -> Result<Exi
         }
     }
     Ok(Exit::Done)
+}
+
+/// Extra subscribers on the state channel (the bench's fan-out), each read every millisecond
+/// as a monitor or a telemetry link would.
+fn fanout<X: Transport>(p: &mut StageProcess, x: &X, cfg: &FlightConfig) -> Result<Exit> {
+    let subs: Vec<X::Rx<StateEstimate>> = (0..cfg.pipeline.fanout)
+        .map(|i| x.subscriber(Channel::State, &format!("fanout-{i}"), false))
+        .collect::<Result<_, _>>()?;
+    let last = cfg.cycles();
+    let mut seqs = vec![None; subs.len()];
+    let mut newest = vec![0u64; subs.len()];
+    Ok(p.run_every(Duration::from_millis(1), |stats| {
+        for ((rx, seq), top) in subs.iter().zip(&mut seqs).zip(&mut newest) {
+            while let Some(s) = rx.try_next()? {
+                if !is_evaluation(&s) {
+                    stats.track_sequence(seq, s.header.sequence);
+                    *top = s.header.cycle;
+                }
+            }
+        }
+        stats.cycles = newest.iter().copied().min().unwrap_or(0);
+        Ok(if newest.iter().all(|&c| c >= last) {
+            Flow::Done
+        } else {
+            Flow::Continue
+        })
+    })?)
 }
 
 /// End-to-end and per-channel statistics of a pipeline flight (in `summary.json`).
@@ -404,40 +477,51 @@ struct Book {
 
 impl Book {
     /// Takes every pending sample of channel `ch` (0..4), handing cycle-indexed ones to `put`.
-    fn drain<T: Sample + protocol::services::Payload>(
+    fn drain<T: Sample, R: Subscribe<T>>(
         &mut self,
-        inbox: &Inbox<T>,
+        rx: &R,
         ch: usize,
         mut put: impl FnMut(usize, T),
     ) -> Result<(), RuntimeError> {
-        inbox.drain_events();
-        while let Some(s) = inbox.next()? {
-            if is_evaluation(&s) {
-                continue;
-            }
-            let mut gaps = Stats::default();
-            gaps.track_sequence(&mut self.seqs[ch], s.header().sequence);
-            self.gaps[ch] += gaps.dropped;
-            let i = s.header().cycle as usize;
-            if i < self.have.len() && self.have[i] & (1 << ch) == 0 {
-                self.have[i] |= 1 << ch;
-                if self.have[i] == ALL {
-                    self.complete += 1;
-                }
-                put(i, s);
-            }
+        while let Some(s) = rx.try_next()? {
+            self.take(ch, s, &mut put);
         }
         Ok(())
+    }
+
+    /// Books one sample of channel `ch`.
+    fn take<T: Sample>(&mut self, ch: usize, s: T, put: &mut impl FnMut(usize, T)) {
+        if is_evaluation(&s) {
+            return;
+        }
+        let mut gaps = Stats::default();
+        gaps.track_sequence(&mut self.seqs[ch], s.header().sequence);
+        self.gaps[ch] += gaps.dropped;
+        let i = s.header().cycle as usize;
+        if i < self.have.len() && self.have[i] & (1 << ch) == 0 {
+            self.have[i] |= 1 << ch;
+            if self.have[i] == ALL {
+                self.complete += 1;
+            }
+            put(i, s);
+        }
     }
 }
 
 /// The logger: records every channel, writes `log.csv`, `summary.json` and the plots.
-fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<Exit> {
+fn logger<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
     let out_dir = args.out.clone().context("the logger needs --out DIR")?;
-    let plants: Inbox<PlantSample> = p.inbox(Channel::Plant)?;
-    let states: Inbox<StateEstimate> = p.inbox(Channel::State)?;
-    let setpoints: Inbox<AttitudeSetpoint> = p.inbox(Channel::Setpoint)?;
-    let commands: Inbox<ActuatorCommand> = p.inbox(Channel::Command)?;
+    let me = p.id.name();
+    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Plant, me, false)?;
+    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
+    let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, false)?;
+    // lock-step: woken by each command, the last sample of a cycle or an evaluation
+    let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, me, args.lockstep)?;
     let n = cfg.cycles() as usize + 1;
     let mut records = vec![Record::default(); n];
     let mut book = Book {
@@ -446,25 +530,36 @@ fn logger(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<
         seqs: [None; 4],
         gaps: [0; 4],
     };
-    let listeners = [
-        &plants.listener,
-        &states.listener,
-        &setpoints.listener,
-        &commands.listener,
-    ];
-    let exit = p.run_on_wake(&listeners, |stats| {
-        book.drain(&plants, 0, |i, s| records[i].plant = s)?;
-        book.drain(&states, 1, |i, s| records[i].estimate = s)?;
-        book.drain(&setpoints, 2, |i, s| records[i].setpoint = s)?;
-        book.drain(&commands, 3, |i, s| records[i].command = s)?;
-        let complete = book.complete;
-        stats.cycles = complete as u64;
-        Ok(if complete == n {
+    let done = |book: &Book, stats: &mut Stats| {
+        stats.cycles = book.complete as u64;
+        if book.complete == n {
             Flow::Done
         } else {
             Flow::Continue
-        })
-    })?;
+        }
+    };
+    let exit = if args.lockstep {
+        // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
+        // per cycle): drain at every command, or the buffers overflow between polls
+        p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
+            book.drain(&plants, 0, |i, s| records[i].plant = s)?;
+            book.drain(&states, 1, |i, s| records[i].estimate = s)?;
+            book.drain(&setpoints, 2, |i, s| records[i].setpoint = s)?;
+            book.take(3, *c, &mut |i, s| records[i].command = s);
+            Ok(done(&book, stats))
+        })?
+    } else {
+        // real time: polled, never woken per sample; a wake-up per sample would cost the
+        // control stages more than anything else in their cycle
+        let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
+        p.run_every(poll, |stats| {
+            book.drain(&plants, 0, |i, s| records[i].plant = s)?;
+            book.drain(&states, 1, |i, s| records[i].estimate = s)?;
+            book.drain(&setpoints, 2, |i, s| records[i].setpoint = s)?;
+            book.drain(&commands, 3, |i, s| records[i].command = s)?;
+            Ok(done(&book, stats))
+        })?
+    };
     // outputs are written after the flight: the loop itself does no I/O
     let (have, gap_counts) = (book.have, book.gaps);
     let kept: Vec<Record> = records
@@ -549,6 +644,23 @@ fn write_outputs(
     let f = std::fs::File::create(dir.join("log.csv"))
         .with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
     crate::csv::write(log, f)?;
+    let timing: Vec<bench::timing::CycleTiming> = log
+        .records
+        .iter()
+        .map(|r| bench::timing::CycleTiming {
+            cycle: r.plant.header.cycle,
+            stages: [
+                &r.plant.header,
+                &r.estimate.header,
+                &r.setpoint.header,
+                &r.command.header,
+            ]
+            .map(bench::timing::StageTimes::of),
+        })
+        .collect();
+    let f = std::fs::File::create(dir.join("timing.csv"))
+        .with_context(|| format!("cannot write {}/timing.csv", dir.display()))?;
+    bench::timing::write_csv(&timing, f)?;
     let case = "flight";
     let mut tracking = summarize(case, cfg, log);
     tracking.timing = "sensor->actuator latency (multi-process)";

@@ -101,7 +101,7 @@ pub struct Summary {
 /// Time from which `err` stays below `bound` (None when the last sample is not below it).
 fn settle(t: &[f64], err: &[f64], bound: f64) -> Option<f64> {
     match err.iter().rposition(|e| e.is_nan() || *e >= bound) {
-        None => Some(t[0]),
+        None => t.first().copied(),
         Some(i) if i + 1 < t.len() => Some(t[i + 1]),
         Some(_) => None,
     }

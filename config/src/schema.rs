@@ -25,6 +25,142 @@ pub struct FlightConfig {
     /// Processes of the real-time pipeline (`cascade fly`).
     #[serde(default)]
     pub stages: StagesConfig,
+    /// Transport, placement and waiting of the real-time pipeline.
+    #[serde(default)]
+    pub pipeline: PipelineConfig,
+}
+
+/// Data transport of the pipeline's four channels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TransportChoice {
+    /// iceoryx2 zero-copy shared memory.
+    #[default]
+    Iceoryx2,
+    /// Unix-domain datagram sockets (for comparison).
+    Uds,
+    /// UDP on loopback (for comparison).
+    Udp,
+}
+
+/// How iceoryx2 wakes a stage whose input has arrived.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WakeChoice {
+    /// A futex doorbell per channel next to the iceoryx2 service.
+    #[default]
+    Doorbell,
+    /// iceoryx2's event service (a Unix datagram per notification).
+    Event,
+}
+
+/// Where the stage processes run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Placement {
+    /// Plant, estimator, outer and inner loop pinned to the last core, with SCHED_FIFO
+    /// priorities rising along the data flow so each sample preempts its producer at once; the
+    /// logger and the supervisor on the other cores. A same-core wake-up costs ~4 µs here, a
+    /// cross-core one 25–40 µs.
+    #[default]
+    OneCore,
+    /// The four stages round-robin over the cores in data-flow order (every hop crosses).
+    Spread,
+    /// No pinning: the scheduler decides.
+    Unpinned,
+}
+
+/// Whether the stages run under SCHED_FIFO.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FifoChoice {
+    /// SCHED_FIFO when permitted (root or CAP_SYS_NICE), else the normal scheduler with a
+    /// warning.
+    #[default]
+    Auto,
+    /// SCHED_FIFO, refusing to start without it.
+    On,
+    /// The normal scheduler.
+    Off,
+}
+
+/// How an event-driven stage waits for its input.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitChoice {
+    /// Block in the kernel until the producer wakes it.
+    #[default]
+    Block,
+    /// Sleep until shortly before the input is due (the tick schedule is known), then poll
+    /// for a bounded time, then block. Only useful when producer and consumer are on
+    /// different cores.
+    Spin,
+}
+
+/// `[pipeline]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Data transport.
+    #[serde(default)]
+    pub transport: TransportChoice,
+    /// How iceoryx2 wakes a waiting stage (`transport = "iceoryx2"`).
+    #[serde(default)]
+    pub wake: WakeChoice,
+    /// Process placement.
+    #[serde(default)]
+    pub placement: Placement,
+    /// SCHED_FIFO.
+    #[serde(default)]
+    pub fifo: FifoChoice,
+    /// SCHED_FIFO priority of the plant; estimator, outer and inner loop get +1, +2, +3.
+    #[serde(default = "default_fifo_priority")]
+    pub fifo_priority: i32,
+    /// Waiting strategy.
+    #[serde(default)]
+    pub wait: WaitChoice,
+    /// `wait = "spin"`: start polling this long before the input is due, µs.
+    #[serde(default = "default_spin_lead_us")]
+    pub spin_lead_us: f64,
+    /// `wait = "spin"`: poll at most this long past the due time, then block, µs.
+    #[serde(default = "default_spin_budget_us")]
+    pub spin_budget_us: f64,
+    /// Extra subscribers on the state channel (the bench's fan-out), 0–8.
+    #[serde(default)]
+    pub fanout: usize,
+    /// The logger reads every channel this often (it is never woken per sample), ms.
+    #[serde(default = "default_logger_poll_ms")]
+    pub logger_poll_ms: f64,
+}
+
+fn default_fifo_priority() -> i32 {
+    50
+}
+fn default_spin_lead_us() -> f64 {
+    20.0
+}
+fn default_spin_budget_us() -> f64 {
+    100.0
+}
+fn default_logger_poll_ms() -> f64 {
+    2.0
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            transport: TransportChoice::default(),
+            wake: WakeChoice::default(),
+            placement: Placement::default(),
+            fifo: FifoChoice::default(),
+            fifo_priority: default_fifo_priority(),
+            wait: WaitChoice::default(),
+            spin_lead_us: default_spin_lead_us(),
+            spin_budget_us: default_spin_budget_us(),
+            fanout: 0,
+            logger_poll_ms: default_logger_poll_ms(),
+        }
+    }
 }
 
 /// `[stages.<name>]`: how the supervisor runs one stage process.

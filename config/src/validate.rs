@@ -245,7 +245,9 @@ impl FlightConfig {
                 ));
             }
             if let Some(c) = st.core {
-                let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+                // cores online, not this process's affinity (a stage inherits its supervisor's)
+                // SAFETY: plain sysconf query.
+                let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
                 if c >= n {
                     return Err(ConfigError::invalid(
                         format!("stages.{name}.core"),
@@ -263,6 +265,30 @@ impl FlightConfig {
                     "a path or a command name",
                 ));
             }
+        }
+        let pl = &self.pipeline;
+        if !(1..=96).contains(&pl.fifo_priority) {
+            return Err(ConfigError::invalid(
+                "pipeline.fifo_priority",
+                pl.fifo_priority,
+                "allowed range [1, 96] (the stages use it to +3)",
+            ));
+        }
+        range("pipeline.spin_lead_us", pl.spin_lead_us, 0.0, 1e5, true)?;
+        range("pipeline.spin_budget_us", pl.spin_budget_us, 0.0, 1e5, true)?;
+        range(
+            "pipeline.logger_poll_ms",
+            pl.logger_poll_ms,
+            0.0,
+            100.0,
+            false,
+        )?;
+        if pl.fanout > protocol::services::MAX_FANOUT {
+            return Err(ConfigError::invalid(
+                "pipeline.fanout",
+                pl.fanout,
+                format!("allowed range [0, {}]", protocol::services::MAX_FANOUT),
+            ));
         }
         self.trajectory.validate()
     }

@@ -26,6 +26,7 @@ impl PassThrough {
                 source_time_ns: s.header.publish_time_ns,
                 stage: StageId::Estimator.wire(),
                 flags: 0,
+                ..Default::default()
             },
             position: s.position,
             velocity: s.velocity,

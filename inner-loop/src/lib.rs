@@ -102,6 +102,7 @@ impl InnerLoop {
                 source_time_ns: sp.header.source_time_ns,
                 stage: StageId::InnerLoop.wire(),
                 flags: fl,
+                ..Default::default()
             },
             tau_tilde: tau_tilde.into(),
             tau: tau.into(),

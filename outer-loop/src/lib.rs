@@ -169,6 +169,7 @@ impl OuterLoop {
                 source_time_ns: state.header.source_time_ns,
                 stage: StageId::OuterLoop.wire(),
                 flags: out.flags,
+                ..Default::default()
             },
             xi_d: out.xi_d.map(|j| j.v),
             xi_d_dot: out.xi_d.map(|j| j.d),

@@ -16,7 +16,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod services;
 
 /// Version of the wire contract; part of every `type_name`.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
@@ -41,6 +41,8 @@ pub enum StageId {
     Logger = 5,
     /// Supervisor.
     Supervisor = 6,
+    /// Extra subscribers on the state channel (the bench's fan-out).
+    Fanout = 7,
 }
 
 impl StageId {
@@ -52,6 +54,17 @@ impl StageId {
         StageId::Estimator,
         StageId::Plant,
     ];
+
+    /// Position in the data flow of a cycle (plant 0 … inner loop 3); `None` off the cycle.
+    pub fn chain_index(self) -> Option<usize> {
+        match self {
+            StageId::Plant => Some(0),
+            StageId::Estimator => Some(1),
+            StageId::OuterLoop => Some(2),
+            StageId::InnerLoop => Some(3),
+            _ => None,
+        }
+    }
 
     /// The wire value.
     pub const fn wire(self) -> u32 {
@@ -68,6 +81,7 @@ impl StageId {
             StageId::InnerLoop,
             StageId::Logger,
             StageId::Supervisor,
+            StageId::Fanout,
         ]
         .into_iter()
         .find(|s| s.wire() == v)
@@ -83,6 +97,7 @@ impl StageId {
             StageId::InnerLoop => "inner-loop",
             StageId::Logger => "logger",
             StageId::Supervisor => "supervisor",
+            StageId::Fanout => "fanout",
         }
     }
 }
@@ -90,7 +105,7 @@ impl StageId {
 /// Header carried by every sample.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Header.v1")]
+#[type_name("cascade.Header.v2")]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
     pub sequence: u64,
@@ -102,6 +117,12 @@ pub struct Header {
     pub publish_time_ns: u64,
     /// CLOCK_MONOTONIC of the plant sample this one derives from, ns.
     pub source_time_ns: u64,
+    /// When the producer should have started this cycle, CLOCK_MONOTONIC ns: the tick deadline
+    /// for the plant, the input's publication for an event-driven stage (0 offline).
+    pub scheduled_time_ns: u64,
+    /// When the producer actually started this cycle (woke, or took its input), CLOCK_MONOTONIC
+    /// ns; `wake − scheduled` is its wake-up latency, `publish − wake` its compute time.
+    pub wake_time_ns: u64,
     /// Producer, a [`StageId`] wire value.
     pub stage: u32,
     /// Status bits, see [`flags`].
@@ -128,7 +149,7 @@ pub mod flags {
 /// What the plant publishes each tick: its true state (ground truth until sensors arrive).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.PlantSample.v1")]
+#[type_name("cascade.PlantSample.v2")]
 pub struct PlantSample {
     /// Header.
     pub header: Header,
@@ -151,7 +172,7 @@ pub struct PlantSample {
 /// The estimator's output: what the controllers fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.StateEstimate.v1")]
+#[type_name("cascade.StateEstimate.v2")]
 pub struct StateEstimate {
     /// Header.
     pub header: Header,
@@ -168,7 +189,7 @@ pub struct StateEstimate {
 /// The outer loop's output: the attitude the inner loop must track and the translational input.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.AttitudeSetpoint.v1")]
+#[type_name("cascade.AttitudeSetpoint.v2")]
 pub struct AttitudeSetpoint {
     /// Header.
     pub header: Header,
@@ -191,7 +212,7 @@ pub struct AttitudeSetpoint {
 /// The inner loop's output: what the actuators must do.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.ActuatorCommand.v1")]
+#[type_name("cascade.ActuatorCommand.v2")]
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
@@ -229,7 +250,7 @@ pub mod lifecycle {
 /// Liveness and statistics of a stage process, published at start, periodically and at exit.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Heartbeat.v1")]
+#[type_name("cascade.Heartbeat.v2")]
 pub struct Heartbeat {
     /// Header (`stage` says who).
     pub header: Header,

@@ -12,6 +12,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
 
 /// What can travel over a channel.
 pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
@@ -58,6 +59,20 @@ impl Channel {
         }
     }
 
+    /// The processes that subscribe to the channel in a flight, in delivery order: the readers
+    /// that poll first, the one the channel wakes last (socket transports address them by these
+    /// names and send in this order, so a consumer that preempts the publisher on its core finds
+    /// every other copy delivered — as iceoryx2 delivers all before it notifies).
+    pub fn consumers(self) -> &'static [&'static str] {
+        match self {
+            Channel::Plant => &["logger", "estimator"],
+            Channel::State => &["inner-loop", "logger", "outer-loop"],
+            Channel::Setpoint => &["logger", "inner-loop"],
+            Channel::Command => &["logger", "plant-sim"],
+            Channel::Heartbeat => &["supervisor"],
+        }
+    }
+
     /// The channel's QoS: the same in every process.
     pub fn qos(self) -> Qos {
         match self {
@@ -82,6 +97,9 @@ impl Channel {
 pub fn service_name(domain: &str, channel: Channel) -> String {
     format!("cascade/{domain}/{}", channel.path())
 }
+
+/// Extra subscribers the bench may add to the state channel (fan-out), named `fanout-<i>`.
+pub const MAX_FANOUT: usize = 8;
 
 /// Opening a service failed; the message says why in the user's terms.
 #[derive(Debug)]
@@ -115,17 +133,17 @@ fn err(what: &str, name: &str, e: impl Debug) -> ServiceError {
 }
 
 /// The pub-sub and event services of one channel.
-type Services<T> = (
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+type Services<T, S> = (
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>,
+    iceoryx2::service::port_factory::event::PortFactory<S>,
 );
 
 /// Opens (or creates) the pub-sub and event services of `channel` with its QoS.
-fn open<T: ZeroCopySend + Debug + Copy + 'static>(
-    node: &Node<ipc::Service>,
+fn open<T: ZeroCopySend + Debug + Copy + 'static, S: Service>(
+    node: &Node<S>,
     domain: &str,
     channel: Channel,
-) -> Result<Services<T>, ServiceError> {
+) -> Result<Services<T, S>, ServiceError> {
     let name = service_name(domain, channel);
     let sname: ServiceName = name
         .as_str()
@@ -154,29 +172,44 @@ fn open<T: ZeroCopySend + Debug + Copy + 'static>(
     Ok((pubsub, event))
 }
 
-/// A publisher that wakes its subscribers.
-pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
-    publisher: Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+/// A publisher that wakes its subscribers (over service type `S`: `ipc::Service`, or one with
+/// another event concept).
+pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static, S: Service = ipc::Service> {
+    publisher: Publisher<S, T, ()>,
+    /// `None` when the subscribers are woken another way (a doorbell) or not at all.
+    notifier: Option<Notifier<S>>,
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
-    /// Opens `channel` for publishing.
-    pub fn open(
-        node: &Node<ipc::Service>,
+impl<T: ZeroCopySend + Debug + Copy + 'static, S: Service> Outbox<T, S> {
+    /// Opens `channel` for publishing, notifying its listeners after each sample.
+    pub fn open(node: &Node<S>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+        Self::open_with(node, domain, channel, true)
+    }
+
+    /// Opens `channel` for publishing; `notify` = false when nobody listens on its event
+    /// service (a notify still reads the listener list in shared memory).
+    pub fn open_with(
+        node: &Node<S>,
         domain: &str,
         channel: Channel,
+        notify: bool,
     ) -> Result<Self, ServiceError> {
-        let (pubsub, event) = open::<T>(node, domain, channel)?;
+        let (pubsub, event) = open::<T, S>(node, domain, channel)?;
         let name = service_name(domain, channel);
         let publisher = pubsub
             .publisher_builder()
             .create()
             .map_err(|e| err("cannot publish on", &name, e))?;
-        let notifier = event
-            .notifier_builder()
-            .create()
-            .map_err(|e| err("cannot notify on", &name, e))?;
+        let notifier = if notify {
+            Some(
+                event
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| err("cannot notify on", &name, e))?,
+            )
+        } else {
+            None
+        };
         Ok(Self {
             publisher,
             notifier,
@@ -193,37 +226,51 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             .write_payload(*value)
             .send()
             .map_err(|e| err("cannot send on", "publisher", e))?;
-        self.notifier
-            .notify()
-            .map_err(|e| err("cannot notify", "listeners", e))?;
+        if let Some(n) = &self.notifier {
+            n.notify()
+                .map_err(|e| err("cannot notify", "listeners", e))?;
+        }
         Ok(())
     }
 }
 
-/// A subscriber with the listener its WaitSet waits on.
-pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static> {
-    subscriber: Subscriber<ipc::Service, T, ()>,
-    /// The listener to attach to a WaitSet.
-    pub listener: Listener<ipc::Service>,
+/// A subscriber, with the listener that wakes it if it is a triggering input.
+pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static, S: Service = ipc::Service> {
+    subscriber: Subscriber<S, T, ()>,
+    /// The listener to wait on; `None` for a polled input (publishers then never spend a
+    /// wake-up on it: only the input that triggers a stage is notified).
+    pub listener: Option<Listener<S>>,
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
-    /// Opens `channel` for receiving.
-    pub fn open(
-        node: &Node<ipc::Service>,
+impl<T: ZeroCopySend + Debug + Copy + 'static, S: Service> Inbox<T, S> {
+    /// Opens `channel` for receiving, with a listener to wait on.
+    pub fn open(node: &Node<S>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+        Self::open_with(node, domain, channel, true)
+    }
+
+    /// Opens `channel` for receiving; `listen` = false for an input that is only polled.
+    pub fn open_with(
+        node: &Node<S>,
         domain: &str,
         channel: Channel,
+        listen: bool,
     ) -> Result<Self, ServiceError> {
-        let (pubsub, event) = open::<T>(node, domain, channel)?;
+        let (pubsub, event) = open::<T, S>(node, domain, channel)?;
         let name = service_name(domain, channel);
         let subscriber = pubsub
             .subscriber_builder()
             .create()
             .map_err(|e| err("cannot subscribe to", &name, e))?;
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(|e| err("cannot listen on", &name, e))?;
+        let listener = if listen {
+            Some(
+                event
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| err("cannot listen on", &name, e))?,
+            )
+        } else {
+            None
+        };
         Ok(Self {
             subscriber,
             listener,
@@ -239,8 +286,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
         }
     }
 
-    /// Consumes pending wake-ups (the WaitSet would spin otherwise).
+    /// Consumes pending wake-ups (a wait would return at once otherwise).
     pub fn drain_events(&self) {
-        let _ = self.listener.try_wait(|_| {});
+        if let Some(l) = &self.listener {
+            let _ = l.try_wait(|_| {});
+        }
     }
 }

@@ -1,25 +1,30 @@
 //! The stage runtime shared by every process of the pipeline: the iceoryx2 node (dead nodes of
-//! an earlier crash are cleaned on creation), the event-driven loop (a WaitSet on the input's
-//! listener — busy-polling four processes on two cores collapses), the absolute-time clock of
-//! the plant's tick, core pinning, SCHED_FIFO and mlockall, statistics and heartbeats, and
-//! clean shutdown on SIGINT/SIGTERM (the WaitSet returns on them).
+//! an earlier crash are cleaned on creation), the data [`transport`] (iceoryx2, or sockets for
+//! comparison), the event-driven loop (block on the triggering input, or spin briefly when the
+//! tick schedule says it is due — busy-polling four processes on two cores collapses), the
+//! absolute-time clock of the plant's tick, core pinning, SCHED_FIFO and mlockall, statistics
+//! and heartbeats, and clean shutdown on SIGINT/SIGTERM.
 //!
 //! Nothing here allocates or blocks inside a cycle: ports are created before the loop, samples
 //! are copied in and out of shared memory by value.
 
 pub mod clock;
 pub mod process;
+pub mod transport;
 
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use protocol::services::{Channel, Inbox, Outbox, ServiceError};
-use protocol::{Header, Heartbeat, PROTOCOL_VERSION, StageId, lifecycle};
+use protocol::{Header, Heartbeat, PROTOCOL_VERSION, Sample, StageId, lifecycle};
 use std::time::Duration;
+use transport::{Subscribe, WaitPolicy};
 
 pub use process::ProcessOptions;
 
 /// Interval of the periodic heartbeat.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
+
+/// Shortest blocking wait, ns (a zero timeout would turn a wait into a poll).
+const MIN_WAIT_NS: u64 = 10_000;
 
 /// Per-stage counters, published in every heartbeat.
 #[derive(Clone, Copy, Debug, Default)]
@@ -70,8 +75,8 @@ pub struct StageProcess {
     pub id: StageId,
     /// The domain of its services.
     pub domain: String,
-    /// The iceoryx2 node.
-    pub node: Node<ipc::Service>,
+    /// The iceoryx2 node (shared with the [`transport::Iceoryx2`] transport).
+    pub node: std::rc::Rc<Node<ipc::Service>>,
     heartbeat: Outbox<Heartbeat>,
     /// Counters.
     pub stats: Stats,
@@ -100,8 +105,12 @@ impl StageProcess {
     /// Creates the node `cascade-<stage>` (cleaning dead nodes of earlier crashes) and the
     /// heartbeat publisher, after applying the process options.
     pub fn new(id: StageId, domain: &str, opts: &ProcessOptions) -> Result<Self, RuntimeError> {
-        opts.apply()
-            .map_err(|e| RuntimeError(format!("{}: {e}", id.name())))?;
+        if let Some(w) = opts
+            .apply()
+            .map_err(|e| RuntimeError(format!("{}: {e}", id.name())))?
+        {
+            eprintln!("{}: warning: {w}", id.name());
+        }
         let name: NodeName = format!("cascade-{}", id.name())
             .as_str()
             .try_into()
@@ -120,7 +129,7 @@ impl StageProcess {
         Ok(Self {
             id,
             domain: domain.to_string(),
-            node,
+            node: std::rc::Rc::new(node),
             heartbeat,
             stats: Stats::default(),
             beats: 0,
@@ -168,78 +177,87 @@ impl StageProcess {
         let _ = self.heartbeat.send(&hb);
     }
 
-    /// Event-driven loop: wakes when `inbox` has samples, hands each to `on_sample` in order,
-    /// beats every [`HEARTBEAT_PERIOD`], and returns on [`Flow::Done`] or SIGINT/SIGTERM.
-    pub fn run_on<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(
+    /// The loop of an event-driven stage: takes every sample of its triggering input in order
+    /// and hands it to `on_sample` with the time it was taken (CLOCK_MONOTONIC ns), waiting by
+    /// `policy` in between; beats every [`HEARTBEAT_PERIOD`]; returns on [`Flow::Done`] or
+    /// SIGINT/SIGTERM.
+    pub fn run_on<T: Sample, R: Subscribe<T>>(
         &mut self,
-        inbox: &Inbox<T>,
-        mut on_sample: impl FnMut(&mut Stats, &T) -> Result<Flow, RuntimeError>,
+        rx: &R,
+        policy: WaitPolicy,
+        mut on_sample: impl FnMut(&mut Stats, &T, u64) -> Result<Flow, RuntimeError>,
     ) -> Result<Exit, RuntimeError> {
-        self.run_on_wake(&[&inbox.listener], |stats| {
-            inbox.drain_events();
-            while let Some(sample) = inbox.next()? {
-                if on_sample(stats, &sample)? == Flow::Done {
-                    return Ok(Flow::Done);
+        let beat_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
+        self.beat(lifecycle::READY);
+        let mut next_beat = clock::monotonic_ns() + beat_ns;
+        // when the next input should be published, known from the tick schedule
+        let mut due: Option<u64> = None;
+        loop {
+            let mut got = rx.try_next()?;
+            if got.is_none()
+                && let (
+                    WaitPolicy::Spin {
+                        lead_ns, budget_ns, ..
+                    },
+                    Some(due),
+                ) = (policy, due)
+            {
+                let start = due.saturating_sub(lead_ns).min(next_beat);
+                if clock::monotonic_ns() < start {
+                    clock::sleep_until_ns(start);
+                }
+                let until = due + budget_ns;
+                while got.is_none() && clock::monotonic_ns() < until {
+                    got = rx.try_next()?;
+                    core::hint::spin_loop();
                 }
             }
-            Ok(Flow::Continue)
-        })
-    }
-
-    /// Event-driven loop over several inputs: `on_wake` runs whenever any listener fires (it
-    /// drains the inboxes itself); beats every [`HEARTBEAT_PERIOD`]; returns on [`Flow::Done`]
-    /// or SIGINT/SIGTERM.
-    pub fn run_on_wake(
-        &mut self,
-        listeners: &[&iceoryx2::port::listener::Listener<ipc::Service>],
-        mut on_wake: impl FnMut(&mut Stats) -> Result<Flow, RuntimeError>,
-    ) -> Result<Exit, RuntimeError> {
-        let who = self.id.name();
-        let ws = move |e: &dyn core::fmt::Debug| RuntimeError(format!("{who}: waitset: {e:?}"));
-        let waitset = WaitSetBuilder::new()
-            .create::<ipc::Service>()
-            .map_err(|e| ws(&e))?;
-        let mut guards = Vec::with_capacity(listeners.len());
-        for l in listeners {
-            guards.push(waitset.attach_notification(*l).map_err(|e| ws(&e))?);
-        }
-        let tick = waitset
-            .attach_interval(HEARTBEAT_PERIOD)
-            .map_err(|e| ws(&e))?;
-        self.beat(lifecycle::READY);
-        // samples that arrived before the WaitSet existed
-        if on_wake(&mut self.stats)? == Flow::Done {
-            return Ok(Exit::Done);
-        }
-        loop {
-            let mut flow: Result<Flow, RuntimeError> = Ok(Flow::Continue);
-            let mut beat_due = false;
-            let mut woke = false;
-            let run = waitset.wait_and_process_once(|id| {
-                if id.has_event_from(&tick) {
-                    beat_due = true;
-                } else if guards.iter().any(|g| id.has_event_from(g)) {
-                    woke = true;
+            if got.is_none() {
+                let left = next_beat.saturating_sub(clock::monotonic_ns());
+                got = rx.wait(Duration::from_nanos(left.max(MIN_WAIT_NS)))?;
+            }
+            let now = clock::monotonic_ns();
+            if let Some(s) = got {
+                if let WaitPolicy::Spin { period_ns, .. } = policy {
+                    due = Some(s.header().publish_time_ns + period_ns);
                 }
-                CallbackProgression::Continue
-            });
-            match run {
-                Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+                if on_sample(&mut self.stats, &s, now)? == Flow::Done {
+                    return Ok(Exit::Done);
+                }
+            }
+            if now >= next_beat {
+                next_beat = now + beat_ns;
+                self.beat(lifecycle::RUNNING);
+                if self.signalled() {
                     return Ok(Exit::Signal);
                 }
-                Ok(_) => {}
-                Err(e) => return Err(ws(&e)),
             }
-            if woke {
-                flow = on_wake(&mut self.stats);
+        }
+    }
+
+    /// The loop of a polled stage (the logger): calls `on_tick` every `period` on an absolute
+    /// schedule, beats every [`HEARTBEAT_PERIOD`], returns on [`Flow::Done`] or a signal.
+    pub fn run_every(
+        &mut self,
+        period: Duration,
+        mut on_tick: impl FnMut(&mut Stats) -> Result<Flow, RuntimeError>,
+    ) -> Result<Exit, RuntimeError> {
+        let (period_ns, beat_ns) = (period.as_nanos() as u64, HEARTBEAT_PERIOD.as_nanos() as u64);
+        self.beat(lifecycle::READY);
+        let mut next = clock::monotonic_ns();
+        let mut next_beat = next + beat_ns;
+        loop {
+            if on_tick(&mut self.stats)? == Flow::Done {
+                return Ok(Exit::Done);
             }
-            match flow {
-                Ok(Flow::Done) => return Ok(Exit::Done),
-                Err(e) => return Err(e),
-                Ok(Flow::Continue) => {}
-            }
-            if beat_due {
+            next += period_ns;
+            clock::sleep_until_ns(next);
+            if next >= next_beat {
+                next_beat = next + beat_ns;
                 self.beat(lifecycle::RUNNING);
+                if self.signalled() {
+                    return Ok(Exit::Signal);
+                }
             }
         }
     }

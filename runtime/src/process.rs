@@ -3,39 +3,108 @@
 /// Placement and scheduling of a stage process.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ProcessOptions {
-    /// Pin to this CPU core.
-    pub core: Option<usize>,
+    /// Allowed CPU cores as a bit mask (bit i = core i); `None` = any.
+    pub cores: Option<u64>,
     /// Run under SCHED_FIFO at this priority (1–99).
     pub fifo_priority: Option<i32>,
+    /// A refused SCHED_FIFO is a warning, not an error (`pipeline.fifo = "auto"`).
+    pub fifo_optional: bool,
     /// Lock all pages in memory (no page faults in the loop).
     pub mlockall: bool,
 }
 
-impl ProcessOptions {
-    /// Applies the options; an option that was asked for and refused is an error.
-    pub fn apply(&self) -> Result<(), String> {
-        if let Some(core) = self.core {
-            let ids = core_affinity::get_core_ids().unwrap_or_default();
-            let id = ids.iter().find(|c| c.id == core).ok_or_else(|| {
-                format!(
-                    "core = {core}: this machine has cores {:?}",
-                    ids.iter().map(|c| c.id).collect::<Vec<_>>()
-                )
-            })?;
-            if !core_affinity::set_for_current(*id) {
-                return Err(format!("core = {core}: pinning refused"));
+/// Number of CPU cores online on this machine (not `available_parallelism`, which counts only
+/// the cores of this process's affinity mask — a pinned supervisor's child would see one).
+pub fn core_count() -> usize {
+    // SAFETY: plain sysconf query.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n >= 1 { n as usize } else { 1 }
+}
+
+/// True when this process may use SCHED_FIFO (root, or a non-zero RLIMIT_RTPRIO).
+pub fn fifo_permitted() -> bool {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: plain syscalls with valid pointers.
+    unsafe {
+        libc::geteuid() == 0
+            || (libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) == 0 && lim.rlim_cur > 0)
+    }
+}
+
+/// Pins the calling thread to the cores of `mask`, and checks that it took. (A child inherits
+/// its parent's mask, so this must be able to widen it: `sched_setaffinity` directly, not a
+/// helper that only offers the cores of the current mask.)
+pub fn set_affinity(mask: u64) -> Result<(), String> {
+    let n = core_count();
+    let refused = |why: String| {
+        format!(
+            "cores {:?}: pinning refused ({why}); this machine has cores 0..{}",
+            cores_of(mask),
+            n - 1
+        )
+    };
+    if mask == 0 || (n < 64 && mask >> n != 0) {
+        return Err(refused("no such core".into()));
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET/CPU_ISSET stay within it for
+    // i < 64; the syscalls get valid pointers and the set's size.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for i in 0..64 {
+            if mask & (1 << i) != 0 {
+                libc::CPU_SET(i, &mut set);
             }
         }
+        if libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(refused(std::io::Error::last_os_error().to_string()));
+        }
+        let mut now: libc::cpu_set_t = std::mem::zeroed();
+        libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut now);
+        let got = (0..64)
+            .filter(|&i| libc::CPU_ISSET(i, &now))
+            .fold(0u64, |m, i| m | 1 << i);
+        if got != mask {
+            return Err(refused(format!(
+                "the kernel kept cores {:?}",
+                cores_of(got)
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The core numbers of a mask.
+pub fn cores_of(mask: u64) -> Vec<usize> {
+    (0..64).filter(|i| mask & (1 << i) != 0).collect()
+}
+
+impl ProcessOptions {
+    /// Applies the options. An option that was asked for and refused is an error, except an
+    /// optional SCHED_FIFO, which comes back as a warning.
+    pub fn apply(&self) -> Result<Option<String>, String> {
+        if let Some(mask) = self.cores {
+            set_affinity(mask)?;
+        }
+        let mut warning = None;
         if let Some(prio) = self.fifo_priority {
             let param = libc::sched_param {
                 sched_priority: prio,
             };
             // SAFETY: plain syscall on this process with a valid sched_param.
             if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-                return Err(format!(
-                    "fifo_priority = {prio}: SCHED_FIFO refused ({}); run as root or grant CAP_SYS_NICE",
-                    std::io::Error::last_os_error()
-                ));
+                let e = std::io::Error::last_os_error();
+                if self.fifo_optional {
+                    warning = Some(format!(
+                        "SCHED_FIFO refused ({e}); running on the normal scheduler (pipeline.fifo = \"auto\"); run as root or grant CAP_SYS_NICE for real-time priority"
+                    ));
+                } else {
+                    return Err(format!(
+                        "fifo_priority = {prio}: SCHED_FIFO refused ({e}); run as root or grant CAP_SYS_NICE"
+                    ));
+                }
             }
         }
         if self.mlockall {
@@ -47,6 +116,42 @@ impl ProcessOptions {
                 ));
             }
         }
-        Ok(())
+        Ok(warning)
+    }
+}
+
+/// Where stage `id` runs and at what priority, from `[pipeline]` (placement, fifo) and
+/// `[stages.<name>]` (an explicit core or priority wins). Lock-step has no deadlines, so its
+/// stages keep the normal scheduler: four busy SCHED_FIFO stages would starve a logger that
+/// shares their core.
+pub fn options_for(
+    cfg: &config::FlightConfig,
+    id: protocol::StageId,
+    lockstep: bool,
+) -> ProcessOptions {
+    let pl = &cfg.pipeline;
+    let n = core_count().min(64);
+    let control = 1u64 << (n - 1);
+    let all = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+    let chain = id.chain_index();
+    let cores = match (pl.placement, chain) {
+        (config::Placement::OneCore, Some(_)) => Some(control),
+        // the logger (and the supervisor) keep off the control core
+        (config::Placement::OneCore, None) if n >= 2 => Some(all & !control),
+        (config::Placement::Spread, Some(i)) => Some(1u64 << (i % n)),
+        _ => None,
+    };
+    let fifo = match (pl.fifo, chain) {
+        _ if lockstep => None,
+        (config::FifoChoice::Off, _) | (_, None) => None,
+        // rising along the data flow: on one core a published sample preempts its producer
+        (_, Some(i)) => Some(pl.fifo_priority + i as i32),
+    };
+    let sc = cfg.stages.of(id);
+    ProcessOptions {
+        cores: sc.core.map(|c| 1u64 << c).or(cores),
+        fifo_priority: sc.fifo_priority.filter(|_| !lockstep).or(fifo),
+        fifo_optional: sc.fifo_priority.is_none() && pl.fifo == config::FifoChoice::Auto,
+        mlockall: sc.mlockall,
     }
 }

@@ -1,0 +1,494 @@
+//! One bench run: for each rate, the real multi-process pipeline once per variant (each a
+//! `cascade fly` of the user's config with `[pipeline]` overridden), then the floors, all
+//! reduced to hdrhistograms and counters.
+
+use crate::floor::{self, ns_histogram};
+use crate::timing::{self, CycleTiming};
+use config::{FifoChoice, FlightConfig, Placement, TransportChoice, WaitChoice, WakeChoice};
+use hdrhistogram::Histogram;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// How the pipeline of one variant runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Variant {
+    /// Label in the table.
+    pub name: String,
+    /// `pipeline.transport`.
+    pub transport: TransportChoice,
+    /// `pipeline.wake`.
+    pub wake: WakeChoice,
+    /// `pipeline.placement`.
+    pub placement: Placement,
+    /// `pipeline.fifo`.
+    pub fifo: FifoChoice,
+    /// `pipeline.wait`.
+    pub wait: WaitChoice,
+    /// `pipeline.fanout`.
+    pub fanout: usize,
+}
+
+fn snake<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+impl Variant {
+    /// The settings as `key=value` words (for the table and the JSON).
+    pub fn settings(&self) -> String {
+        format!(
+            "{} wake={} {} fifo={} wait={} fanout={}",
+            snake(&self.transport),
+            snake(&self.wake),
+            snake(&self.placement),
+            snake(&self.fifo),
+            snake(&self.wait),
+            self.fanout
+        )
+    }
+}
+
+/// What the bench was asked.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// The `cascade` executable (runs `fly`).
+    pub exe: PathBuf,
+    /// The flight config the variants start from.
+    pub config: PathBuf,
+    /// Rates to run, Hz.
+    pub rates: Vec<f64>,
+    /// Flight length per variant, s.
+    pub duration_s: f64,
+    /// Cycles per variant instead of `duration_s` (the same at every rate).
+    pub cycles: Option<u64>,
+    /// Deadline for the overrun count, µs (default: one period).
+    pub deadline_us: Option<f64>,
+    /// Pipeline variants; the first is the reference of every ratio.
+    pub variants: Vec<Variant>,
+    /// Run the timer and compute floors.
+    pub floors: bool,
+    /// Folder for the flights' outputs and scratch files.
+    pub out: PathBuf,
+}
+
+/// Counters of one pipeline flight.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct Counters {
+    /// Cycles flown.
+    pub cycles: u64,
+    /// Cycles with all four samples at the logger.
+    pub cycles_logged: u64,
+    /// Samples lost: sequence gaps at the logger plus stage inputs dropped.
+    pub lost: u64,
+    /// Cycles whose sensor→actuator latency exceeded the deadline.
+    pub overruns: u64,
+    /// Ticks at which the plant had no command of the previous cycle (late command).
+    pub late_commands: u64,
+}
+
+/// A named latency distribution, ns.
+pub struct Metric {
+    /// e.g. "sensor->actuator".
+    pub name: String,
+    /// Values, ns.
+    pub hist: Histogram<u64>,
+}
+
+/// The outcome of one variant or floor at one rate.
+pub struct Outcome {
+    /// Row label.
+    pub name: String,
+    /// "pipeline", "timer floor", "hop floor", "cyclictest" or "compute floor".
+    pub kind: &'static str,
+    /// Settings or command line.
+    pub settings: String,
+    /// Distributions, the headline first.
+    pub metrics: Vec<Metric>,
+    /// Pipeline counters.
+    pub counters: Option<Counters>,
+    /// Why it could not run (the other results still stand).
+    pub error: Option<String>,
+}
+
+/// All outcomes at one rate.
+pub struct RateResult {
+    /// Hz.
+    pub rate_hz: f64,
+    /// Cycles per pipeline flight.
+    pub cycles: u64,
+    /// Deadline, ns.
+    pub deadline_ns: u64,
+    /// Variants first (reference first), then floors.
+    pub outcomes: Vec<Outcome>,
+}
+
+/// Histograms of a flight's per-cycle timestamps.
+pub fn analyze(rows: &[CycleTiming], period_ns: u64, deadline_ns: u64) -> (Vec<Metric>, u64) {
+    let mut e2e = ns_histogram();
+    let mut hops = [ns_histogram(), ns_histogram(), ns_histogram()];
+    let mut compute: [Histogram<u64>; 4] = std::array::from_fn(|_| ns_histogram());
+    let mut wake: [Histogram<u64>; 4] = std::array::from_fn(|_| ns_histogram());
+    let mut tick = ns_histogram();
+    let mut overruns = 0;
+    // cycle 0 is published before the clock starts: not a tick
+    let mut prev_wake: Option<u64> = None;
+    for r in rows.iter().filter(|r| r.cycle > 0) {
+        let l = r.end_to_end_ns();
+        e2e.saturating_record(l.max(1));
+        if l > deadline_ns {
+            overruns += 1;
+        }
+        for (i, h) in hops.iter_mut().enumerate() {
+            h.saturating_record(r.hop_ns(i).max(1));
+        }
+        for i in 0..4 {
+            compute[i].saturating_record(r.stages[i].compute_ns().max(1));
+            wake[i].saturating_record(r.stages[i].wake_latency_ns().max(1));
+        }
+        let w = r.stages[0].wake_ns;
+        if let Some(p) = prev_wake {
+            tick.saturating_record(w.saturating_sub(p).abs_diff(period_ns).max(1));
+        }
+        prev_wake = Some(w);
+    }
+    let mut m = vec![Metric {
+        name: "sensor->actuator".into(),
+        hist: e2e,
+    }];
+    let hop_names = [
+        "hop plant->estimator",
+        "hop estimator->outer",
+        "hop outer->inner",
+    ];
+    for (n, h) in hop_names.into_iter().zip(hops) {
+        m.push(Metric {
+            name: n.into(),
+            hist: h,
+        });
+    }
+    for (i, h) in compute.into_iter().enumerate() {
+        m.push(Metric {
+            name: format!("compute {}", timing::STAGES[i]),
+            hist: h,
+        });
+    }
+    for (i, h) in wake.into_iter().enumerate() {
+        m.push(Metric {
+            name: format!("wake-up {}", timing::STAGES[i]),
+            hist: h,
+        });
+    }
+    m.push(Metric {
+        name: "plant tick period jitter".into(),
+        hist: tick,
+    });
+    (m, overruns)
+}
+
+/// Writes the variant's config: the user's file with `[pipeline]`, the rate and a plant step
+/// that divides the period.
+fn variant_config(plan: &Plan, v: &Variant, rate_hz: f64, path: &Path) -> Result<(), String> {
+    let text = std::fs::read_to_string(&plan.config)
+        .map_err(|e| format!("{}: {e}", plan.config.display()))?;
+    let cfg = FlightConfig::load(&plan.config).map_err(|e| e.to_string())?;
+    let mut doc: toml_edit::DocumentMut = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", plan.config.display()))?;
+    let period = 1.0 / rate_hz;
+    let step = period / (period / cfg.plant.step_s).ceil();
+    doc["controller"]["rate_hz"] = toml_edit::value(rate_hz);
+    doc["plant"]["step_s"] = toml_edit::value(step);
+    let p = &mut doc["pipeline"];
+    if p.is_none() {
+        *p = toml_edit::table();
+    }
+    p["transport"] = toml_edit::value(snake(&v.transport));
+    p["wake"] = toml_edit::value(snake(&v.wake));
+    p["placement"] = toml_edit::value(snake(&v.placement));
+    p["fifo"] = toml_edit::value(snake(&v.fifo));
+    p["wait"] = toml_edit::value(snake(&v.wait));
+    p["fanout"] = toml_edit::value(v.fanout as i64);
+    std::fs::write(path, doc.to_string()).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn flight(
+    plan: &Plan,
+    v: &Variant,
+    rate_hz: f64,
+    duration_s: f64,
+    dir: &Path,
+) -> Result<(Vec<CycleTiming>, Counters), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let cfg_path = dir.join("flight.toml");
+    variant_config(plan, v, rate_hz, &cfg_path)?;
+    let log = std::fs::File::create(dir.join("fly.log")).map_err(|e| e.to_string())?;
+    let status = Command::new(&plan.exe)
+        .arg("fly")
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--duration")
+        .arg(duration_s.to_string())
+        .arg("--out")
+        .arg(dir)
+        .stdout(Stdio::from(log.try_clone().map_err(|e| e.to_string())?))
+        .stderr(Stdio::from(log))
+        .status()
+        .map_err(|e| format!("{}: {e}", plan.exe.display()))?;
+    if !status.success() {
+        let log = std::fs::read_to_string(dir.join("fly.log")).unwrap_or_default();
+        let tail: Vec<&str> = log.lines().rev().take(3).collect();
+        return Err(format!(
+            "flight failed ({status}); {}/fly.log ends: {}",
+            dir.display(),
+            tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+        ));
+    }
+    let f = std::fs::File::open(dir.join("timing.csv")).map_err(|e| e.to_string())?;
+    let rows = timing::read_csv(std::io::BufReader::new(f)).map_err(|e| e.to_string())?;
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("summary.json")).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
+    let p = &summary["pipeline"];
+    let num = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
+    let gaps: u64 = p["gaps"].as_array().map_or(0, |a| a.iter().map(num).sum());
+    let stages = p["stages"].as_array().cloned().unwrap_or_default();
+    let dropped: u64 = stages.iter().map(|s| num(&s["dropped"])).sum();
+    let late = stages
+        .iter()
+        .find(|s| s["stage"] == "plant-sim")
+        .map_or(0, |s| num(&s["overruns"]));
+    let expected = num(&p["cycles_expected"]);
+    let logged = num(&p["cycles_logged"]);
+    Ok((
+        rows,
+        Counters {
+            cycles: expected,
+            cycles_logged: logged,
+            lost: gaps + dropped + expected.saturating_sub(logged),
+            overruns: 0,
+            late_commands: late,
+        },
+    ))
+}
+
+fn bar(total_s: f64) -> ProgressBar {
+    let pb = ProgressBar::new((total_s * 10.0).ceil() as u64);
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {wide_bar} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb
+}
+
+/// Runs `f` while the bar advances with the wall clock for `expect_s` seconds.
+fn timed<T>(pb: &ProgressBar, msg: String, expect_s: f64, f: impl FnOnce() -> T) -> T {
+    pb.set_message(msg);
+    let start = pb.position();
+    let done = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            let t0 = Instant::now();
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                let ticks = (t0.elapsed().as_secs_f64().min(expect_s) * 10.0) as u64;
+                pb.set_position(start + ticks);
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        });
+        let out = f();
+        done.store(true, std::sync::atomic::Ordering::Relaxed);
+        pb.set_position(start + (expect_s * 10.0).ceil() as u64);
+        out
+    })
+}
+
+/// Runs the plan.
+pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
+    let cfg = FlightConfig::load(&plan.config).map_err(|e| e.to_string())?;
+    let duration = |rate: f64| plan.cycles.map_or(plan.duration_s, |c| c as f64 / rate);
+    // per rate: each flight (+ ~2 s start-up), the timer floor, cyclictest
+    let total: f64 = plan
+        .rates
+        .iter()
+        .map(|&r| {
+            plan.variants.len() as f64 * (duration(r) + 2.0)
+                + if plan.floors { 3.0 * duration(r) } else { 0.0 }
+        })
+        .sum();
+    let pb = bar(total);
+    let mut results = Vec::new();
+    for &rate in &plan.rates {
+        let duration_s = duration(rate);
+        let period_ns = (1e9 / rate).round() as u64;
+        let cycles = (duration_s * rate).round().max(1.0) as u64;
+        let deadline_ns = plan
+            .deadline_us
+            .map_or(period_ns, |d| (d * 1e3).round() as u64);
+        let mut outcomes = Vec::new();
+        for v in &plan.variants {
+            let dir = plan
+                .out
+                .join(format!("{}hz", rate))
+                .join(v.name.replace([' ', '/', ','], "_"));
+            let r = timed(
+                &pb,
+                format!("{rate} Hz {}", v.name),
+                duration_s + 2.0,
+                || flight(plan, v, rate, duration_s, &dir),
+            );
+            outcomes.push(match r {
+                Ok((rows, mut c)) => {
+                    let (metrics, overruns) = analyze(&rows, period_ns, deadline_ns);
+                    c.overruns = overruns;
+                    Outcome {
+                        name: v.name.clone(),
+                        kind: "pipeline",
+                        settings: v.settings(),
+                        metrics,
+                        counters: Some(c),
+                        error: None,
+                    }
+                }
+                Err(e) => Outcome {
+                    name: v.name.clone(),
+                    kind: "pipeline",
+                    settings: v.settings(),
+                    metrics: Vec::new(),
+                    counters: None,
+                    error: Some(e),
+                },
+            });
+        }
+        if plan.floors {
+            let mut rcfg = cfg.clone();
+            rcfg.controller.rate_hz = rate;
+            rcfg.plant.step_s = (1.0 / rate) / ((1.0 / rate) / cfg.plant.step_s).ceil();
+            // the plant's placement and priority under the reference variant
+            let mut pcfg = rcfg.clone();
+            if let Some(v) = plan.variants.first() {
+                pcfg.pipeline.placement = v.placement;
+                pcfg.pipeline.fifo = v.fifo;
+            }
+            let opts = runtime::process::options_for(&pcfg, protocol::StageId::Plant, false);
+            let r = timed(&pb, format!("{rate} Hz timer floor"), duration_s, || {
+                floor::timer_floor(period_ns, cycles, opts)
+            });
+            outcomes.push(match r {
+                Ok((wake, jitter)) => Outcome {
+                    name: "timer floor".into(),
+                    kind: "timer floor",
+                    settings: format!(
+                        "clock_nanosleep(ABSTIME) loop, cores {:?}, fifo {:?}",
+                        opts.cores.map(runtime::process::cores_of),
+                        opts.fifo_priority
+                    ),
+                    metrics: vec![
+                        Metric {
+                            name: "wake-up latency".into(),
+                            hist: wake,
+                        },
+                        Metric {
+                            name: "period jitter".into(),
+                            hist: jitter,
+                        },
+                    ],
+                    counters: None,
+                    error: None,
+                },
+                Err(e) => failed("timer floor", "timer floor", e),
+            });
+            let r = timed(&pb, format!("{rate} Hz hop floor"), duration_s, || {
+                floor::hop_floor(period_ns, cycles, opts)
+            });
+            outcomes.push(match r {
+                Ok(h) => Outcome {
+                    name: "hop floor".into(),
+                    kind: "hop floor",
+                    settings:
+                        "two processes, Unix socket pair, one round trip per tick, half of it"
+                            .into(),
+                    metrics: vec![Metric {
+                        name: "one hop (wake-up + switch)".into(),
+                        hist: h,
+                    }],
+                    counters: None,
+                    error: None,
+                },
+                Err(e) => failed("hop floor", "hop floor", e),
+            });
+            let core = opts
+                .cores
+                .filter(|m| m.count_ones() == 1)
+                .map(|m| m.trailing_zeros() as usize);
+            let prio = opts
+                .fifo_priority
+                .filter(|_| runtime::process::fifo_permitted());
+            let scratch = plan.out.join(format!("{}hz", rate));
+            let _ = std::fs::create_dir_all(&scratch);
+            if let Some(r) = timed(&pb, format!("{rate} Hz cyclictest"), duration_s, || {
+                floor::cyclictest(period_ns, cycles, prio, core, &scratch)
+            }) {
+                outcomes.push(match r {
+                    Ok((h, line)) => Outcome {
+                        name: "cyclictest".into(),
+                        kind: "cyclictest",
+                        settings: line,
+                        metrics: vec![Metric {
+                            name: "wake-up latency".into(),
+                            hist: h,
+                        }],
+                        counters: None,
+                        error: None,
+                    },
+                    Err(e) => failed("cyclictest", "cyclictest", e),
+                });
+            }
+            pb.set_message(format!("{rate} Hz compute floor"));
+            let f = floor::compute_floor(&rcfg, cycles.max(1000));
+            outcomes.push(Outcome {
+                name: "compute floor".into(),
+                kind: "compute floor",
+                settings: "all stages in one process, no transport".into(),
+                metrics: vec![
+                    Metric {
+                        name: "compute estimator+outer+inner".into(),
+                        hist: f.stages,
+                    },
+                    Metric {
+                        name: "control law (outer+inner)".into(),
+                        hist: f.control_law,
+                    },
+                    Metric {
+                        name: "plant period (RK4)".into(),
+                        hist: f.plant,
+                    },
+                ],
+                counters: None,
+                error: None,
+            });
+        }
+        results.push(RateResult {
+            rate_hz: rate,
+            cycles,
+            deadline_ns,
+            outcomes,
+        });
+    }
+    pb.finish_and_clear();
+    Ok(results)
+}
+
+fn failed(name: &str, kind: &'static str, e: String) -> Outcome {
+    Outcome {
+        name: name.into(),
+        kind,
+        settings: String::new(),
+        metrics: Vec::new(),
+        counters: None,
+        error: Some(e),
+    }
+}

@@ -1,0 +1,232 @@
+//! `cascade bench`: the latency and jitter benchmark of the real multi-process pipeline, with
+//! the transports, placements and floors compared in one run (the work is in the `bench`
+//! crate; this is its command line).
+
+use anyhow::{Context, Result, bail};
+use bench::report::{self, Machine};
+use bench::run::{Plan, Variant};
+use config::{FifoChoice, Placement, TransportChoice, WaitChoice, WakeChoice};
+use std::path::PathBuf;
+
+/// `cascade bench` options.
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// Flight configuration the variants start from.
+    #[arg(long, default_value = "configs/default.toml")]
+    pub config: PathBuf,
+    /// Flight length per variant and rate, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Cycles per variant instead of --duration (the same count at every rate).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+    pub cycles: Option<u64>,
+    /// Control rates, Hz (a list sweeps: --rate 250,1000,4000,10000).
+    #[arg(long, value_delimiter = ',', default_value = "1000")]
+    pub rate: Vec<f64>,
+    /// Also run the same stages over Unix-domain and UDP sockets, and the timer, cyclictest
+    /// and compute-only floors.
+    #[arg(long)]
+    pub compare: bool,
+    /// Also run iceoryx2 with its own event wake-up, the other placements and the spin wait
+    /// (why the default wins).
+    #[arg(long)]
+    pub strategies: bool,
+    /// Placement of every variant.
+    #[arg(long, value_enum, default_value = "one-core")]
+    pub placement: PlacementArg,
+    /// SCHED_FIFO for every variant.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub fifo: FifoArg,
+    /// Wait strategy of every variant.
+    #[arg(long, value_enum, default_value = "block")]
+    pub wait: WaitArg,
+    /// Extra subscribers on the state channel (fan-out).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=8))]
+    pub fanout: u64,
+    /// Deadline for the overrun count, µs (default: one period).
+    #[arg(long)]
+    pub deadline_us: Option<f64>,
+    /// Write every figure and the machine's description here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Percentile plot, .png or .svg (one per rate: `-<rate>hz` is added for a sweep).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Folder for the flights' outputs.
+    #[arg(long, default_value = "target/bench")]
+    pub out: PathBuf,
+    /// Every metric in the table (hops, per-stage compute and wake-up), not just the headlines.
+    #[arg(long)]
+    pub all_metrics: bool,
+}
+
+/// `--placement`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum PlacementArg {
+    /// Control stages on the last core, rising SCHED_FIFO priorities.
+    OneCore,
+    /// Stages round-robin over the cores.
+    Spread,
+    /// No pinning.
+    Unpinned,
+}
+
+/// `--fifo`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FifoArg {
+    /// When permitted.
+    Auto,
+    /// Required.
+    On,
+    /// Never.
+    Off,
+}
+
+/// `--wait`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum WaitArg {
+    /// Block until woken.
+    Block,
+    /// Bounded spin around the due time.
+    Spin,
+}
+
+fn placement(p: PlacementArg) -> Placement {
+    match p {
+        PlacementArg::OneCore => Placement::OneCore,
+        PlacementArg::Spread => Placement::Spread,
+        PlacementArg::Unpinned => Placement::Unpinned,
+    }
+}
+
+/// Runs the bench.
+pub fn bench(a: &BenchArgs) -> Result<()> {
+    for &r in &a.rate {
+        if !(r.is_finite() && (1.0..=20_000.0).contains(&r)) {
+            bail!("--rate {r}: allowed range [1, 20000] Hz");
+        }
+    }
+    if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 86_400.0) {
+        bail!("--duration {}: allowed range (0, 86400] s", a.duration);
+    }
+    if let Some(d) = a.deadline_us
+        && !(d.is_finite() && d > 0.0)
+    {
+        bail!("--deadline-us {d}: must be a positive number of microseconds");
+    }
+    let base = Variant {
+        name: "iceoryx2".into(),
+        transport: TransportChoice::Iceoryx2,
+        wake: WakeChoice::Doorbell,
+        placement: placement(a.placement),
+        fifo: match a.fifo {
+            FifoArg::Auto => FifoChoice::Auto,
+            FifoArg::On => FifoChoice::On,
+            FifoArg::Off => FifoChoice::Off,
+        },
+        wait: match a.wait {
+            WaitArg::Block => WaitChoice::Block,
+            WaitArg::Spin => WaitChoice::Spin,
+        },
+        fanout: a.fanout as usize,
+    };
+    let mut variants = vec![base.clone()];
+    if a.compare {
+        for (name, t) in [("uds", TransportChoice::Uds), ("udp", TransportChoice::Udp)] {
+            variants.push(Variant {
+                name: name.into(),
+                transport: t,
+                ..base.clone()
+            });
+        }
+    }
+    if a.strategies {
+        variants.push(Variant {
+            name: "iceoryx2 event wake".into(),
+            wake: WakeChoice::Event,
+            ..base.clone()
+        });
+        for (name, p, w) in [
+            ("iceoryx2 unpinned", Placement::Unpinned, WaitChoice::Block),
+            ("iceoryx2 spread", Placement::Spread, WaitChoice::Block),
+            ("iceoryx2 spread+spin", Placement::Spread, WaitChoice::Spin),
+            (
+                "iceoryx2 one-core+spin",
+                Placement::OneCore,
+                WaitChoice::Spin,
+            ),
+        ] {
+            let v = Variant {
+                name: name.into(),
+                placement: p,
+                wait: w,
+                ..base.clone()
+            };
+            if v.placement != base.placement || v.wait != base.wait {
+                variants.push(v);
+            }
+        }
+    }
+    // the config must load before anything starts
+    config::FlightConfig::load(&a.config)
+        .with_context(|| format!("--config {}", a.config.display()))?;
+    let plan = Plan {
+        exe: std::env::current_exe().context("cannot find the cascade executable")?,
+        config: a.config.clone(),
+        rates: a.rate.clone(),
+        duration_s: a.duration,
+        cycles: a.cycles,
+        deadline_us: a.deadline_us,
+        variants,
+        floors: a.compare,
+        out: a.out.clone(),
+    };
+    let mut machine = Machine::describe();
+    let results = bench::run::run(&plan).map_err(anyhow::Error::msg)?;
+    machine.finish();
+    println!(
+        "machine: {} cores, {}, kernel {}, clock {}, load {} -> {}, SCHED_FIFO {}",
+        machine.cores,
+        machine.cpu,
+        machine.kernel,
+        machine.clocksource,
+        machine.load_before,
+        machine.load_after,
+        if machine.fifo_permitted {
+            "permitted"
+        } else {
+            "not permitted"
+        }
+    );
+    print!("{}", report::table(&results, a.all_metrics));
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    if let Some(path) = &a.json {
+        let doc = report::json(&machine, &command, &results);
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    let plot = a.plot.clone().unwrap_or_else(|| a.out.join("bench.png"));
+    for r in &results {
+        let path = if results.len() > 1 {
+            let stem = plot.file_stem().and_then(|s| s.to_str()).unwrap_or("bench");
+            let ext = plot.extension().and_then(|s| s.to_str()).unwrap_or("png");
+            plot.with_file_name(format!("{stem}-{}hz.{ext}", r.rate_hz))
+        } else {
+            plot.clone()
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        report::plot(r, &path).map_err(anyhow::Error::msg)?;
+        println!("wrote {}", path.display());
+    }
+    if results
+        .iter()
+        .flat_map(|r| &r.outcomes)
+        .any(|o| o.kind == "pipeline" && o.error.is_some())
+    {
+        bail!("a pipeline variant failed (see the table)");
+    }
+    Ok(())
+}
