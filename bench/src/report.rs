@@ -529,7 +529,7 @@ where
             if p < 99.0 {
                 format!("{p:.0}%")
             } else {
-                format!("{p:.3}%").trim_end_matches('0').to_string()
+                format!("{}%", format!("{p:.3}").trim_end_matches('0'))
             }
         })
         .draw()?;

@@ -320,6 +320,12 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
         })
         .sum();
     let pb = bar(total);
+    // the floors run under the same idle policy as the flights (whose supervisor holds it too)
+    let _idle = cfg
+        .pipeline
+        .cpu_dma_latency_zero
+        .then(|| runtime::process::CpuDmaLatency::zero().ok())
+        .flatten();
     let mut results = Vec::new();
     for &rate in &plan.rates {
         let duration_s = duration(rate);

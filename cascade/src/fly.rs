@@ -185,6 +185,18 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
             "supervisor: warning: SCHED_FIFO is not permitted for this user; the stages run on the normal scheduler (pipeline.fifo = \"auto\"); latency tails will be longer"
         );
     }
+    // held until this function returns, i.e. for the whole flight
+    let _idle = (!lockstep && cfg.pipeline.cpu_dma_latency_zero)
+        .then(|| {
+            runtime::process::CpuDmaLatency::zero()
+                .map_err(|e| {
+                    eprintln!(
+                        "supervisor: warning: {e}; CPUs may enter deep idle states (pipeline.cpu_dma_latency_zero)"
+                    )
+                })
+                .ok()
+        })
+        .flatten();
     let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();
     if cfg.pipeline.fanout > 0 {
         // subscribed before the estimator publishes

@@ -131,6 +131,14 @@ pub struct PipelineConfig {
     /// The logger reads every channel this often (it is never woken per sample), ms.
     #[serde(default = "default_logger_poll_ms")]
     pub logger_poll_ms: f64,
+    /// During a real-time flight, hold `/dev/cpu_dma_latency` at 0 so no CPU enters a deep idle
+    /// state (needs root; a warning otherwise).
+    #[serde(default = "default_true")]
+    pub cpu_dma_latency_zero: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_fifo_priority() -> i32 {
@@ -159,6 +167,7 @@ impl Default for PipelineConfig {
             spin_budget_us: default_spin_budget_us(),
             fanout: 0,
             logger_poll_ms: default_logger_poll_ms(),
+            cpu_dma_latency_zero: true,
         }
     }
 }

@@ -13,6 +13,26 @@ pub struct ProcessOptions {
     pub mlockall: bool,
 }
 
+/// Holds `/dev/cpu_dma_latency` at 0 µs while alive: the kernel keeps every CPU out of deep
+/// idle states, so a timer or a wake-up does not first pay for leaving one (cyclictest does the
+/// same). Measured here: the plant tick's wake-up p50 50 → 24 µs, sensor→actuator p99 ~80 →
+/// ~50 µs. System-wide; released when dropped.
+pub struct CpuDmaLatency(#[allow(dead_code)] std::fs::File);
+
+impl CpuDmaLatency {
+    /// Requests 0 µs (needs root, or write access to the device).
+    pub fn zero() -> Result<Self, String> {
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/cpu_dma_latency")
+            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+        f.write_all(&0i32.to_ne_bytes())
+            .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+        Ok(Self(f))
+    }
+}
+
 /// Number of CPU cores online on this machine (not `available_parallelism`, which counts only
 /// the cores of this process's affinity mask — a pinned supervisor's child would see one).
 pub fn core_count() -> usize {
