@@ -166,6 +166,25 @@ pub struct Target {
     pub met: bool,
 }
 
+impl Target {
+    fn at_most(what: String, value: f64, limit: f64, unit: &'static str) -> Self {
+        Self {
+            what,
+            value,
+            limit,
+            unit,
+            met: value <= limit,
+        }
+    }
+
+    fn at_least(what: String, value: f64, limit: f64, unit: &'static str) -> Self {
+        Self {
+            met: value >= limit,
+            ..Self::at_most(what, value, limit, unit)
+        }
+    }
+}
+
 /// The reference (first pipeline outcome) metric of the same name.
 fn reference<'a>(r: &'a RateResult, name: &str) -> Option<&'a Histogram<u64>> {
     r.outcomes
@@ -202,20 +221,18 @@ pub fn targets(r: &RateResult) -> Vec<Target> {
     };
     let us = |h: &Histogram<u64>, x| q(h, x) / 1e3;
     if let Some(e) = metric(reference, "sensor->actuator") {
-        t.push(Target {
-            what: format!("{} sensor->actuator p50", reference.name),
-            value: us(e, 0.5),
-            limit: 20.0,
-            unit: "us",
-            met: us(e, 0.5) <= 20.0,
-        });
-        t.push(Target {
-            what: format!("{} sensor->actuator p99", reference.name),
-            value: us(e, 0.99),
-            limit: 100.0,
-            unit: "us",
-            met: us(e, 0.99) <= 100.0,
-        });
+        t.push(Target::at_most(
+            format!("{} sensor->actuator p50", reference.name),
+            us(e, 0.5),
+            20.0,
+            "us",
+        ));
+        t.push(Target::at_most(
+            format!("{} sensor->actuator p99", reference.name),
+            us(e, 0.99),
+            100.0,
+            "us",
+        ));
         for o in r
             .outcomes
             .iter()
@@ -224,13 +241,12 @@ pub fn targets(r: &RateResult) -> Vec<Target> {
             if let Some(h) = metric(o, "sensor->actuator") {
                 for (name, x) in [("p50", 0.5), ("p99", 0.99)] {
                     let v = q(h, x) / q(e, x).max(1.0);
-                    t.push(Target {
-                        what: format!("{} / {} sensor->actuator {name}", o.name, reference.name),
-                        value: v,
-                        limit: 1.5,
-                        unit: "x (at least)",
-                        met: v >= 1.5,
-                    });
+                    t.push(Target::at_least(
+                        format!("{} / {} sensor->actuator {name}", o.name, reference.name),
+                        v,
+                        1.5,
+                        "x (at least)",
+                    ));
                 }
             }
         }
@@ -244,13 +260,12 @@ pub fn targets(r: &RateResult) -> Vec<Target> {
         floor.and_then(|f| metric(f, "wake-up latency")),
     ) {
         let v = q(w, 0.99) / q(f, 0.99).max(1.0);
-        t.push(Target {
-            what: "plant tick wake-up p99 / timer floor p99".into(),
-            value: v,
-            limit: 1.2,
-            unit: "x",
-            met: v <= 1.2,
-        });
+        t.push(Target::at_most(
+            "plant tick wake-up p99 / timer floor p99".into(),
+            v,
+            1.2,
+            "x",
+        ));
     }
     if let Some(c) = r
         .outcomes
@@ -258,13 +273,12 @@ pub fn targets(r: &RateResult) -> Vec<Target> {
         .find(|o| o.kind == "compute floor")
         .and_then(|o| metric(o, "control law (outer+inner)"))
     {
-        t.push(Target {
-            what: "control law (outer+inner) p50".into(),
-            value: us(c, 0.5),
-            limit: 2.0,
-            unit: "us",
-            met: us(c, 0.5) <= 2.0,
-        });
+        t.push(Target::at_most(
+            "control law (outer+inner) p50".into(),
+            us(c, 0.5),
+            2.0,
+            "us",
+        ));
     }
     // the lower bound of this machine: three wake-up hops and the stages' compute
     if let (Some(h), Some(c)) = (
@@ -278,30 +292,27 @@ pub fn targets(r: &RateResult) -> Vec<Target> {
             .and_then(|o| metric(o, "compute estimator+outer+inner")),
     ) {
         let bound = 3.0 * us(h, 0.5) + us(c, 0.5);
-        t.push(Target {
-            what: "machine bound for sensor->actuator p50: 3 x hop floor p50 + compute p50".into(),
-            value: bound,
-            limit: 20.0,
-            unit: "us",
-            met: bound <= 20.0,
-        });
+        t.push(Target::at_most(
+            "machine bound for sensor->actuator p50: 3 x hop floor p50 + compute p50".into(),
+            bound,
+            20.0,
+            "us",
+        ));
     }
     if let Some(c) = reference.counters {
-        t.push(Target {
-            what: format!("{} lost samples", reference.name),
-            value: c.lost as f64,
-            limit: 0.0,
-            unit: "samples",
-            met: c.lost == 0,
-        });
+        t.push(Target::at_most(
+            format!("{} lost samples", reference.name),
+            c.lost as f64,
+            0.0,
+            "samples",
+        ));
         let pct = 100.0 * c.overruns as f64 / c.cycles.max(1) as f64;
-        t.push(Target {
-            what: format!("{} deadline overruns at {} Hz", reference.name, r.rate_hz),
-            value: pct,
-            limit: 0.1,
-            unit: "%",
-            met: pct < 0.1,
-        });
+        t.push(Target::at_most(
+            format!("{} deadline overruns at {} Hz", reference.name, r.rate_hz),
+            pct,
+            0.1,
+            "%",
+        ));
     }
     t
 }
