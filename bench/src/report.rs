@@ -540,7 +540,12 @@ where
             if p < 99.0 {
                 format!("{p:.0}%")
             } else {
-                format!("{}%", format!("{p:.3}").trim_end_matches('0'))
+                format!(
+                    "{}%",
+                    format!("{p:.3}")
+                        .trim_end_matches('0')
+                        .trim_end_matches('.')
+                )
             }
         })
         .draw()?;
