@@ -23,8 +23,8 @@ pub struct BenchArgs {
     /// Control rates, Hz (a list sweeps: --rate 250,1000,4000,10000).
     #[arg(long, value_delimiter = ',', default_value = "1000")]
     pub rate: Vec<f64>,
-    /// Also run the same stages over Unix-domain and UDP sockets, and the timer, cyclictest
-    /// and compute-only floors.
+    /// Also run the same stages over Unix-domain and UDP sockets, and the timer, hop,
+    /// cyclictest and compute-only floors.
     #[arg(long)]
     pub compare: bool,
     /// Also run iceoryx2 with its own event wake-up, the other placements and the spin wait
