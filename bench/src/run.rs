@@ -189,17 +189,23 @@ pub fn analyze(rows: &[CycleTiming], period_ns: u64, deadline_ns: u64) -> (Vec<M
     (m, overruns)
 }
 
+/// The user's config, read once: its text (edited per variant, comments kept) and its values.
+struct Base {
+    doc: toml_edit::DocumentMut,
+    cfg: FlightConfig,
+}
+
+/// A plant step no longer than `step_s` that divides the period of `rate_hz`.
+fn dividing_step(step_s: f64, rate_hz: f64) -> f64 {
+    let period = 1.0 / rate_hz;
+    period / (period / step_s).ceil()
+}
+
 /// Writes the variant's config: the user's file with `[pipeline]`, the rate and a plant step
 /// that divides the period.
-fn variant_config(plan: &Plan, v: &Variant, rate_hz: f64, path: &Path) -> Result<(), String> {
-    let text = std::fs::read_to_string(&plan.config)
-        .map_err(|e| format!("{}: {e}", plan.config.display()))?;
-    let cfg = FlightConfig::load(&plan.config).map_err(|e| e.to_string())?;
-    let mut doc: toml_edit::DocumentMut = text
-        .parse()
-        .map_err(|e| format!("{}: {e}", plan.config.display()))?;
-    let period = 1.0 / rate_hz;
-    let step = period / (period / cfg.plant.step_s).ceil();
+fn variant_config(base: &Base, v: &Variant, rate_hz: f64, path: &Path) -> Result<(), String> {
+    let mut doc = base.doc.clone();
+    let step = dividing_step(base.cfg.plant.step_s, rate_hz);
     doc["controller"]["rate_hz"] = toml_edit::value(rate_hz);
     doc["plant"]["step_s"] = toml_edit::value(step);
     let p = &mut doc["pipeline"];
@@ -217,6 +223,7 @@ fn variant_config(plan: &Plan, v: &Variant, rate_hz: f64, path: &Path) -> Result
 
 fn flight(
     plan: &Plan,
+    base: &Base,
     v: &Variant,
     rate_hz: f64,
     duration_s: f64,
@@ -224,7 +231,7 @@ fn flight(
 ) -> Result<(Vec<CycleTiming>, Counters), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let cfg_path = dir.join("flight.toml");
-    variant_config(plan, v, rate_hz, &cfg_path)?;
+    variant_config(base, v, rate_hz, &cfg_path)?;
     let log = std::fs::File::create(dir.join("fly.log")).map_err(|e| e.to_string())?;
     let status = Command::new(&plan.exe)
         .arg("fly")
@@ -309,6 +316,13 @@ fn timed<T>(pb: &ProgressBar, msg: String, expect_s: f64, f: impl FnOnce() -> T)
 /// Runs the plan.
 pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
     let cfg = FlightConfig::load(&plan.config).map_err(|e| e.to_string())?;
+    let base = Base {
+        doc: std::fs::read_to_string(&plan.config)
+            .map_err(|e| format!("{}: {e}", plan.config.display()))?
+            .parse()
+            .map_err(|e| format!("{}: {e}", plan.config.display()))?,
+        cfg: cfg.clone(),
+    };
     let duration = |rate: f64| plan.cycles.map_or(plan.duration_s, |c| c as f64 / rate);
     // per rate: each flight (+ ~2 s start-up), the timer floor, cyclictest
     let total: f64 = plan
@@ -344,7 +358,7 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
                 &pb,
                 format!("{rate} Hz {}", v.name),
                 duration_s + 2.0,
-                || flight(plan, v, rate, duration_s, &dir),
+                || flight(plan, &base, v, rate, duration_s, &dir),
             );
             outcomes.push(match r {
                 Ok((rows, mut c)) => {
@@ -372,7 +386,7 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
         if plan.floors {
             let mut rcfg = cfg.clone();
             rcfg.controller.rate_hz = rate;
-            rcfg.plant.step_s = (1.0 / rate) / ((1.0 / rate) / cfg.plant.step_s).ceil();
+            rcfg.plant.step_s = dividing_step(cfg.plant.step_s, rate);
             // the plant's placement and priority under the reference variant
             let mut pcfg = rcfg.clone();
             if let Some(v) = plan.variants.first() {

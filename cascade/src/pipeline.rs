@@ -10,6 +10,7 @@
 use crate::sim::{FlightLog, Record};
 use crate::summary::{Percentiles, summarize};
 use anyhow::{Context, Result, bail};
+use bench::timing::{CycleTiming, StageTimes};
 use config::{FlightConfig, TransportChoice, WaitChoice, WakeChoice};
 use protocol::flags;
 use protocol::services::{Channel, Payload};
@@ -562,29 +563,17 @@ fn logger<X: Transport>(
     };
     // outputs are written after the flight: the loop itself does no I/O
     let (have, gap_counts) = (book.have, book.gaps);
-    let kept: Vec<Record> = records
+    let mut kept: Vec<Record> = records
         .into_iter()
         .zip(&have)
         .filter(|(_, h)| **h == ALL)
-        .map(|(mut r, _)| {
-            r.compute_ns = r
-                .command
-                .header
-                .publish_time_ns
-                .saturating_sub(r.plant.header.publish_time_ns);
-            r
-        })
+        .map(|(r, _)| r)
         .collect();
-    let hop = |f: &dyn Fn(&Record) -> (u64, u64)| {
-        Percentiles::of(
-            kept.iter()
-                .map(|r| {
-                    let (a, b) = f(r);
-                    b.saturating_sub(a)
-                })
-                .collect(),
-        )
-    };
+    let timing: Vec<CycleTiming> = kept.iter().map(cycle_timing).collect();
+    for (r, t) in kept.iter_mut().zip(&timing) {
+        r.compute_ns = t.end_to_end_ns();
+    }
+    let hop = |i| Percentiles::of(timing.iter().map(|t| t.hop_ns(i)).collect());
     let stats = PipelineStats {
         mode: if args.lockstep {
             "lockstep"
@@ -596,34 +585,29 @@ fn logger<X: Transport>(
         cycles_expected: n,
         gaps: gap_counts,
         latency_ns: Percentiles::of(kept.iter().map(|r| r.compute_ns).collect()),
-        hop_latency_ns: [
-            hop(&|r| {
-                (
-                    r.plant.header.publish_time_ns,
-                    r.estimate.header.publish_time_ns,
-                )
-            }),
-            hop(&|r| {
-                (
-                    r.estimate.header.publish_time_ns,
-                    r.setpoint.header.publish_time_ns,
-                )
-            }),
-            hop(&|r| {
-                (
-                    r.setpoint.header.publish_time_ns,
-                    r.command.header.publish_time_ns,
-                )
-            }),
-        ],
+        hop_latency_ns: [hop(0), hop(1), hop(2)],
         stages: Vec::new(),
     };
     let log = FlightLog {
         records: kept,
         rotors: cfg.rotor_count(),
     };
-    write_outputs(&out_dir, cfg, &log, &stats)?;
+    write_outputs(&out_dir, cfg, &log, &timing, &stats)?;
     Ok(exit)
+}
+
+/// The four stages' timestamps of one logged cycle.
+fn cycle_timing(r: &Record) -> CycleTiming {
+    CycleTiming {
+        cycle: r.plant.header.cycle,
+        stages: [
+            &r.plant.header,
+            &r.estimate.header,
+            &r.setpoint.header,
+            &r.command.header,
+        ]
+        .map(StageTimes::of),
+    }
 }
 
 /// `summary.json` of a pipeline flight: the tracking summary plus the pipeline's statistics.
@@ -638,29 +622,16 @@ fn write_outputs(
     dir: &Path,
     cfg: &FlightConfig,
     log: &FlightLog,
+    timing: &[CycleTiming],
     stats: &PipelineStats,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let f = std::fs::File::create(dir.join("log.csv"))
         .with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
     crate::csv::write(log, f)?;
-    let timing: Vec<bench::timing::CycleTiming> = log
-        .records
-        .iter()
-        .map(|r| bench::timing::CycleTiming {
-            cycle: r.plant.header.cycle,
-            stages: [
-                &r.plant.header,
-                &r.estimate.header,
-                &r.setpoint.header,
-                &r.command.header,
-            ]
-            .map(bench::timing::StageTimes::of),
-        })
-        .collect();
     let f = std::fs::File::create(dir.join("timing.csv"))
         .with_context(|| format!("cannot write {}/timing.csv", dir.display()))?;
-    bench::timing::write_csv(&timing, f)?;
+    bench::timing::write_csv(timing, f)?;
     let case = "flight";
     let mut tracking = summarize(case, cfg, log);
     tracking.timing = "sensor->actuator latency (multi-process)";

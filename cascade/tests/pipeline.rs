@@ -60,6 +60,34 @@ fn ok(o: &Output) {
     );
 }
 
+/// Runs `simulate` and `fly --lockstep` of `config` for `duration` s in `dir`; returns both
+/// log.csv files and the flight's output folder.
+fn simulate_and_fly_lockstep(
+    config: &std::path::Path,
+    duration: &str,
+    dir: &std::path::Path,
+) -> (Vec<u8>, Vec<u8>, PathBuf) {
+    let (sim, fly) = (dir.join("sim"), dir.join("fly"));
+    for (args, out) in [
+        (&["simulate", "--no-plots"][..], &sim),
+        (&["fly", "--lockstep"][..], &fly),
+    ] {
+        ok(&cascade()
+            .args(args)
+            .args(["--duration", duration, "--config"])
+            .arg(config)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap());
+    }
+    (
+        std::fs::read(sim.join("log.csv")).unwrap(),
+        std::fs::read(fly.join("log.csv")).unwrap(),
+        fly,
+    )
+}
+
 /// Every file iceoryx2 keeps, except its machine-wide management file.
 fn iceoryx_files() -> BTreeSet<String> {
     let mut out = BTreeSet::new();
@@ -100,25 +128,7 @@ fn lockstep_flights_equal_the_in_process_simulator_bit_for_bit() {
         ("configs/lmi-designed.toml", "1"),
     ] {
         let cfg = zoh_copy(config, &dir);
-        let (sim, fly) = (dir.join("sim"), dir.join("fly"));
-        ok(&cascade()
-            .args(["simulate", "--no-plots", "--duration", duration, "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&sim)
-            .output()
-            .unwrap());
-        ok(&cascade()
-            .args(["fly", "--lockstep", "--duration", duration, "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&fly)
-            .output()
-            .unwrap());
-        let (a, b) = (
-            std::fs::read(sim.join("log.csv")).unwrap(),
-            std::fs::read(fly.join("log.csv")).unwrap(),
-        );
+        let (a, b, fly) = simulate_and_fly_lockstep(cfg.as_ref(), duration, &dir);
         assert!(
             a.len() > 1000 && a == b,
             "{config}: lock-step log differs from simulate ({} vs {} bytes)",
@@ -151,37 +161,7 @@ fn continuous_time_configs_fly_lock_step_equal_to_the_simulator_and_are_refused_
         "configs/paper/example1.toml",
         "configs/paper/octorotor-1level.toml",
     ] {
-        let (sim, fly) = (dir.join("sim"), dir.join("fly"));
-        ok(&cascade()
-            .args([
-                "simulate",
-                "--no-plots",
-                "--duration",
-                "0.3",
-                "--config",
-                config,
-                "--out",
-            ])
-            .arg(&sim)
-            .output()
-            .unwrap());
-        ok(&cascade()
-            .args([
-                "fly",
-                "--lockstep",
-                "--duration",
-                "0.3",
-                "--config",
-                config,
-                "--out",
-            ])
-            .arg(&fly)
-            .output()
-            .unwrap());
-        let (a, b) = (
-            std::fs::read(sim.join("log.csv")).unwrap(),
-            std::fs::read(fly.join("log.csv")).unwrap(),
-        );
+        let (a, b, _) = simulate_and_fly_lockstep(config.as_ref(), "0.3", &dir);
         assert!(
             a.len() > 1000 && a == b,
             "{config}: continuous lock-step log differs from simulate"

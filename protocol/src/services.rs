@@ -12,7 +12,6 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::service::Service;
 
 /// What can travel over a channel.
 pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
@@ -133,17 +132,17 @@ fn err(what: &str, name: &str, e: impl Debug) -> ServiceError {
 }
 
 /// The pub-sub and event services of one channel.
-type Services<T, S> = (
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>,
-    iceoryx2::service::port_factory::event::PortFactory<S>,
+type Services<T> = (
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
 );
 
 /// Opens (or creates) the pub-sub and event services of `channel` with its QoS.
-fn open<T: ZeroCopySend + Debug + Copy + 'static, S: Service>(
-    node: &Node<S>,
+fn open<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &Node<ipc::Service>,
     domain: &str,
     channel: Channel,
-) -> Result<Services<T, S>, ServiceError> {
+) -> Result<Services<T>, ServiceError> {
     let name = service_name(domain, channel);
     let sname: ServiceName = name
         .as_str()
@@ -172,44 +171,41 @@ fn open<T: ZeroCopySend + Debug + Copy + 'static, S: Service>(
     Ok((pubsub, event))
 }
 
-/// A publisher that wakes its subscribers (over service type `S`: `ipc::Service`, or one with
-/// another event concept).
-pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static, S: Service = ipc::Service> {
-    publisher: Publisher<S, T, ()>,
+/// A publisher that wakes its subscribers.
+pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
     /// `None` when the subscribers are woken another way (a doorbell) or not at all.
-    notifier: Option<Notifier<S>>,
+    notifier: Option<Notifier<ipc::Service>>,
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static, S: Service> Outbox<T, S> {
+impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
     /// Opens `channel` for publishing, notifying its listeners after each sample.
-    pub fn open(node: &Node<S>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        domain: &str,
+        channel: Channel,
+    ) -> Result<Self, ServiceError> {
         Self::open_with(node, domain, channel, true)
     }
 
     /// Opens `channel` for publishing; `notify` = false when nobody listens on its event
     /// service (a notify still reads the listener list in shared memory).
     pub fn open_with(
-        node: &Node<S>,
+        node: &Node<ipc::Service>,
         domain: &str,
         channel: Channel,
         notify: bool,
     ) -> Result<Self, ServiceError> {
-        let (pubsub, event) = open::<T, S>(node, domain, channel)?;
+        let (pubsub, event) = open::<T>(node, domain, channel)?;
         let name = service_name(domain, channel);
         let publisher = pubsub
             .publisher_builder()
             .create()
             .map_err(|e| err("cannot publish on", &name, e))?;
-        let notifier = if notify {
-            Some(
-                event
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| err("cannot notify on", &name, e))?,
-            )
-        } else {
-            None
-        };
+        let notifier = notify
+            .then(|| event.notifier_builder().create())
+            .transpose()
+            .map_err(|e| err("cannot notify on", &name, e))?;
         Ok(Self {
             publisher,
             notifier,
@@ -235,42 +231,40 @@ impl<T: ZeroCopySend + Debug + Copy + 'static, S: Service> Outbox<T, S> {
 }
 
 /// A subscriber, with the listener that wakes it if it is a triggering input.
-pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static, S: Service = ipc::Service> {
-    subscriber: Subscriber<S, T, ()>,
+pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
     /// The listener to wait on; `None` for a polled input (publishers then never spend a
     /// wake-up on it: only the input that triggers a stage is notified).
-    pub listener: Option<Listener<S>>,
+    pub listener: Option<Listener<ipc::Service>>,
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static, S: Service> Inbox<T, S> {
+impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
     /// Opens `channel` for receiving, with a listener to wait on.
-    pub fn open(node: &Node<S>, domain: &str, channel: Channel) -> Result<Self, ServiceError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        domain: &str,
+        channel: Channel,
+    ) -> Result<Self, ServiceError> {
         Self::open_with(node, domain, channel, true)
     }
 
     /// Opens `channel` for receiving; `listen` = false for an input that is only polled.
     pub fn open_with(
-        node: &Node<S>,
+        node: &Node<ipc::Service>,
         domain: &str,
         channel: Channel,
         listen: bool,
     ) -> Result<Self, ServiceError> {
-        let (pubsub, event) = open::<T, S>(node, domain, channel)?;
+        let (pubsub, event) = open::<T>(node, domain, channel)?;
         let name = service_name(domain, channel);
         let subscriber = pubsub
             .subscriber_builder()
             .create()
             .map_err(|e| err("cannot subscribe to", &name, e))?;
-        let listener = if listen {
-            Some(
-                event
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| err("cannot listen on", &name, e))?,
-            )
-        } else {
-            None
-        };
+        let listener = listen
+            .then(|| event.listener_builder().create())
+            .transpose()
+            .map_err(|e| err("cannot listen on", &name, e))?;
         Ok(Self {
             subscriber,
             listener,

@@ -13,7 +13,7 @@ pub mod process;
 pub mod transport;
 
 use iceoryx2::prelude::*;
-use protocol::services::{Channel, Inbox, Outbox, ServiceError};
+use protocol::services::{Channel, Outbox, ServiceError};
 use protocol::{Header, Heartbeat, PROTOCOL_VERSION, Sample, StageId, lifecycle};
 use std::time::Duration;
 use transport::{Subscribe, WaitPolicy};
@@ -134,24 +134,6 @@ impl StageProcess {
             stats: Stats::default(),
             beats: 0,
         })
-    }
-
-    /// Opens an input channel.
-    pub fn inbox<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(
-        &self,
-        channel: Channel,
-    ) -> Result<Inbox<T>, RuntimeError> {
-        Inbox::open(&self.node, &self.domain, channel)
-            .map_err(|e| RuntimeError(format!("{}: {e}", self.id.name())))
-    }
-
-    /// Opens an output channel (refused if another instance of the stage publishes on it).
-    pub fn outbox<T: ZeroCopySend + core::fmt::Debug + Copy + 'static>(
-        &self,
-        channel: Channel,
-    ) -> Result<Outbox<T>, RuntimeError> {
-        Outbox::open(&self.node, &self.domain, channel)
-            .map_err(|e| RuntimeError(format!("{}: {e}", self.id.name())))
     }
 
     /// Publishes a heartbeat in `state` with the current counters.

@@ -12,7 +12,7 @@
 //! the pipeline it gave p50 ≈ 300 µs sensor→actuator and 150 % plant overruns.
 
 use super::bell::Bell;
-use super::{Publish, Subscribe, Transport, TransportKind, poll_readable};
+use super::{Publish, Subscribe, Transport, poll_readable};
 use crate::RuntimeError;
 use iceoryx2::prelude::*;
 use protocol::services::{Channel, Inbox, Outbox, Payload};
@@ -78,10 +78,6 @@ pub struct IoxRx<T: Payload> {
 impl Transport for Iceoryx2 {
     type Tx<T: Payload> = IoxTx<T>;
     type Rx<T: Payload> = IoxRx<T>;
-
-    fn kind(&self) -> TransportKind {
-        TransportKind::Iceoryx2
-    }
 
     fn publisher<T: Payload>(&self, channel: Channel) -> Result<IoxTx<T>, RuntimeError> {
         Ok(IoxTx {

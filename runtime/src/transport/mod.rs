@@ -20,44 +20,12 @@ use std::time::Duration;
 pub use self::iceoryx2::{Iceoryx2, Wake};
 pub use socket::{SocketKind, Sockets};
 
-/// Which transport carries the data channels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum TransportKind {
-    /// iceoryx2 zero-copy shared memory with its event service for wake-ups.
-    Iceoryx2,
-    /// Unix-domain datagram sockets, one per subscriber.
-    Uds,
-    /// UDP datagrams on 127.0.0.1, one socket per subscriber.
-    Udp,
-}
-
-impl TransportKind {
-    /// All transports, the pipeline's first.
-    pub const ALL: [TransportKind; 3] = [
-        TransportKind::Iceoryx2,
-        TransportKind::Uds,
-        TransportKind::Udp,
-    ];
-
-    /// Name in configs and reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            TransportKind::Iceoryx2 => "iceoryx2",
-            TransportKind::Uds => "uds",
-            TransportKind::Udp => "udp",
-        }
-    }
-}
-
 /// Creates the publishers and subscribers of one stage process.
 pub trait Transport {
     /// A publisher of `T`.
     type Tx<T: Payload>: Publish<T>;
     /// A subscriber of `T`.
     type Rx<T: Payload>: Subscribe<T>;
-
-    /// Which transport this is.
-    fn kind(&self) -> TransportKind;
 
     /// Opens `channel` for publishing (one publisher per data channel).
     fn publisher<T: Payload>(&self, channel: Channel) -> Result<Self::Tx<T>, RuntimeError>;

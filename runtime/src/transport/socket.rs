@@ -8,7 +8,7 @@
 //! that is not there yet is looked up again every [`RESOLVE_EVERY`] sends — the only file
 //! access after start, and only until every consumer is found.
 
-use super::{Publish, Subscribe, Transport, TransportKind, poll_readable};
+use super::{Publish, Subscribe, Transport, poll_readable};
 use crate::RuntimeError;
 use protocol::services::{Channel, MAX_FANOUT, Payload};
 use std::io::{ErrorKind, Read};
@@ -123,6 +123,7 @@ pub struct SockTx<T> {
     kind: SocketKind,
     socket: Socket,
     targets: Vec<Target>,
+    /// The datagram being sent: the type tag (written once), then the sample.
     buf: Vec<u8>,
     sends: u64,
     lost: u64,
@@ -133,6 +134,7 @@ pub struct SockTx<T> {
 pub struct SockRx<T> {
     socket: Socket,
     endpoint: PathBuf,
+    tag: u64,
     _t: PhantomData<T>,
 }
 
@@ -146,13 +148,6 @@ fn io(what: &str, path: &Path, e: std::io::Error) -> RuntimeError {
 impl Transport for Sockets {
     type Tx<T: Payload> = SockTx<T>;
     type Rx<T: Payload> = SockRx<T>;
-
-    fn kind(&self) -> TransportKind {
-        match self.kind {
-            SocketKind::Unix => TransportKind::Uds,
-            SocketKind::Udp => TransportKind::Udp,
-        }
-    }
 
     fn publisher<T: Payload>(&self, channel: Channel) -> Result<SockTx<T>, RuntimeError> {
         let socket = match self.kind {
@@ -198,7 +193,11 @@ impl Transport for Sockets {
             kind: self.kind,
             socket,
             targets,
-            buf: vec![0; 8 + size_of::<T>()],
+            buf: tag::<T>()
+                .to_ne_bytes()
+                .into_iter()
+                .chain(std::iter::repeat_n(0, size_of::<T>()))
+                .collect(),
             sends: 0,
             lost: 0,
             _t: PhantomData,
@@ -247,6 +246,7 @@ impl Transport for Sockets {
         Ok(SockRx {
             socket,
             endpoint,
+            tag: tag::<T>(),
             _t: PhantomData,
         })
     }
@@ -260,7 +260,6 @@ impl<T: Payload> Publish<T> for SockTx<T> {
             }
         }
         self.sends += 1;
-        self.buf[..8].copy_from_slice(&tag::<T>().to_ne_bytes());
         // SAFETY: T is a plain repr(C) Copy type (ZeroCopySend); its bytes are copied as they
         // are, like iceoryx2 copies them into shared memory.
         let bytes =
@@ -310,11 +309,11 @@ impl<T: Payload> Subscribe<T> for SockRx<T> {
         };
         let want = 8 + size_of::<T>();
         let got_tag = (n >= 8).then(|| u64::from_ne_bytes(buf[..8].try_into().unwrap()));
-        if n != want || got_tag != Some(tag::<T>()) {
+        if n != want || got_tag != Some(self.tag) {
             return Err(RuntimeError(format!(
                 "{}: a datagram of {n} bytes (expected {want}) with type tag {got_tag:x?} (expected {:x}): another sample type or protocol version (this build speaks cascade v{})",
                 self.endpoint.display(),
-                tag::<T>(),
+                self.tag,
                 protocol::PROTOCOL_VERSION
             )));
         }
