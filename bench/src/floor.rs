@@ -192,8 +192,13 @@ fn which(name: &str) -> Option<String> {
 }
 
 /// Compute-only floor: `cycles` cycles of `cfg` in this process; per cycle, the time of the
-/// control law (outer + inner loop), of estimator + control law, and of the plant step.
+/// control law (outer + inner loop), of the estimator, of both, and of the plant step.
 pub struct ComputeFloor {
+    /// Estimator step on ticks without a fix (the filter: IMU propagation, magnetometer), ns.
+    pub estimator: Histogram<u64>,
+    /// Estimator step on ticks that deliver a fix (the filter: the update at the fix's tick and
+    /// the re-propagation over its latency), ns.
+    pub estimator_fix: Histogram<u64>,
     /// Outer + inner loop, ns.
     pub control_law: Histogram<u64>,
     /// Estimator + outer + inner loop, ns (the stages' compute without any transport).
@@ -206,26 +211,34 @@ pub struct ComputeFloor {
 pub fn compute_floor(cfg: &FlightConfig, cycles: u64) -> ComputeFloor {
     let Stages {
         mut plant,
+        mut sensors,
         mut estimator,
         mut outer,
         mut inner,
     } = cfg.build();
     let schedule = cfg.schedule();
     let mut f = ComputeFloor {
+        estimator: ns_histogram(),
+        estimator_fix: ns_histogram(),
         control_law: ns_histogram(),
         stages: ns_histogram(),
         plant: ns_histogram(),
     };
     for k in 0..cycles {
-        let sample = schedule.sample(&plant, k);
+        let (truth, measured) = schedule.sense(&mut plant, &mut sensors, k);
         let t0 = monotonic_ns();
-        let estimate = Stage::step(&mut estimator, &sample);
+        let estimate = estimator.step(&truth, &measured);
         let t1 = monotonic_ns();
         let setpoint = Stage::step(&mut outer, &estimate);
         let command = inner.step(&estimate, &setpoint);
         let t2 = monotonic_ns();
         schedule.hold(&mut plant, k, &command);
         let t3 = monotonic_ns();
+        if measured.has(protocol::sensor::POSITION) {
+            f.estimator_fix.saturating_record((t1 - t0).max(1));
+        } else {
+            f.estimator.saturating_record((t1 - t0).max(1));
+        }
         f.control_law.saturating_record((t2 - t1).max(1));
         f.stages.saturating_record((t2 - t0).max(1));
         f.plant.saturating_record((t3 - t2).max(1));

@@ -483,6 +483,14 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
                         hist: f.control_law,
                     },
                     Metric {
+                        name: "estimator step, no fix".into(),
+                        hist: f.estimator,
+                    },
+                    Metric {
+                        name: "estimator step with a fix".into(),
+                        hist: f.estimator_fix,
+                    },
+                    Metric {
                         name: "plant period (RK4)".into(),
                         hist: f.plant,
                     },

@@ -1,4 +1,6 @@
-//! The flight log as CSV: one row per control cycle, SI units, radians, angles unwrapped.
+//! The flight log as CSV: one row per control cycle, SI units, radians, angles unwrapped. The
+//! first columns are the true state and the controllers' signals; then the estimate (`_hat`),
+//! its variances and biases, the sensor sample, the rotors and the flags.
 //! Floats are written in Rust's shortest round-trip form, so logs compare bit for bit.
 
 use crate::sim::FlightLog;
@@ -51,15 +53,75 @@ const FIXED: &[&str] = &[
     "torque_body_z",
 ];
 
+/// Estimate, sensor and flag columns after the fixed ones.
+const ESTIMATION: &[&str] = &[
+    "x_hat",
+    "y_hat",
+    "z_hat",
+    "vx_hat",
+    "vy_hat",
+    "vz_hat",
+    "psi_hat",
+    "theta_hat",
+    "phi_hat",
+    "psi_dot_hat",
+    "theta_dot_hat",
+    "phi_dot_hat",
+    "var_x",
+    "var_y",
+    "var_z",
+    "var_vx",
+    "var_vy",
+    "var_vz",
+    "var_att_x",
+    "var_att_y",
+    "var_att_z",
+    "var_bg_x",
+    "var_bg_y",
+    "var_bg_z",
+    "var_ba_x",
+    "var_ba_y",
+    "var_ba_z",
+    "bg_hat_x",
+    "bg_hat_y",
+    "bg_hat_z",
+    "ba_hat_x",
+    "ba_hat_y",
+    "ba_hat_z",
+    "gyro_x",
+    "gyro_y",
+    "gyro_z",
+    "accel_x",
+    "accel_y",
+    "accel_z",
+    "fix_x",
+    "fix_y",
+    "fix_z",
+    "fix_qw",
+    "fix_qx",
+    "fix_qy",
+    "fix_qz",
+    "fix_t",
+    "mag_x",
+    "mag_y",
+    "mag_z",
+];
+
 /// Column names of a log with `rotors` rotors.
 pub fn header(rotors: usize) -> Vec<String> {
-    let mut h: Vec<String> = FIXED.iter().map(|s| s.to_string()).collect();
+    let mut h: Vec<String> = FIXED
+        .iter()
+        .chain(ESTIMATION)
+        .map(|s| s.to_string())
+        .collect();
     for i in 1..=rotors {
         h.push(format!("w{i}_cmd"));
     }
     for i in 1..=rotors {
         h.push(format!("w{i}"));
     }
+    h.push("sensor_valid".into());
+    h.push("estimate_flags".into());
     h.push("flags".into());
     h
 }
@@ -70,6 +132,7 @@ pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
     writeln!(w, "{}", header(log.rotors).join(","))?;
     for r in &log.records {
         let (p, s, c) = (&r.plant, &r.setpoint, &r.command);
+        let (e, m) = (&r.estimate, &r.sensors);
         let e_xi = [0, 1, 2].map(|i| s.xi_d[i] - p.euler[i]);
         let cols = [
             &[p.header.t][..],
@@ -88,6 +151,19 @@ pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
             &c.tau_tilde,
             &c.tau,
             &c.torque_body,
+            &e.position,
+            &e.velocity,
+            &e.euler,
+            &e.euler_rates,
+            &e.variance,
+            &e.gyro_bias,
+            &e.accel_bias,
+            &m.gyro,
+            &m.accel,
+            &m.fix_position,
+            &m.fix_quaternion,
+            &[m.fix_t],
+            &m.mag,
             &c.rotor_speeds[..log.rotors],
             &p.rotor_speeds[..log.rotors],
         ];
@@ -99,7 +175,7 @@ pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
             first = false;
             write!(w, "{v}")?;
         }
-        writeln!(w, ",{}", c.header.flags)?;
+        writeln!(w, ",{},{},{}", m.valid, e.header.flags, c.header.flags)?;
     }
     w.flush()
 }

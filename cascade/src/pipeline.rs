@@ -11,12 +11,13 @@ use crate::sim::{FlightLog, Record};
 use crate::summary::{Percentiles, summarize};
 use anyhow::{Context, Result, bail};
 use bench::timing::{CycleTiming, StageTimes};
-use config::{FlightConfig, TransportChoice, WaitChoice, WakeChoice};
+use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice, WakeChoice};
+use estimator::Estimator;
 use protocol::flags;
 use protocol::services::{Channel, Payload};
 use protocol::{
-    ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, Stage, StageId, StateAndSetpoint,
-    StateEstimate,
+    ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, Stage, StageId,
+    StateAndSetpoint, StateEstimate,
 };
 use runtime::clock::{monotonic_ns, sleep_until_ns};
 use runtime::transport::{
@@ -136,7 +137,10 @@ fn run_with<X: Transport>(
     let b = cfg.build();
     Ok(match id {
         StageId::Plant => plant(p, x, cfg, args.lockstep)?,
-        StageId::Estimator => pipe(p, x, wait, cfg, b.estimator, Channel::Plant, Channel::State)?,
+        StageId::Estimator => match b.estimator {
+            Estimator::Truth(e) => pipe(p, x, wait, cfg, e, Channel::Truth, Channel::State)?,
+            Estimator::Eskf(e) => pipe(p, x, wait, cfg, *e, Channel::Sensors, Channel::State)?,
+        },
         StageId::OuterLoop => pipe(p, x, wait, cfg, b.outer, Channel::State, Channel::Setpoint)?,
         StageId::InnerLoop => inner(p, x, wait, cfg)?,
         StageId::Logger => logger(p, x, cfg, args)?,
@@ -264,22 +268,54 @@ fn inner<X: Transport>(
     Ok(exit)
 }
 
-/// Publishes plant sample `k`, due at `scheduled_ns`, started at `wake_ns`.
-fn publish<P: Publish<PlantSample>>(
-    tx: &mut P,
-    sched: &plant_sim::Schedule,
-    plant: &plant_sim::Plant,
-    k: u64,
-    scheduled_ns: u64,
-    wake_ns: u64,
-) -> Result<(), RuntimeError> {
-    let mut s = sched.sample(plant, k);
-    let now = monotonic_ns();
-    s.header.scheduled_time_ns = scheduled_ns;
-    s.header.wake_time_ns = wake_ns;
-    s.header.publish_time_ns = now;
-    s.header.source_time_ns = now;
-    tx.send(&s)
+/// The plant's two outputs: the sensor sample and the ground truth.
+struct PlantOut<S, T> {
+    sensors: S,
+    truth: T,
+    /// The estimator reads the truth (ground-truth mode), not the sensors.
+    truth_feeds_estimator: bool,
+}
+
+impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
+    /// Measures and publishes cycle `k`, due at `scheduled_ns`, started at `wake_ns`. The
+    /// estimator's input goes last, so whatever it sets off finds the other already published
+    /// (a lock-step logger woken by the cycle's command has every sample of the cycle).
+    fn publish(
+        &mut self,
+        sched: &plant_sim::Schedule,
+        plant: &mut plant_sim::Plant,
+        sensors: &mut plant_sim::Sensors,
+        k: u64,
+        (scheduled_ns, wake_ns): (u64, u64),
+    ) -> Result<(), RuntimeError> {
+        let (mut truth, mut measured) = sched.sense(plant, sensors, k);
+        for h in [&mut truth.header, &mut measured.header] {
+            h.scheduled_time_ns = scheduled_ns;
+            h.wake_time_ns = wake_ns;
+        }
+        let mut send_truth = |t: &mut PlantSample| {
+            let now = monotonic_ns();
+            (t.header.publish_time_ns, t.header.source_time_ns) = (now, now);
+            self.truth.send(t)
+        };
+        if self.truth_feeds_estimator {
+            let now = monotonic_ns();
+            (
+                measured.header.publish_time_ns,
+                measured.header.source_time_ns,
+            ) = (now, now);
+            self.sensors.send(&measured)?;
+            send_truth(&mut truth)
+        } else {
+            send_truth(&mut truth)?;
+            let now = monotonic_ns();
+            (
+                measured.header.publish_time_ns,
+                measured.header.source_time_ns,
+            ) = (now, now);
+            self.sensors.send(&measured)
+        }
+    }
 }
 
 /// Sends `s` as an evaluation and waits for the stages' answer.
@@ -335,14 +371,19 @@ fn plant<X: Transport>(
     cfg: &FlightConfig,
     lockstep: bool,
 ) -> Result<Exit> {
-    let mut tx: X::Tx<PlantSample> = x.publisher(Channel::Plant)?;
+    let mut out = PlantOut {
+        sensors: x.publisher::<SensorSample>(Channel::Sensors)?,
+        truth: x.publisher::<PlantSample>(Channel::Truth)?,
+        truth_feeds_estimator: cfg.estimator.kind == EstimatorKind::Truth,
+    };
     let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
-    let mut plant = cfg.build().plant;
+    let b = cfg.build();
+    let (mut plant, mut sensors) = (b.plant, b.sensors);
     let sched = cfg.schedule();
     let last = cfg.cycles();
     p.beat(protocol::lifecycle::READY);
     let now = monotonic_ns();
-    publish(&mut tx, &sched, &plant, 0, now, now)?;
+    out.publish(&sched, &mut plant, &mut sensors, 0, (now, now))?;
     let continuous = cfg.controller.continuous;
     if lockstep {
         let mut k = 0u64;
@@ -361,7 +402,9 @@ fn plant<X: Transport>(
                 let mut failure = None;
                 for _ in 0..sched.substeps {
                     plant.advance(sched.step_s(), k, &mut |s| match evaluate_remote(
-                        &mut tx, &commands, s,
+                        &mut out.truth,
+                        &commands,
+                        s,
                     ) {
                         Ok(c) => c,
                         Err(e) => {
@@ -378,7 +421,8 @@ fn plant<X: Transport>(
             }
             k += 1;
             let now = monotonic_ns();
-            publish(&mut tx, &sched, &plant, k, cmd.header.publish_time_ns, now)?;
+            let due = cmd.header.publish_time_ns;
+            out.publish(&sched, &mut plant, &mut sensors, k, (due, now))?;
             Ok(step_done(stats, wake, k - 1, last))
         })?);
     }
@@ -407,7 +451,7 @@ fn plant<X: Transport>(
         if latest.header.cycle < k {
             p.stats.overruns += 1;
         }
-        publish(&mut tx, &sched, &plant, k + 1, deadline, wake)?;
+        out.publish(&sched, &mut plant, &mut sensors, k + 1, (deadline, wake))?;
         p.stats.cycles += 1;
         if deadline - last_beat >= runtime::HEARTBEAT_PERIOD.as_nanos() as u64 {
             last_beat = deadline;
@@ -456,8 +500,9 @@ pub struct PipelineStats {
     pub cycles_logged: usize,
     /// Cycles expected.
     pub cycles_expected: usize,
-    /// Sequence gaps seen by the logger per channel (plant, state, setpoint, command).
-    pub gaps: [u64; 4],
+    /// Sequence gaps seen by the logger per channel (truth, sensors, state, setpoint,
+    /// command).
+    pub gaps: [u64; CHANNELS],
     /// Sensor→actuator latency: command publish time − plant sample publish time, ns.
     pub latency_ns: Percentiles,
     /// Hops: plant→estimate, estimate→setpoint, setpoint→command publish times, ns.
@@ -466,18 +511,20 @@ pub struct PipelineStats {
     pub stages: Vec<serde_json::Value>,
 }
 
-const ALL: u8 = 0b1111;
+/// Channels the logger records.
+const CHANNELS: usize = 5;
+const ALL: u8 = (1 << CHANNELS) - 1;
 
-/// The logger's bookkeeping: which of the four samples each cycle has, and sequence gaps.
+/// The logger's bookkeeping: which of the five samples each cycle has, and sequence gaps.
 struct Book {
     have: Vec<u8>,
     complete: usize,
-    seqs: [Option<u64>; 4],
-    gaps: [u64; 4],
+    seqs: [Option<u64>; CHANNELS],
+    gaps: [u64; CHANNELS],
 }
 
 impl Book {
-    /// Takes every pending sample of channel `ch` (0..4), handing cycle-indexed ones to `put`.
+    /// Takes every pending sample of channel `ch` (0..5), handing cycle-indexed ones to `put`.
     fn drain<T: Sample, R: Subscribe<T>>(
         &mut self,
         rx: &R,
@@ -518,7 +565,8 @@ fn logger<X: Transport>(
 ) -> Result<Exit> {
     let out_dir = args.out.clone().context("the logger needs --out DIR")?;
     let me = p.id.name();
-    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Plant, me, false)?;
+    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Truth, me, false)?;
+    let sensors: X::Rx<SensorSample> = x.subscriber(Channel::Sensors, me, false)?;
     let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
     let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, false)?;
     // lock-step: woken by each command, the last sample of a cycle or an evaluation
@@ -528,8 +576,8 @@ fn logger<X: Transport>(
     let mut book = Book {
         have: vec![0u8; n],
         complete: 0,
-        seqs: [None; 4],
-        gaps: [0; 4],
+        seqs: [None; CHANNELS],
+        gaps: [0; CHANNELS],
     };
     let done = |book: &Book, stats: &mut Stats| {
         stats.cycles = book.complete as u64;
@@ -544,9 +592,10 @@ fn logger<X: Transport>(
         // per cycle): drain at every command, or the buffers overflow between polls
         p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
             book.drain(&plants, 0, |i, s| records[i].plant = s)?;
-            book.drain(&states, 1, |i, s| records[i].estimate = s)?;
-            book.drain(&setpoints, 2, |i, s| records[i].setpoint = s)?;
-            book.take(3, *c, &mut |i, s| records[i].command = s);
+            book.drain(&sensors, 1, |i, s| records[i].sensors = s)?;
+            book.drain(&states, 2, |i, s| records[i].estimate = s)?;
+            book.drain(&setpoints, 3, |i, s| records[i].setpoint = s)?;
+            book.take(4, *c, &mut |i, s| records[i].command = s);
             Ok(done(&book, stats))
         })?
     } else {
@@ -555,9 +604,10 @@ fn logger<X: Transport>(
         let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
         p.run_every(poll, |stats| {
             book.drain(&plants, 0, |i, s| records[i].plant = s)?;
-            book.drain(&states, 1, |i, s| records[i].estimate = s)?;
-            book.drain(&setpoints, 2, |i, s| records[i].setpoint = s)?;
-            book.drain(&commands, 3, |i, s| records[i].command = s)?;
+            book.drain(&sensors, 1, |i, s| records[i].sensors = s)?;
+            book.drain(&states, 2, |i, s| records[i].estimate = s)?;
+            book.drain(&setpoints, 3, |i, s| records[i].setpoint = s)?;
+            book.drain(&commands, 4, |i, s| records[i].command = s)?;
             Ok(done(&book, stats))
         })?
     };
@@ -569,7 +619,8 @@ fn logger<X: Transport>(
         .filter(|(_, h)| **h == ALL)
         .map(|(r, _)| r)
         .collect();
-    let timing: Vec<CycleTiming> = kept.iter().map(cycle_timing).collect();
+    let truth_in = cfg.estimator.kind == EstimatorKind::Truth;
+    let timing: Vec<CycleTiming> = kept.iter().map(|r| cycle_timing(r, truth_in)).collect();
     for (r, t) in kept.iter_mut().zip(&timing) {
         r.compute_ns = t.end_to_end_ns();
     }
@@ -596,12 +647,17 @@ fn logger<X: Transport>(
     Ok(exit)
 }
 
-/// The four stages' timestamps of one logged cycle.
-fn cycle_timing(r: &Record) -> CycleTiming {
+/// The four stages' timestamps of one logged cycle; the plant's are those of the sample the
+/// estimator read (the truth in ground-truth mode, else the sensors).
+fn cycle_timing(r: &Record, truth_in: bool) -> CycleTiming {
     CycleTiming {
         cycle: r.plant.header.cycle,
         stages: [
-            &r.plant.header,
+            if truth_in {
+                &r.plant.header
+            } else {
+                &r.sensors.header
+            },
             &r.estimate.header,
             &r.setpoint.header,
             &r.command.header,

@@ -117,6 +117,51 @@ fn tracking_figure(
     Ok(())
 }
 
+/// Estimate − truth per axis of position and attitude (about the body axes) with the
+/// estimator's ±2σ.
+fn estimation_figure(path: &Path, t: &[f64], log: &FlightLog) -> Res {
+    let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let parts = root.split_evenly((3, 2));
+    let quat = |q: &[f64; 4]| {
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+    };
+    for i in 0..3 {
+        let two_sigma =
+            |r: &crate::sim::Record, j: usize| 2.0 * r.estimate.variance[j].max(0.0).sqrt();
+        let p = [
+            (
+                "error",
+                column(log, |r| r.estimate.position[i] - r.plant.position[i]),
+            ),
+            ("+2 sigma", column(log, |r| two_sigma(r, i))),
+            ("-2 sigma", column(log, |r| -two_sigma(r, i))),
+        ];
+        panel(
+            &parts[2 * i],
+            &format!("estimate - truth: {} [m]", ["x", "y", "z"][i]),
+            t,
+            &p,
+        )?;
+        let att = |r: &crate::sim::Record| {
+            (quat(&r.estimate.quaternion).inverse() * quat(&r.plant.quaternion)).scaled_axis()[i]
+        };
+        let a = [
+            ("error", column(log, |r| -att(r))),
+            ("+2 sigma", column(log, |r| two_sigma(r, 6 + i))),
+            ("-2 sigma", column(log, |r| -two_sigma(r, 6 + i))),
+        ];
+        panel(
+            &parts[2 * i + 1],
+            &format!("attitude error about body {} [rad]", ["x", "y", "z"][i]),
+            t,
+            &a,
+        )?;
+    }
+    root.present()?;
+    Ok(())
+}
+
 /// Writes all plots of `log` into `dir`.
 pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     register_fonts();
@@ -140,6 +185,8 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
         log,
         &|r, i| (r.plant.euler[i], r.setpoint.xi_d[i]),
     )?;
+
+    estimation_figure(&dir.join("estimation.png"), &t, log)?;
 
     let path = dir.join("controls.png");
     let root = BitMapBackend::new(&path, (1000, 1100)).into_drawing_area();
@@ -179,8 +226,9 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     let path = dir.join("error.png");
     let root = BitMapBackend::new(&path, (1000, 450)).into_drawing_area();
     root.fill(&WHITE)?;
+    // against the truth: the controller's own error field is relative to the estimate
     let e: Vec<f64> = column(log, |r| {
-        nalgebra::Vector3::from(r.setpoint.position_error)
+        (nalgebra::Vector3::from(r.setpoint.position_d) - nalgebra::Vector3::from(r.plant.position))
             .norm()
             .max(1e-14)
     });

@@ -1,19 +1,21 @@
 //! Offline, deterministic, in-process simulator.
 //!
-//! Each control cycle k at t_k = k/rate: the plant publishes its sample, the estimator, outer
-//! loop and inner loop step in order, and the command is held (zero-order hold) over the
+//! Each control cycle k at t_k = k/rate: the plant publishes its true state and its sensors'
+//! sample, the estimator, outer loop and inner loop step in order, and the command is held (zero-order hold) over the
 //! period's RK4 sub-steps. With `controller.continuous`, the same stage functions are instead
 //! evaluated inside every RK4 stage — the continuous-time closed loop of the paper's analysis.
 
 use config::{FlightConfig, Stages};
-use protocol::{ActuatorCommand, AttitudeSetpoint, PlantSample, StateEstimate};
+use protocol::{ActuatorCommand, AttitudeSetpoint, PlantSample, SensorSample, StateEstimate};
 use std::time::Instant;
 
 /// Everything exchanged in one control cycle.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Record {
-    /// Plant sample at t_k.
+    /// True state at t_k.
     pub plant: PlantSample,
+    /// Sensor sample at t_k.
+    pub sensors: SensorSample,
     /// Estimate.
     pub estimate: StateEstimate,
     /// Outer-loop setpoint.
@@ -35,43 +37,58 @@ pub struct FlightLog {
 
 /// Runs the flight of `cfg`.
 pub fn simulate(cfg: &FlightConfig) -> FlightLog {
-    let Stages {
-        mut plant,
-        mut estimator,
-        mut outer,
-        mut inner,
-    } = cfg.build();
+    simulate_stages(cfg, cfg.build(), |_, _| {})
+}
+
+/// Runs the flight of `cfg` with `stages` (built from it, perhaps changed), calling `observe`
+/// with each cycle's record and the stages after it (tests read the filter's covariance so).
+pub fn simulate_stages(
+    cfg: &FlightConfig,
+    stages: Stages,
+    mut observe: impl FnMut(&Record, &Stages),
+) -> FlightLog {
+    let mut st = stages;
     let cycles = cfg.cycles();
     let schedule = cfg.schedule();
     let h = schedule.step_s();
     let rotors = cfg.rotor_count();
     let mut records = Vec::with_capacity(cycles as usize + 1);
     for k in 0..=cycles {
-        let sample = schedule.sample(&plant, k);
+        let (sample, measured) = schedule.sense(&mut st.plant, &mut st.sensors, k);
         let start = Instant::now();
-        let estimate = estimator.step(&sample);
-        let setpoint = outer.step(&estimate);
-        let command = inner.step(&estimate, &setpoint);
+        let estimate = st.estimator.step(&sample, &measured);
+        let setpoint = st.outer.step(&estimate);
+        let command = st.inner.step(&estimate, &setpoint);
         let compute_ns = start.elapsed().as_nanos() as u64;
         records.push(Record {
             plant: sample,
+            sensors: measured,
             estimate,
             setpoint,
             command,
             compute_ns,
         });
+        observe(records.last().expect("just pushed"), &st);
         if k == cycles {
             break;
         }
         if cfg.controller.continuous {
+            let Stages {
+                plant,
+                estimator,
+                outer,
+                inner,
+                ..
+            } = &mut st;
             for _ in 0..schedule.substeps {
                 plant.advance(h, k, &mut |s| {
-                    let e = estimator.evaluate(s);
+                    // continuous configs fly on truth (the config refuses a filter)
+                    let e = estimator.evaluate(s, &measured);
                     inner.evaluate(&e, &outer.evaluate(&e))
                 });
             }
         } else {
-            schedule.hold(&mut plant, k, &command);
+            schedule.hold(&mut st.plant, k, &command);
         }
     }
     FlightLog { records, rotors }

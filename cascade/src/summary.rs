@@ -50,6 +50,32 @@ pub struct RotorSummary {
     pub saturated_cycles: usize,
 }
 
+/// Estimation error over the summary window: estimate − truth.
+#[derive(Clone, Debug, Serialize)]
+pub struct EstimationSummary {
+    /// `truth` or `eskf`.
+    pub estimator: &'static str,
+    /// RMS of ‖η̂ − η‖, m.
+    pub rms_position_m: f64,
+    /// RMS per axis (x, y, z), m.
+    pub rms_position_axes_m: [f64; 3],
+    /// RMS per axis of η̇̂ − η̇, m/s.
+    pub rms_velocity_axes_m_s: [f64; 3],
+    /// RMS per angle (ψ, θ, φ) of ξ̂ − ξ, rad.
+    pub rms_euler_rad: [f64; 3],
+    /// RMS per angle of ξ̇̂ − ξ̇, rad/s.
+    pub rms_euler_rates_rad_s: [f64; 3],
+    /// Max ‖η̂ − η‖, m.
+    pub max_position_m: f64,
+    /// Mean of e_i²/σ_i² per block (position, velocity, attitude about the body axes), with
+    /// σ_i² the estimator's own variance: ≈ 1 for a consistent filter (null without variances).
+    pub normalized_error_squared: Option<[f64; 3]>,
+    /// Cycles flagged dead reckoning (no position fix within the estimator's timeout).
+    pub dead_reckoning_cycles: usize,
+    /// Position fixes delivered.
+    pub fixes: usize,
+}
+
 /// `summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
@@ -96,6 +122,74 @@ pub struct Summary {
     pub compute_ns: Percentiles,
     /// What `compute_ns` measures.
     pub timing: &'static str,
+    /// Estimation error.
+    pub estimation: EstimationSummary,
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+fn quat(q: &[f64; 4]) -> nalgebra::UnitQuaternion<f64> {
+    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
+/// Estimation error of `log` over the window `win` (indices).
+pub fn estimation(cfg: &FlightConfig, log: &FlightLog, win: &[usize]) -> EstimationSummary {
+    let r = &log.records;
+    let n = win.len().max(1) as f64;
+    let rms3 = |f: &dyn Fn(usize) -> [f64; 3]| {
+        let mut acc = [0.0; 3];
+        for &i in win {
+            let v = f(i);
+            for a in 0..3 {
+                acc[a] += v[a] * v[a];
+            }
+        }
+        acc.map(|s| (s / n).sqrt())
+    };
+    let sub = |a: &[f64; 3], b: &[f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let pos = |i: usize| sub(&r[i].estimate.position, &r[i].plant.position);
+    let pos_n: Vec<f64> = win.iter().map(|&i| Vector3::from(pos(i)).norm()).collect();
+    let att = |i: usize| -> Vector3<f64> {
+        (quat(&r[i].estimate.quaternion).inverse() * quat(&r[i].plant.quaternion)).scaled_axis()
+    };
+    let eskf = cfg.estimator.kind == config::EstimatorKind::Eskf;
+    let nees = (eskf && !win.is_empty()).then(|| {
+        let mut acc = [0.0; 3];
+        for &i in win {
+            let (e, var) = (&r[i].estimate, &r[i].estimate.variance);
+            let errs = [
+                Vector3::from(pos(i)),
+                Vector3::from(sub(&e.velocity, &r[i].plant.velocity)),
+                att(i),
+            ];
+            for (b, err) in errs.iter().enumerate() {
+                for a in 0..3 {
+                    acc[b] += err[a] * err[a] / var[3 * b + a].max(f64::MIN_POSITIVE) / 3.0;
+                }
+            }
+        }
+        acc.map(|s| s / n)
+    });
+    EstimationSummary {
+        estimator: if eskf { "eskf" } else { "truth" },
+        rms_position_m: (pos_n.iter().map(|v| v * v).sum::<f64>() / n).sqrt(),
+        rms_position_axes_m: rms3(&pos),
+        rms_velocity_axes_m_s: rms3(&|i| sub(&r[i].estimate.velocity, &r[i].plant.velocity)),
+        rms_euler_rad: rms3(&|i| sub(&r[i].estimate.euler, &r[i].plant.euler).map(wrap_pi)),
+        rms_euler_rates_rad_s: rms3(&|i| sub(&r[i].estimate.euler_rates, &r[i].plant.euler_rates)),
+        max_position_m: pos_n.iter().copied().fold(0.0, f64::max),
+        normalized_error_squared: nees,
+        dead_reckoning_cycles: r
+            .iter()
+            .filter(|x| x.estimate.header.flags & flags::DEAD_RECKONING != 0)
+            .count(),
+        fixes: r
+            .iter()
+            .filter(|x| x.sensors.has(protocol::sensor::POSITION))
+            .count(),
+    }
 }
 
 /// Time from which `err` stays below `bound` (None when the last sample is not below it).
@@ -181,6 +275,7 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
         rotors,
         compute_ns: Percentiles::of(r.iter().map(|x| x.compute_ns).collect()),
         timing: "controller compute per cycle (in-process)",
+        estimation: estimation(cfg, log, &in_win),
     }
 }
 
@@ -239,6 +334,32 @@ impl std::fmt::Display for Summary {
                 r.limits_rad_s[1],
                 r.saturated_cycles
             )?;
+        }
+        let e = &self.estimation;
+        if e.estimator == "eskf" {
+            let deg = |v: [f64; 3]| v.map(f64::to_degrees);
+            let [a, b, c] = e.rms_position_axes_m.map(|v| v * 1e3);
+            let [va, vb, vc] = e.rms_velocity_axes_m_s.map(|v| v * 1e3);
+            let [pa, pb, pc] = deg(e.rms_euler_rad);
+            let [ra, rb, rc] = deg(e.rms_euler_rates_rad_s);
+            writeln!(
+                f,
+                "  estimation error (eskf) RMS: position {:.2} mm (x {a:.2}, y {b:.2}, z {c:.2}), velocity ({va:.1}, {vb:.1}, {vc:.1}) mm/s",
+                e.rms_position_m * 1e3
+            )?;
+            writeln!(
+                f,
+                "    euler (psi, theta, phi) ({pa:.3}, {pb:.3}, {pc:.3}) deg, euler rates ({ra:.2}, {rb:.2}, {rc:.2}) deg/s; {} fixes, {} cycles dead reckoning",
+                e.fixes, e.dead_reckoning_cycles
+            )?;
+            if let Some([np, nv, na]) = e.normalized_error_squared {
+                writeln!(
+                    f,
+                    "    normalised error squared per axis (1 = consistent): position {np:.2}, velocity {nv:.2}, attitude {na:.2}"
+                )?;
+            }
+        } else {
+            writeln!(f, "  estimator: ground truth")?;
         }
         let [s, n, i] = self.flagged_cycles;
         if s + n + i > 0 {

@@ -73,7 +73,16 @@ fn example1_performs_the_two_pitch_loops_of_the_paper() {
 
 #[test]
 fn default_flight_tracks_within_the_rotor_limits_after_the_entry() {
+    // the default flies the Kalman filter on noisy motion capture and a MEMS IMU
     let s = run("configs/default.toml", None);
+    let e = &s.estimation;
+    assert_eq!(e.estimator, "eskf");
+    assert!(
+        e.rms_position_m < 2e-3,
+        "estimation RMS {} m",
+        e.rms_position_m
+    );
+    assert!(e.fixes > 2900 && e.dead_reckoning_cycles == 0, "{e:?}");
     let r = s.rotors.expect("rigid-body plant has rotors");
     assert_eq!(r.saturated_cycles, 0);
     assert!(
@@ -85,12 +94,26 @@ fn default_flight_tracks_within_the_rotor_limits_after_the_entry() {
         "the M100's max tilt is 35°, flew {}",
         s.max_tilt_deg
     );
+    // millimetres: the estimate's noise, not the law, limits the tracking now
     assert!(
-        s.rms_position_error_m < 1e-3,
+        s.rms_position_error_m < 5e-3,
         "RMS {}",
         s.rms_position_error_m
     );
     assert_eq!(s.flagged_cycles, [0, 0, 0]);
+}
+
+#[test]
+fn default_flight_on_ground_truth_tracks_to_a_fraction_of_a_millimetre() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
+    let mut cfg = FlightConfig::load(&p).unwrap();
+    cfg.estimator.kind = config::EstimatorKind::Truth;
+    let s = summarize("truth", &cfg, &simulate(&cfg));
+    assert!(
+        s.rms_position_error_m < 1e-4,
+        "RMS {}",
+        s.rms_position_error_m
+    );
 }
 
 #[test]

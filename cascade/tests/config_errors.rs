@@ -20,6 +20,8 @@ fn error_of(text: &str) -> String {
 fn every_shipped_config_loads() {
     for f in [
         "default",
+        "noisy",
+        "lmi-designed",
         "paper/example1",
         "paper/octorotor-0level",
         "paper/octorotor-1level",
@@ -87,4 +89,46 @@ fn inconsistent_sections_are_refused() {
 fn malformed_gains_explain_the_accepted_shapes() {
     let e = error_of(&default_text().replace("kp = 400.0", "kp = [1.0, 2.0]"));
     assert!(e.contains("3x3") && e.contains("kp"), "{e}");
+}
+
+#[test]
+fn bad_sensor_and_estimator_settings_name_the_field() {
+    let d = default_text();
+    let e = error_of(&d.replace("rate_hz = 100.0", "rate_hz = 300.0"));
+    assert!(
+        e.contains("sensors.fix.rate_hz") && e.contains("300") && e.contains("divide"),
+        "{e}"
+    );
+    let e = error_of(&d.replace("latency_s = 0.01", "latency_s = 0.2"));
+    assert!(
+        e.contains("estimator.max_fix_latency_s") && e.contains("0.2"),
+        "{e}"
+    );
+    let e = error_of(&d.replace("noise_density = 5.0e-5", "noise_density = -1.0"));
+    assert!(
+        e.contains("sensors.gyro.noise_density") && e.contains("[0, 10]"),
+        "{e}"
+    );
+    let e = error_of(&d.replace("gaps_s = []", "gaps_s = [[3.0, 2.0]]"));
+    assert!(
+        e.contains("sensors.fix.gaps_s[0]") && e.contains("[3, 2]"),
+        "{e}"
+    );
+    let e = error_of(&d.replace("position_sigma_m = 0.002", "position_sigma_m = 0.0"));
+    assert!(
+        e.contains("estimator.noise.position_sigma_m") && e.contains("positive"),
+        "{e}"
+    );
+    let e = error_of(&d.replace("kind = \"eskf\"", "kind = \"ekf\""));
+    assert!(
+        e.contains("ekf") && e.contains("eskf") && e.contains("truth"),
+        "{e}"
+    );
+    let e = error_of(&d.replace("[sensors.fix]", "[sensors.fix]\nrate = 3"));
+    assert!(e.contains("rate") && e.contains("unknown field"), "{e}");
+    let e = error_of(&d.replace("rate_hz = 1000", "rate_hz = 1000\ncontinuous = true"));
+    assert!(
+        e.contains("estimator.kind") && e.contains("continuous"),
+        "{e}"
+    );
 }

@@ -68,6 +68,7 @@ fn start_on_attitude_reference(cfg: &mut FlightConfig, offset: Vector3<f64>) {
         velocity: i.velocity_m_s,
         euler: [0.0; 3],
         euler_rates: [0.0; 3],
+        ..Default::default()
     };
     // ξ_d depends on η, η̇ only; ξ̇_d also on ξ (through the plant model), not on ξ̇
     let sp = stages.outer.evaluate(&s);

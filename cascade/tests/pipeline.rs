@@ -123,6 +123,7 @@ fn lockstep_flights_equal_the_in_process_simulator_bit_for_bit() {
     let dir = tmp("lockstep");
     for (config, duration) in [
         ("configs/default.toml", "3"),
+        ("configs/noisy.toml", "1"),
         ("configs/paper/example1.toml", "2"),
         ("configs/paper/octorotor-1level.toml", "1"),
         ("configs/lmi-designed.toml", "1"),
@@ -219,6 +220,38 @@ fn a_short_real_time_flight_converges() {
         final_err < 0.05,
         "real-time flight did not converge: final error {final_err} m"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_default_flight_flies_in_real_time_on_the_filter_and_noisy_sensors() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("realtime-eskf");
+    let o = cascade()
+        .args([
+            "fly",
+            "--duration",
+            "4",
+            "--config",
+            "configs/default.toml",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    ok(&o);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let e = &s["estimation"];
+    assert_eq!(e["estimator"], "eskf", "{s}");
+    // 4 s at 100 Hz, the first 10 ms late: ~400 fixes reach the filter
+    assert!(e["fixes"].as_u64().unwrap() > 350, "{e}");
+    let est = e["rms_position_m"].as_f64().unwrap();
+    assert!(est < 5e-3, "estimation RMS {est} m");
+    let track = s["rms_position_error_m"].as_f64().unwrap();
+    assert!(track < 1e-2, "tracking RMS {track} m");
+    // five channels logged, none with gaps
+    assert_eq!(s["pipeline"]["gaps"], serde_json::json!([0, 0, 0, 0, 0]));
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -357,9 +390,9 @@ fn a_stage_started_twice_is_refused() {
 #[derive(Clone, Copy, Debug)]
 #[repr(C)]
 #[derive(ZeroCopySend)]
-#[type_name("cascade.PlantSample.v999")]
-struct FuturePlantSample {
-    bytes: [u8; std::mem::size_of::<protocol::PlantSample>()],
+#[type_name("cascade.SensorSample.v999")]
+struct FutureSensorSample {
+    bytes: [u8; std::mem::size_of::<protocol::SensorSample>()],
 }
 
 #[test]
@@ -369,10 +402,10 @@ fn a_protocol_version_mismatch_is_refused_with_a_clear_message() {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let domain = format!("mismatch{}", std::process::id());
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let name = protocol::services::service_name(&domain, protocol::services::Channel::Plant);
+    let name = protocol::services::service_name(&domain, protocol::services::Channel::Sensors);
     let _future = node
         .service_builder(&name.as_str().try_into().unwrap())
-        .publish_subscribe::<FuturePlantSample>()
+        .publish_subscribe::<FutureSensorSample>()
         .open_or_create()
         .unwrap();
     let o = stage("estimator", &domain).output().unwrap();

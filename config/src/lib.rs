@@ -9,7 +9,7 @@ mod validate;
 
 pub use schema::*;
 
-use estimator::PassThrough;
+use estimator::{Eskf, EskfInitialSigma, EskfNoise, EskfParams, Estimator, PassThrough};
 use inner_loop::InnerLoop;
 use outer_loop::trajectory::{Harmonic, PhaseRamp, PolySegments, Trajectory};
 use outer_loop::{Octo0Level, Octo1Level, OuterLaw, OuterLoop, Quad1Level};
@@ -187,9 +187,61 @@ impl FlightConfig {
         };
         Stages {
             plant,
-            estimator: PassThrough::new(),
+            sensors: plant_sim::Sensors::new(self.sensors.clone(), self.controller.rate_hz),
+            estimator: match self.estimator.kind {
+                EstimatorKind::Truth => Estimator::Truth(PassThrough::new()),
+                EstimatorKind::Eskf => Estimator::Eskf(Box::new(Eskf::new(self.eskf_params()))),
+            },
             outer: OuterLoop::new(law, self.trajectory.build(), self.trajectory.yaw_rad()),
             inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer),
+        }
+    }
+}
+
+impl FlightConfig {
+    /// The filter's parameters: `[estimator]`, with the noise `[sensors]` simulates where the
+    /// estimator's own is not given.
+    pub fn eskf_params(&self) -> EskfParams {
+        let (e, s) = (&self.estimator, &self.sensors);
+        let n = &e.noise;
+        let rate = self.controller.rate_hz;
+        EskfParams {
+            rate_hz: rate,
+            g: self.vehicle.gravity_m_s2,
+            noise: EskfNoise {
+                gyro_noise_density: n.gyro_noise_density.unwrap_or(s.gyro.noise_density),
+                accel_noise_density: n.accel_noise_density.unwrap_or(s.accel.noise_density),
+                gyro_bias_random_walk: n.gyro_bias_random_walk.unwrap_or(s.gyro.bias_random_walk),
+                accel_bias_random_walk: n
+                    .accel_bias_random_walk
+                    .unwrap_or(s.accel.bias_random_walk),
+                position_sigma_m: n.position_sigma_m.unwrap_or(s.fix.position_sigma_m),
+                attitude_sigma_rad: n
+                    .attitude_sigma_rad
+                    .or(s.fix.attitude_sigma_rad)
+                    .unwrap_or(0.0),
+                mag_sigma: n.mag_sigma.or(s.mag.map(|m| m.sigma)).unwrap_or(0.0),
+            },
+            initial_sigma: EskfInitialSigma {
+                position_m: e.initial_sigma.position_m,
+                velocity_m_s: e.initial_sigma.velocity_m_s,
+                attitude_rad: e.initial_sigma.attitude_rad,
+                gyro_bias_rad_s: e
+                    .initial_sigma
+                    .gyro_bias_rad_s
+                    .unwrap_or(s.gyro.initial_bias_sigma),
+                accel_bias_m_s2: e
+                    .initial_sigma
+                    .accel_bias_m_s2
+                    .unwrap_or(s.accel.initial_bias_sigma),
+            },
+            initial_position: self.plant.initial.position_m,
+            initial_velocity: self.plant.initial.velocity_m_s,
+            initial_euler: self.plant.initial.euler_rad,
+            mag_field: s.mag.map_or([0.0; 3], |m| m.field().into()),
+            history_ticks: (e.max_fix_latency_s * rate).ceil() as usize,
+            fix_timeout_ticks: (e.fix_timeout_s * rate).round() as u64,
+            innovation_gate: e.innovation_gate,
         }
     }
 }
@@ -199,8 +251,10 @@ impl FlightConfig {
 pub struct Stages {
     /// Plant.
     pub plant: Plant,
+    /// The plant's sensors.
+    pub sensors: plant_sim::Sensors,
     /// Estimator.
-    pub estimator: PassThrough,
+    pub estimator: Estimator,
     /// Outer loop.
     pub outer: OuterLoop,
     /// Inner loop.

@@ -28,6 +28,142 @@ pub struct FlightConfig {
     /// Transport, placement and waiting of the real-time pipeline.
     #[serde(default)]
     pub pipeline: PipelineConfig,
+    /// The simulated vehicle's sensors (`plant_sim::sensors` documents each parameter).
+    #[serde(default)]
+    pub sensors: plant_sim::SensorParams,
+    /// What the controllers fly on.
+    #[serde(default)]
+    pub estimator: EstimatorConfig,
+}
+
+/// Which estimator runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorKind {
+    /// The plant's true state (the paper's assumption; tests and reproductions).
+    #[default]
+    Truth,
+    /// The error-state Kalman filter on the sensor samples.
+    Eskf,
+}
+
+/// `[estimator]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Which estimator (default `truth` when the section is absent).
+    #[serde(default)]
+    pub kind: EstimatorKind,
+    /// The estimate is flagged dead reckoning after this long without a position fix, s.
+    #[serde(default = "default_fix_timeout")]
+    pub fix_timeout_s: f64,
+    /// Oldest fix the filter still applies (its history), s after measurement.
+    #[serde(default = "default_max_fix_latency")]
+    pub max_fix_latency_s: f64,
+    /// Innovation gate: a measurement whose squared Mahalanobis distance exceeds this (χ², 3
+    /// degrees of freedom) is rejected.
+    #[serde(default = "default_gate")]
+    pub innovation_gate: f64,
+    /// Initial standard deviations; the filter starts at `plant.initial`.
+    #[serde(default)]
+    pub initial_sigma: InitialSigmaConfig,
+    /// Noise the filter assumes; each value absent is taken from `[sensors]` (a matched
+    /// filter).
+    #[serde(default)]
+    pub noise: EstimatorNoiseConfig,
+}
+
+fn default_fix_timeout() -> f64 {
+    0.25
+}
+fn default_max_fix_latency() -> f64 {
+    0.1
+}
+fn default_gate() -> f64 {
+    100.0
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            kind: EstimatorKind::default(),
+            fix_timeout_s: default_fix_timeout(),
+            max_fix_latency_s: default_max_fix_latency(),
+            innovation_gate: default_gate(),
+            initial_sigma: InitialSigmaConfig::default(),
+            noise: EstimatorNoiseConfig::default(),
+        }
+    }
+}
+
+/// `[estimator.initial_sigma]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialSigmaConfig {
+    /// Position, m.
+    #[serde(default = "default_sigma_p")]
+    pub position_m: f64,
+    /// Velocity, m/s.
+    #[serde(default = "default_sigma_v")]
+    pub velocity_m_s: f64,
+    /// Attitude, rad.
+    #[serde(default = "default_sigma_att")]
+    pub attitude_rad: f64,
+    /// Gyroscope bias, rad/s (absent: `sensors.gyro.initial_bias_sigma`).
+    #[serde(default)]
+    pub gyro_bias_rad_s: Option<f64>,
+    /// Accelerometer bias, m/s² (absent: `sensors.accel.initial_bias_sigma`).
+    #[serde(default)]
+    pub accel_bias_m_s2: Option<f64>,
+}
+
+fn default_sigma_p() -> f64 {
+    0.05
+}
+fn default_sigma_v() -> f64 {
+    0.05
+}
+fn default_sigma_att() -> f64 {
+    0.02
+}
+
+impl Default for InitialSigmaConfig {
+    fn default() -> Self {
+        Self {
+            position_m: default_sigma_p(),
+            velocity_m_s: default_sigma_v(),
+            attitude_rad: default_sigma_att(),
+            gyro_bias_rad_s: None,
+            accel_bias_m_s2: None,
+        }
+    }
+}
+
+/// `[estimator.noise]`: the filter's tuning, in the units of `[sensors]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorNoiseConfig {
+    /// Gyroscope white-noise density, rad/s/√Hz.
+    #[serde(default)]
+    pub gyro_noise_density: Option<f64>,
+    /// Accelerometer white-noise density, m/s²/√Hz.
+    #[serde(default)]
+    pub accel_noise_density: Option<f64>,
+    /// Gyroscope bias random walk, rad/s/√s.
+    #[serde(default)]
+    pub gyro_bias_random_walk: Option<f64>,
+    /// Accelerometer bias random walk, m/s²/√s.
+    #[serde(default)]
+    pub accel_bias_random_walk: Option<f64>,
+    /// Position fix σ, m.
+    #[serde(default)]
+    pub position_sigma_m: Option<f64>,
+    /// Attitude fix σ, rad.
+    #[serde(default)]
+    pub attitude_sigma_rad: Option<f64>,
+    /// Magnetometer σ, field units.
+    #[serde(default)]
+    pub mag_sigma: Option<f64>,
 }
 
 /// Data transport of the pipeline's four channels.

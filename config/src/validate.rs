@@ -290,8 +290,222 @@ impl FlightConfig {
                 format!("allowed range [0, {}]", protocol::services::MAX_FANOUT),
             ));
         }
+        self.validate_sensors()?;
+        self.validate_estimator()?;
         self.trajectory.validate()
     }
+
+    fn validate_sensors(&self) -> R {
+        let s = &self.sensors;
+        let rate = self.controller.rate_hz;
+        for (name, n) in [("gyro", &s.gyro), ("accel", &s.accel)] {
+            let f = |k: &str| format!("sensors.{name}.{k}");
+            range(&f("noise_density"), n.noise_density, 0.0, 10.0, true)?;
+            range(&f("bias_random_walk"), n.bias_random_walk, 0.0, 10.0, true)?;
+            range(
+                &f("initial_bias_sigma"),
+                n.initial_bias_sigma,
+                0.0,
+                10.0,
+                true,
+            )?;
+            if let Some(r) = n.range {
+                range(&f("range"), r, 0.0, 1e4, false)?;
+            }
+        }
+        divides("sensors.fix.rate_hz", s.fix.rate_hz, rate)?;
+        range("sensors.fix.latency_s", s.fix.latency_s, 0.0, 2.0, true)?;
+        range(
+            "sensors.fix.position_sigma_m",
+            s.fix.position_sigma_m,
+            0.0,
+            100.0,
+            true,
+        )?;
+        if let Some(a) = s.fix.attitude_sigma_rad {
+            range("sensors.fix.attitude_sigma_rad", a, 0.0, 1.0, true)?;
+        }
+        for (i, [a, b]) in s.fix.gaps_s.iter().enumerate() {
+            if !(a.is_finite() && b.is_finite() && a < b) {
+                return Err(ConfigError::invalid(
+                    format!("sensors.fix.gaps_s[{i}]"),
+                    format!("[{a}, {b}]"),
+                    "an interval [start, end] of flight time with start < end",
+                ));
+            }
+        }
+        if let Some(m) = &s.mag {
+            divides("sensors.mag.rate_hz", m.rate_hz, rate)?;
+            range("sensors.mag.sigma", m.sigma, 0.0, 10.0, true)?;
+            finite("sensors.mag.inclination_rad", &[m.inclination_rad])?;
+            range(
+                "sensors.mag.inclination_rad",
+                m.inclination_rad.abs(),
+                0.0,
+                1.5,
+                true,
+            )?;
+            finite("sensors.mag.declination_rad", &[m.declination_rad])?;
+        }
+        Ok(())
+    }
+
+    fn validate_estimator(&self) -> R {
+        let e = &self.estimator;
+        if e.kind != crate::EstimatorKind::Eskf {
+            return Ok(());
+        }
+        if self.controller.continuous {
+            return Err(ConfigError::invalid(
+                "estimator.kind",
+                "\"eskf\"",
+                "a discrete-time filter cannot be evaluated inside the RK4 stages of `controller.continuous = true`; use kind = \"truth\" or continuous = false",
+            ));
+        }
+        range("estimator.fix_timeout_s", e.fix_timeout_s, 0.0, 60.0, false)?;
+        range(
+            "estimator.max_fix_latency_s",
+            e.max_fix_latency_s,
+            0.0,
+            2.0,
+            true,
+        )?;
+        if e.max_fix_latency_s < self.sensors.fix.latency_s {
+            return Err(ConfigError::invalid(
+                "estimator.max_fix_latency_s",
+                e.max_fix_latency_s,
+                format!(
+                    "at least sensors.fix.latency_s = {} (older fixes are dropped: none would be used)",
+                    self.sensors.fix.latency_s
+                ),
+            ));
+        }
+        range(
+            "estimator.innovation_gate",
+            e.innovation_gate,
+            0.0,
+            1e12,
+            false,
+        )?;
+        let i = &e.initial_sigma;
+        range(
+            "estimator.initial_sigma.position_m",
+            i.position_m,
+            0.0,
+            1e3,
+            false,
+        )?;
+        range(
+            "estimator.initial_sigma.velocity_m_s",
+            i.velocity_m_s,
+            0.0,
+            1e3,
+            false,
+        )?;
+        range(
+            "estimator.initial_sigma.attitude_rad",
+            i.attitude_rad,
+            0.0,
+            3.2,
+            false,
+        )?;
+        let p = self.eskf_params();
+        // the filter's tuning must be positive where it is used, or P collapses to singular
+        let n = &p.noise;
+        let tuned = |k: &str, v: f64, src: &str| {
+            range(&format!("estimator.noise.{k}"), v, 0.0, 100.0, false).map_err(|_| {
+                ConfigError::invalid(
+                    format!("estimator.noise.{k}"),
+                    v,
+                    format!("the filter needs a positive value (allowed range (0, 100]); absent, it is taken from {src}"),
+                )
+            })
+        };
+        tuned(
+            "gyro_noise_density",
+            n.gyro_noise_density,
+            "sensors.gyro.noise_density",
+        )?;
+        tuned(
+            "accel_noise_density",
+            n.accel_noise_density,
+            "sensors.accel.noise_density",
+        )?;
+        tuned(
+            "position_sigma_m",
+            n.position_sigma_m,
+            "sensors.fix.position_sigma_m",
+        )?;
+        range(
+            "estimator.noise.gyro_bias_random_walk",
+            n.gyro_bias_random_walk,
+            0.0,
+            10.0,
+            true,
+        )?;
+        range(
+            "estimator.noise.accel_bias_random_walk",
+            n.accel_bias_random_walk,
+            0.0,
+            10.0,
+            true,
+        )?;
+        range(
+            "estimator.initial_sigma.gyro_bias_rad_s",
+            p.initial_sigma.gyro_bias_rad_s,
+            0.0,
+            10.0,
+            false,
+        )
+        .map_err(|_| {
+            ConfigError::invalid(
+                "estimator.initial_sigma.gyro_bias_rad_s",
+                p.initial_sigma.gyro_bias_rad_s,
+                "allowed range (0, 10]; absent, it is sensors.gyro.initial_bias_sigma",
+            )
+        })?;
+        range(
+            "estimator.initial_sigma.accel_bias_m_s2",
+            p.initial_sigma.accel_bias_m_s2,
+            0.0,
+            10.0,
+            false,
+        )
+        .map_err(|_| {
+            ConfigError::invalid(
+                "estimator.initial_sigma.accel_bias_m_s2",
+                p.initial_sigma.accel_bias_m_s2,
+                "allowed range (0, 10]; absent, it is sensors.accel.initial_bias_sigma",
+            )
+        })?;
+        if self.sensors.fix.attitude_sigma_rad.is_some() {
+            tuned(
+                "attitude_sigma_rad",
+                n.attitude_sigma_rad,
+                "sensors.fix.attitude_sigma_rad",
+            )?;
+        }
+        if self.sensors.mag.is_some() {
+            tuned("mag_sigma", n.mag_sigma, "sensors.mag.sigma")?;
+        }
+        Ok(())
+    }
+}
+
+/// `rate` is positive, at most `control`, and divides it.
+fn divides(field: &str, rate: f64, control: f64) -> R {
+    range(field, rate, 0.0, control, false)?;
+    let n = control / rate;
+    if (n - n.round()).abs() > 1e-9 * n {
+        return Err(ConfigError::invalid(
+            field,
+            rate,
+            format!(
+                "must divide controller.rate_hz = {control} (measured every whole number of ticks)"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl TrajectoryConfig {

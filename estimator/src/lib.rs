@@ -1,7 +1,28 @@
-//! State estimator stage. Until the estimator issue lands this is the ground-truth
-//! pass-through: the plant's true state becomes the estimate, unchanged.
+//! State estimator stage: what the controllers fly on.
+//!
+//! - [`Eskf`]: an error-state Kalman filter fusing the IMU with delayed position/attitude fixes
+//!   and the magnetometer, from the plant's [`SensorSample`]s.
+//! - [`PassThrough`]: ground truth, the plant's true state unchanged (for tests and for the
+//!   paper's reproductions, which assume the state is known).
 
-use protocol::{Header, PlantSample, StageId, StateEstimate};
+pub mod eskf;
+
+pub use eskf::{Eskf, EskfInitialSigma, EskfNoise, EskfParams};
+use protocol::{Header, PlantSample, SensorSample, StageId, StateEstimate};
+
+/// True when every number of `e` is finite.
+pub fn is_finite(e: &StateEstimate) -> bool {
+    e.position
+        .iter()
+        .chain(&e.velocity)
+        .chain(&e.euler)
+        .chain(&e.euler_rates)
+        .chain(&e.quaternion)
+        .chain(&e.gyro_bias)
+        .chain(&e.accel_bias)
+        .chain(&e.variance)
+        .all(|v| v.is_finite())
+}
 
 /// Ground-truth pass-through estimator.
 #[derive(Clone, Debug, Default)]
@@ -32,6 +53,8 @@ impl PassThrough {
             velocity: s.velocity,
             euler: s.euler,
             euler_rates: s.euler_rates,
+            quaternion: s.quaternion,
+            ..Default::default()
         }
     }
 
@@ -51,6 +74,34 @@ impl protocol::Stage for PassThrough {
     }
     fn evaluate(&self, input: &PlantSample) -> StateEstimate {
         PassThrough::evaluate(self, input)
+    }
+}
+
+/// The estimator a flight configures.
+#[derive(Clone, Debug)]
+pub enum Estimator {
+    /// Ground truth.
+    Truth(PassThrough),
+    /// The Kalman filter.
+    Eskf(Box<Eskf>),
+}
+
+impl Estimator {
+    /// One cycle, from whichever input this estimator consumes (the in-process simulator has
+    /// both; a pipeline process subscribes to the one it needs).
+    pub fn step(&mut self, truth: &PlantSample, sensors: &SensorSample) -> StateEstimate {
+        match self {
+            Estimator::Truth(e) => e.step(truth),
+            Estimator::Eskf(e) => e.step(sensors),
+        }
+    }
+
+    /// The estimate without advancing (continuous-time evaluation).
+    pub fn evaluate(&self, truth: &PlantSample, sensors: &SensorSample) -> StateEstimate {
+        match self {
+            Estimator::Truth(e) => e.evaluate(truth),
+            Estimator::Eskf(e) => e.evaluate(sensors),
+        }
     }
 }
 

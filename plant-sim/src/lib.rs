@@ -8,12 +8,63 @@
 
 pub mod reduced;
 pub mod rigid_body;
+pub mod sensors;
 
-use nalgebra::SVector;
-use protocol::{ActuatorCommand, PlantSample};
+use nalgebra::{SVector, Vector3};
+use protocol::{ActuatorCommand, PlantSample, SensorSample};
 
 pub use reduced::{ReducedKind, ReducedPlant};
 pub use rigid_body::RigidBodyPlant;
+pub use sensors::{SensorParams, Sensors};
+
+/// What an ideal IMU reads: body angular rate and specific force, the mean over the
+/// integration steps since the last [`Plant::take_imu`] (an IMU's internal high-rate sampling
+/// and decimation), or the instantaneous values when no step was taken.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ImuTruth {
+    /// ω, body axes, rad/s.
+    pub gyro: Vector3<f64>,
+    /// f = Rᵀ(η̈ + g e₃), body axes, m/s².
+    pub accel: Vector3<f64>,
+    /// Interval of the mean, s (0: instantaneous).
+    pub dt: f64,
+}
+
+/// Running mean of the ideal IMU over integration steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct ImuMean {
+    gyro: Vector3<f64>,
+    accel: Vector3<f64>,
+    dt: f64,
+}
+
+impl ImuMean {
+    /// Adds the values at the end of a step of size `h` (right-endpoint rule at the RK4 step).
+    pub(crate) fn add(&mut self, h: f64, gyro: Vector3<f64>, accel: Vector3<f64>) {
+        self.gyro += gyro * h;
+        self.accel += accel * h;
+        self.dt += h;
+    }
+
+    /// The mean since the last take (or `instant` when empty), and restarts.
+    pub(crate) fn take(&mut self, instant: (Vector3<f64>, Vector3<f64>)) -> ImuTruth {
+        let m = if self.dt > 0.0 {
+            ImuTruth {
+                gyro: self.gyro / self.dt,
+                accel: self.accel / self.dt,
+                dt: self.dt,
+            }
+        } else {
+            ImuTruth {
+                gyro: instant.0,
+                accel: instant.1,
+                dt: 0.0,
+            }
+        };
+        *self = Self::default();
+        m
+    }
+}
 
 /// One classical Runge–Kutta step of size `h` of ẋ = f(t, x).
 pub fn rk4<const N: usize>(
@@ -68,6 +119,18 @@ impl Schedule {
         s
     }
 
+    /// The true state and the sensor sample of cycle `k` (the IMU over the period before it).
+    pub fn sense(
+        &self,
+        plant: &mut Plant,
+        sensors: &mut Sensors,
+        k: u64,
+    ) -> (PlantSample, SensorSample) {
+        let truth = self.sample(plant, k);
+        let imu = plant.take_imu();
+        (truth, sensors.measure(&truth, &imu))
+    }
+
     /// Integrates one control period of cycle `k` holding `cmd` (zero-order hold).
     pub fn hold(&self, plant: &mut Plant, k: u64, cmd: &ActuatorCommand) {
         let h = self.step_s();
@@ -100,6 +163,14 @@ impl Plant {
         match self {
             Plant::Reduced(p) => p.sample(cycle),
             Plant::RigidBody(p) => p.sample(cycle),
+        }
+    }
+
+    /// The ideal IMU reading since the last call (see [`ImuTruth`]); restarts the mean.
+    pub fn take_imu(&mut self) -> ImuTruth {
+        match self {
+            Plant::Reduced(p) => p.take_imu(),
+            Plant::RigidBody(p) => p.take_imu(),
         }
     }
 

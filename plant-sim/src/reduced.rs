@@ -1,7 +1,7 @@
 //! The paper's reduced plants: (12) for the quadrotor, (39) for the octorotor, both with
 //! ξ̈ = τ̃ (the input change (11) applied) and no actuator limits.
 
-use crate::{InitialState, rk4};
+use crate::{ImuMean, ImuTruth, InitialState, rk4};
 use nalgebra::{SVector, Vector3};
 use protocol::{ActuatorCommand, Header, PlantSample, StageId};
 use vehicle::reduced::{octorotor_accel, quadrotor_accel};
@@ -26,6 +26,9 @@ pub struct ReducedPlant {
     g: f64,
     t: f64,
     x: State,
+    /// Body force of the last step's command (the IMU's specific force).
+    last_force: Vector3<f64>,
+    imu: ImuMean,
 }
 
 impl ReducedPlant {
@@ -44,7 +47,30 @@ impl ReducedPlant {
             g,
             t: 0.0,
             x,
+            last_force: Vector3::zeros(),
+            imu: ImuMean::default(),
         }
+    }
+
+    /// The body force U of command `u` ((0, 0, u) on the quadrotor).
+    fn force(&self, u: &ActuatorCommand) -> Vector3<f64> {
+        match self.kind {
+            ReducedKind::Quadrotor => Vector3::new(0.0, 0.0, u.force_body[2]),
+            ReducedKind::Octorotor => Vector3::from(u.force_body),
+        }
+    }
+
+    /// Body rate ω = W_n ξ̇ of state `x` and specific force U/m of body force `force`.
+    fn imu_of(&self, x: &State, force: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let xi = Vector3::new(x[6], x[7], x[8]);
+        let omega = vehicle::kinematics::euler_rate_matrix(&xi) * Vector3::new(x[9], x[10], x[11]);
+        (omega, force / self.mass)
+    }
+
+    /// The ideal IMU since the last call.
+    pub fn take_imu(&mut self) -> ImuTruth {
+        let now = self.imu_of(&self.x, &self.last_force);
+        self.imu.take(now)
     }
 
     /// Current time, s.
@@ -103,11 +129,56 @@ impl ReducedPlant {
         cycle: u64,
         control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand,
     ) {
+        let mut force = self.last_force;
         let x = rk4(self.t, &self.x, h, |t, x| {
             let u = control(&self.sample_of(x, t, cycle));
+            force = self.force(&u);
             self.derivative(x, &u)
         });
         self.x = x;
         self.t += h;
+        self.last_force = force;
+        let (gyro, accel) = self.imu_of(&self.x, &force);
+        self.imu.add(h, gyro, accel);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vehicle::kinematics::rotation;
+
+    #[test]
+    fn the_ideal_imu_reads_the_specific_force_and_body_rate() {
+        // constant tilt (ξ̇ = 0, τ̃ = 0) and thrust u: over a period the velocity changes by
+        // exactly (R (0, 0, u/m) − g e₃) Δt, so the IMU's mean must be (0, 0, u/m) and ω = 0
+        let (m, g, u) = (2.0, 9.81, 25.0);
+        let xi = [0.3, -0.2, 0.1];
+        let mut p = ReducedPlant::new(
+            ReducedKind::Quadrotor,
+            m,
+            g,
+            &InitialState {
+                euler: xi,
+                ..Default::default()
+            },
+        );
+        let cmd = ActuatorCommand {
+            force_body: [0.0, 0.0, u],
+            ..Default::default()
+        };
+        let v0 = Vector3::from(p.sample(0).velocity);
+        for _ in 0..10 {
+            p.advance(1e-4, 0, &mut |_| cmd);
+        }
+        let imu = p.take_imu();
+        let dv = (Vector3::from(p.sample(0).velocity) - v0) / 1e-3;
+        let r = rotation(&Vector3::from(xi));
+        assert!((imu.dt - 1e-3).abs() < 1e-15);
+        assert!((r * imu.accel - Vector3::z() * g - dv).norm() < 1e-10);
+        assert!((imu.accel - Vector3::new(0.0, 0.0, u / m)).norm() < 1e-12);
+        assert!(imu.gyro.norm() < 1e-15);
+        // the mean restarts: nothing integrated since, so the next read is instantaneous
+        assert_eq!(p.take_imu().dt, 0.0);
     }
 }

@@ -6,8 +6,8 @@
 //! ẇ_i = (sat(w_cmd,i) − w_i) / T_m. Neglected: rotor gyroscopic torques, drag, ground.
 //! Euler angles are published unwrapped (continuous in time) for the controllers.
 
-use crate::{InitialState, rk4};
-use nalgebra::{Matrix3, Quaternion, SVector, UnitQuaternion, Vector3};
+use crate::{ImuMean, ImuTruth, InitialState, rk4};
+use nalgebra::{Quaternion, SVector, UnitQuaternion, Vector3};
 use protocol::{ActuatorCommand, Header, MAX_ROTORS, PlantSample, StageId};
 use vehicle::kinematics::euler_rate_matrix;
 use vehicle::mixer::Mixer;
@@ -30,17 +30,12 @@ pub struct RigidBodyPlant {
     x: State,
     /// Euler angles of the last step, the reference for unwrapping.
     euler: Vector3<f64>,
+    /// The command of the last step (ideal motors follow it).
+    last: ActuatorCommand,
+    imu: ImuMean,
 }
 
-/// ZYX Euler angles (ψ, θ, φ) of R, with ψ and φ taken nearest to `near`.
-pub fn euler_of(r: &Matrix3<f64>, near: &Vector3<f64>) -> Vector3<f64> {
-    let theta = (-r[(2, 0)]).atan2(r[(2, 1)].hypot(r[(2, 2)]));
-    let phi = r[(2, 1)].atan2(r[(2, 2)]);
-    let psi = r[(1, 0)].atan2(r[(0, 0)]);
-    let unwrap =
-        |a: f64, n: f64| a + ((n - a) / std::f64::consts::TAU).round() * std::f64::consts::TAU;
-    Vector3::new(unwrap(psi, near[0]), theta, unwrap(phi, near[2]))
-}
+pub use vehicle::kinematics::euler_of;
 
 impl RigidBodyPlant {
     /// A plant of vehicle `params` at `init`, rotors spinning at hover speed.
@@ -66,7 +61,22 @@ impl RigidBodyPlant {
             t: 0.0,
             x,
             euler: xi,
+            last: ActuatorCommand::default(),
+            imu: ImuMean::default(),
         }
+    }
+
+    /// Body rate ω and specific force F_b/m of state `x` under `cmd` (rotor thrust only: no
+    /// drag is modelled, so this is what an accelerometer reads).
+    fn imu_of(&self, x: &State, cmd: &ActuatorCommand) -> (Vector3<f64>, Vector3<f64>) {
+        let (f, _) = self.mixer.wrench(&self.rotor_speeds(x, cmd));
+        (x.fixed_rows::<3>(W).into(), f / self.params.mass)
+    }
+
+    /// The ideal IMU since the last call.
+    pub fn take_imu(&mut self) -> ImuTruth {
+        let now = self.imu_of(&self.x, &self.last);
+        self.imu.take(now)
     }
 
     /// Current time, s.
@@ -193,7 +203,7 @@ impl RigidBodyPlant {
         cycle: u64,
         control: &mut dyn FnMut(&PlantSample) -> ActuatorCommand,
     ) {
-        let mut last = ActuatorCommand::default();
+        let mut last = self.last;
         let mut x = rk4(self.t, &self.x, h, |t, x| {
             last = control(&self.sample_of(x, t, cycle));
             self.derivative(x, &last)
@@ -205,6 +215,9 @@ impl RigidBodyPlant {
             }
         }
         self.finish_step(x, h);
+        self.last = last;
+        let (gyro, accel) = self.imu_of(&self.x, &last);
+        self.imu.add(h, gyro, accel);
     }
 
     /// Accepts the state after a step of size `h`: renormalises the quaternion and updates

@@ -8,15 +8,16 @@
 //! in radians; vectors are world-frame unless the field name says `body`.
 //!
 //! Data flow of one cycle:
-//! `plant-sim → PlantSample → estimator → StateEstimate → outer-loop → AttitudeSetpoint →
-//! inner-loop → ActuatorCommand → plant-sim`.
+//! `plant-sim → SensorSample → estimator → StateEstimate → outer-loop → AttitudeSetpoint →
+//! inner-loop → ActuatorCommand → plant-sim`. The plant's ground truth ([`PlantSample`]) goes to
+//! the logger only (and to the estimator in its ground-truth mode).
 
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod services;
 
 /// Version of the wire contract; part of every `type_name`.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
@@ -105,7 +106,7 @@ impl StageId {
 /// Header carried by every sample.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Header.v2")]
+#[type_name("cascade.Header.v3")]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
     pub sequence: u64,
@@ -140,16 +141,23 @@ pub mod flags {
     pub const INVALID_INPUT: u32 = 1 << 2;
     /// A rotor speed command was clamped to its limits.
     pub const ROTOR_SATURATED: u32 = 1 << 3;
+    /// The estimator has had no position fix for longer than its `fix_timeout_s`: the
+    /// estimate is dead reckoning on the IMU and its covariance grows.
+    pub const DEAD_RECKONING: u32 = 1 << 4;
+    /// An IMU axis read at its range limit this tick (sensor) or the estimator propagated
+    /// through such a reading (estimate).
+    pub const SENSOR_SATURATED: u32 = 1 << 5;
     /// Not a cycle but an intermediate evaluation of the continuous-time closed loop (lock-step
     /// flights of `controller.continuous` configs): stages answer with `Stage::evaluate`,
     /// which changes no state, and the logger ignores it.
     pub const EVALUATION: u32 = 1 << 8;
 }
 
-/// What the plant publishes each tick: its true state (ground truth until sensors arrive).
+/// The plant's true state at a tick: ground truth, for the logger (and the estimator's
+/// ground-truth mode), never what a controller should fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.PlantSample.v2")]
+#[type_name("cascade.PlantSample.v3")]
 pub struct PlantSample {
     /// Header.
     pub header: Header,
@@ -169,10 +177,67 @@ pub struct PlantSample {
     pub rotor_speeds: [f64; MAX_ROTORS],
 }
 
+/// Bits of [`SensorSample::valid`]: which measurements a sensor sample carries.
+pub mod sensor {
+    /// `fix_position` holds a position fix measured at `fix_cycle`.
+    pub const POSITION: u32 = 1 << 0;
+    /// `fix_quaternion` holds an attitude fix measured at `fix_cycle`.
+    pub const ATTITUDE: u32 = 1 << 1;
+    /// `mag` holds a magnetometer reading of this tick.
+    pub const MAG: u32 = 1 << 2;
+    /// A gyroscope axis read at its range limit.
+    pub const GYRO_SATURATED: u32 = 1 << 3;
+    /// An accelerometer axis read at its range limit.
+    pub const ACCEL_SATURATED: u32 = 1 << 4;
+}
+
+/// What the vehicle's sensors deliver at a tick: the IMU every tick, a position (and attitude)
+/// fix when one arrives — measured earlier, at `fix_cycle`, and delivered after its latency —
+/// and the magnetometer at its rate. This is the estimator's input.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.SensorSample.v3")]
+pub struct SensorSample {
+    /// Header.
+    pub header: Header,
+    /// Gyroscope: body angular rate ω_m, the mean over the last `imu_dt`, rad/s.
+    pub gyro: [f64; 3],
+    /// Accelerometer: specific force f_m = Rᵀ(η̈ + g e₃) in body axes, the mean over the last
+    /// `imu_dt`, m/s².
+    pub accel: [f64; 3],
+    /// Interval the IMU values are the mean of, s (0 at the first tick: instantaneous values).
+    pub imu_dt: f64,
+    /// Position fix η_m, m ([`sensor::POSITION`]).
+    pub fix_position: [f64; 3],
+    /// Attitude fix, quaternion body→world (w, x, y, z) ([`sensor::ATTITUDE`]).
+    pub fix_quaternion: [f64; 4],
+    /// Cycle at which the fix was measured (≤ `header.cycle`; the difference is its latency).
+    pub fix_cycle: u64,
+    /// Flight time at which the fix was measured, s.
+    pub fix_t: f64,
+    /// Magnetometer: the earth field in body axes, units of the field's magnitude
+    /// ([`sensor::MAG`]).
+    pub mag: [f64; 3],
+    /// [`sensor`] bits.
+    pub valid: u32,
+    /// Padding, zero.
+    pub reserved: u32,
+}
+
+impl SensorSample {
+    /// True when every bit of `bits` ([`sensor`]) is set in `valid`.
+    pub fn has(&self, bits: u32) -> bool {
+        self.valid & bits == bits
+    }
+}
+
+/// Error-state dimension of the estimator's covariance: δη, δη̇, δθ (body), δb_g, δb_a.
+pub const ERROR_STATES: usize = 15;
+
 /// The estimator's output: what the controllers fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.StateEstimate.v2")]
+#[type_name("cascade.StateEstimate.v3")]
 pub struct StateEstimate {
     /// Header.
     pub header: Header,
@@ -184,12 +249,21 @@ pub struct StateEstimate {
     pub euler: [f64; 3],
     /// ξ̇, rad/s.
     pub euler_rates: [f64; 3],
+    /// Attitude quaternion body→world (w, x, y, z).
+    pub quaternion: [f64; 4],
+    /// Estimated gyroscope bias b_g, rad/s (zero in ground-truth mode).
+    pub gyro_bias: [f64; 3],
+    /// Estimated accelerometer bias b_a, m/s² (zero in ground-truth mode).
+    pub accel_bias: [f64; 3],
+    /// Diagonal of the error-state covariance P: δη (m²), δη̇ (m²/s²), δθ about the body axes
+    /// (rad²), δb_g, δb_a (zero in ground-truth mode).
+    pub variance: [f64; ERROR_STATES],
 }
 
 /// The outer loop's output: the attitude the inner loop must track and the translational input.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.AttitudeSetpoint.v2")]
+#[type_name("cascade.AttitudeSetpoint.v3")]
 pub struct AttitudeSetpoint {
     /// Header.
     pub header: Header,
@@ -212,7 +286,7 @@ pub struct AttitudeSetpoint {
 /// The inner loop's output: what the actuators must do.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.ActuatorCommand.v2")]
+#[type_name("cascade.ActuatorCommand.v3")]
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
@@ -250,7 +324,7 @@ pub mod lifecycle {
 /// Liveness and statistics of a stage process, published at start, periodically and at exit.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Heartbeat.v2")]
+#[type_name("cascade.Heartbeat.v3")]
 pub struct Heartbeat {
     /// Header (`stage` says who).
     pub header: Header,
@@ -294,6 +368,7 @@ macro_rules! impl_sample {
 }
 impl_sample!(
     PlantSample,
+    SensorSample,
     StateEstimate,
     AttitudeSetpoint,
     ActuatorCommand,

@@ -20,8 +20,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
 /// The channels of the cascade.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Channel {
-    /// plant-sim → estimator, logger: [`crate::PlantSample`].
-    Plant,
+    /// plant-sim → estimator, logger: [`crate::SensorSample`].
+    Sensors,
+    /// plant-sim → logger (and the estimator in ground-truth mode): [`crate::PlantSample`].
+    Truth,
     /// estimator → outer-loop, inner-loop, logger: [`crate::StateEstimate`].
     State,
     /// outer-loop → inner-loop, logger: [`crate::AttitudeSetpoint`].
@@ -50,7 +52,8 @@ impl Channel {
     /// Path below the domain.
     pub fn path(self) -> &'static str {
         match self {
-            Channel::Plant => "plant/sample",
+            Channel::Sensors => "plant/sensors",
+            Channel::Truth => "plant/truth",
             Channel::State => "estimator/state",
             Channel::Setpoint => "outer-loop/setpoint",
             Channel::Command => "inner-loop/command",
@@ -64,7 +67,7 @@ impl Channel {
     /// every other copy delivered — as iceoryx2 delivers all before it notifies).
     pub fn consumers(self) -> &'static [&'static str] {
         match self {
-            Channel::Plant => &["logger", "estimator"],
+            Channel::Sensors | Channel::Truth => &["logger", "estimator"],
             Channel::State => &["inner-loop", "logger", "outer-loop"],
             Channel::Setpoint => &["logger", "inner-loop"],
             Channel::Command => &["logger", "plant-sim"],

@@ -28,9 +28,9 @@ fn sample(k: u64) -> PlantSample {
 }
 
 fn round_trip<X: Transport>(x: &X) {
-    let rx: X::Rx<PlantSample> = x.subscriber(Channel::Plant, "estimator", true).unwrap();
-    let polled: X::Rx<PlantSample> = x.subscriber(Channel::Plant, "logger", true).unwrap();
-    let mut tx: X::Tx<PlantSample> = x.publisher(Channel::Plant).unwrap();
+    let rx: X::Rx<PlantSample> = x.subscriber(Channel::Truth, "estimator", true).unwrap();
+    let polled: X::Rx<PlantSample> = x.subscriber(Channel::Truth, "logger", true).unwrap();
+    let mut tx: X::Tx<PlantSample> = x.publisher(Channel::Truth).unwrap();
     assert!(rx.try_next().unwrap().is_none(), "nothing sent yet");
     for k in 0..10 {
         tx.send(&sample(k)).unwrap();
@@ -91,8 +91,8 @@ fn socket_refuses_another_type() {
     let x = Sockets::new(SocketKind::Unix, &d, 0).unwrap();
     // a publisher of another type on the plant channel's endpoint
     let rx: <Sockets as Transport>::Rx<PlantSample> =
-        x.subscriber(Channel::Plant, "estimator", true).unwrap();
-    let mut tx: <Sockets as Transport>::Tx<StateEstimate> = x.publisher(Channel::Plant).unwrap();
+        x.subscriber(Channel::Truth, "estimator", true).unwrap();
+    let mut tx: <Sockets as Transport>::Tx<StateEstimate> = x.publisher(Channel::Truth).unwrap();
     tx.send(&StateEstimate::default()).unwrap();
     let e = rx.try_next().unwrap_err().to_string();
     assert!(e.contains("another sample type or protocol version"), "{e}");
@@ -104,8 +104,8 @@ fn full_socket_queue_is_counted_not_blocking() {
     let d = domain("f");
     let x = Sockets::new(SocketKind::Unix, &d, 0).unwrap();
     let _rx: <Sockets as Transport>::Rx<PlantSample> =
-        x.subscriber(Channel::Plant, "estimator", true).unwrap();
-    let mut tx: <Sockets as Transport>::Tx<PlantSample> = x.publisher(Channel::Plant).unwrap();
+        x.subscriber(Channel::Truth, "estimator", true).unwrap();
+    let mut tx: <Sockets as Transport>::Tx<PlantSample> = x.publisher(Channel::Truth).unwrap();
     let t0 = Instant::now();
     for k in 0..100_000 {
         tx.send(&sample(k)).unwrap();

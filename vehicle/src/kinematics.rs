@@ -45,6 +45,17 @@ pub fn mat_vec<T: Real>(m: &[[T; 3]; 3], v: [T; 3], transpose: bool) -> [T; 3] {
     [0, 1, 2].map(|i| at(i, 0) * v[0] + at(i, 1) * v[1] + at(i, 2) * v[2])
 }
 
+/// ZYX Euler angles (ψ, θ, φ) of R, with ψ and φ taken nearest to `near` (unwrapped: continuous
+/// in time when `near` is the previous value).
+pub fn euler_of(r: &Matrix3<f64>, near: &Vector3<f64>) -> Vector3<f64> {
+    let theta = (-r[(2, 0)]).atan2(r[(2, 1)].hypot(r[(2, 2)]));
+    let phi = r[(2, 1)].atan2(r[(2, 2)]);
+    let psi = r[(1, 0)].atan2(r[(0, 0)]);
+    let unwrap =
+        |a: f64, n: f64| a + ((n - a) / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+    Vector3::new(unwrap(psi, near[0]), theta, unwrap(phi, near[2]))
+}
+
 /// W_n(ξ) of (4): body angular velocity ω = W_n ξ̇.
 pub fn euler_rate_matrix(xi: &Vector3<f64>) -> Matrix3<f64> {
     let (sth, cth) = xi[1].sin_cos();
