@@ -331,7 +331,8 @@ impl Eskf {
         *p = (*p + p.transpose()) * 0.5;
     }
 
-    /// F · M for the block-sparse transition F.
+    /// F · M for the block-sparse transition F (by column: three 3×3 blocks per column; the
+    /// generic 3×15 products cost 4× more here).
     fn apply_f(
         m: &Cov,
         dt: f64,
@@ -339,14 +340,24 @@ impl Eskf {
         m_vba: &Matrix3<f64>,
         m_thth: &Matrix3<f64>,
     ) -> Cov {
+        const N: usize = ERROR_STATES;
         let mut out = *m;
-        let row = |o: usize| m.fixed_rows::<3>(o).into_owned();
-        let (rv, rth, rbg, rba) = (row(V), row(TH), row(BG), row(BA));
-        out.fixed_rows_mut::<3>(P).copy_from(&(row(P) + rv * dt));
-        out.fixed_rows_mut::<3>(V)
-            .copy_from(&(rv + m_vth * rth + m_vba * rba));
-        out.fixed_rows_mut::<3>(TH)
-            .copy_from(&(m_thth * rth - rbg * dt));
+        let (src, dst) = (m.as_slice(), out.as_mut_slice());
+        for j in 0..N {
+            let c = &src[j * N..(j + 1) * N];
+            let o = &mut dst[j * N..(j + 1) * N];
+            for i in 0..3 {
+                o[P + i] = c[P + i] + dt * c[V + i];
+                let mut v = c[V + i];
+                let mut th = -dt * c[BG + i];
+                for l in 0..3 {
+                    v += m_vth[(i, l)] * c[TH + l] + m_vba[(i, l)] * c[BA + l];
+                    th += m_thth[(i, l)] * c[TH + l];
+                }
+                o[V + i] = v;
+                o[TH + i] = th;
+            }
+        }
         out
     }
 
@@ -516,7 +527,7 @@ impl Eskf {
             return;
         }
         let prm = self.prm;
-        let at = *self.slot(m);
+        let at = self.slot(m);
         let (mut x, mut p) = (at.x, at.p);
         self.counters.rejected += Self::fix_update(&mut x, &mut p, &prm, s);
         self.counters.fixes += 1;
@@ -527,12 +538,14 @@ impl Eskf {
             self.counters.late_fixes += 1;
         }
         for c in m + 1..=now {
-            let sl = *self.slot(c);
+            // the IMU and magnetometer of the tick, not the whole slot (P is 1.8 kB)
+            let sl = self.slot(c);
             if sl.cycle != c {
                 continue; // a lost sample: nothing stored for it
             }
-            Self::propagate(&mut x, &mut p, &prm, &sl.gyro, &sl.accel, sl.dt);
-            if let Some(mg) = sl.mag {
+            let (gyro, accel, dt, mag) = (sl.gyro, sl.accel, sl.dt, sl.mag);
+            Self::propagate(&mut x, &mut p, &prm, &gyro, &accel, dt);
+            if let Some(mg) = mag {
                 Self::mag_update(&mut x, &mut p, &prm, &mg);
             }
             let slot = self.slot(c);
