@@ -388,6 +388,8 @@ pub fn table(results: &[RateResult], all_metrics: bool) -> String {
                 let headline = i == 0
                     || m.name.starts_with("wake-up plant")
                     || m.name.starts_with("control law")
+                    || m.name.starts_with("estimator step")
+                    || m.name == "compute estimator"
                     || m.name == "period jitter";
                 if !(all_metrics || headline) {
                     continue;
