@@ -120,6 +120,8 @@ pub fn header(rotors: usize) -> Vec<String> {
     for i in 1..=rotors {
         h.push(format!("w{i}"));
     }
+    h.push("channels".into());
+    h.push("plant_flags".into());
     h.push("sensor_valid".into());
     h.push("estimate_flags".into());
     h.push("flags".into());
@@ -131,51 +133,73 @@ pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
     let mut w = io::BufWriter::new(out);
     writeln!(w, "{}", header(log.rotors).join(","))?;
     for r in &log.records {
+        use crate::sim::present::{COMMAND, ESTIMATE, SENSORS, SETPOINT, TRUTH};
         let (p, s, c) = (&r.plant, &r.setpoint, &r.command);
         let (e, m) = (&r.estimate, &r.sensors);
         let e_xi = [0, 1, 2].map(|i| s.xi_d[i] - p.euler[i]);
-        let cols = [
-            &[p.header.t][..],
-            &p.position,
-            &p.euler,
-            &p.velocity,
-            &p.euler_rates,
-            &s.position_d,
-            &s.xi_d,
-            &s.xi_d_dot,
-            &s.xi_d_ddot,
-            &s.position_error,
-            &e_xi,
-            &[s.thrust],
-            &c.force_body,
-            &c.tau_tilde,
-            &c.tau,
-            &c.torque_body,
-            &e.position,
-            &e.velocity,
-            &e.euler,
-            &e.euler_rates,
-            &e.variance,
-            &e.gyro_bias,
-            &e.accel_bias,
-            &m.gyro,
-            &m.accel,
-            &m.fix_position,
-            &m.fix_quaternion,
-            &[m.fix_t],
-            &m.mag,
-            &c.rotor_speeds[..log.rotors],
-            &p.rotor_speeds[..log.rotors],
+        // each group with the samples it needs: a missing sample leaves its fields empty
+        let cols: [(u8, &[f64]); 31] = [
+            (TRUTH, &[p.header.t][..]),
+            (TRUTH, &p.position),
+            (TRUTH, &p.euler),
+            (TRUTH, &p.velocity),
+            (TRUTH, &p.euler_rates),
+            (SETPOINT, &s.position_d),
+            (SETPOINT, &s.xi_d),
+            (SETPOINT, &s.xi_d_dot),
+            (SETPOINT, &s.xi_d_ddot),
+            (SETPOINT, &s.position_error),
+            (SETPOINT | TRUTH, &e_xi),
+            (SETPOINT, &[s.thrust]),
+            (COMMAND, &c.force_body),
+            (COMMAND, &c.tau_tilde),
+            (COMMAND, &c.tau),
+            (COMMAND, &c.torque_body),
+            (ESTIMATE, &e.position),
+            (ESTIMATE, &e.velocity),
+            (ESTIMATE, &e.euler),
+            (ESTIMATE, &e.euler_rates),
+            (ESTIMATE, &e.variance),
+            (ESTIMATE, &e.gyro_bias),
+            (ESTIMATE, &e.accel_bias),
+            (SENSORS, &m.gyro),
+            (SENSORS, &m.accel),
+            (SENSORS, &m.fix_position),
+            (SENSORS, &m.fix_quaternion),
+            (SENSORS, &[m.fix_t]),
+            (SENSORS, &m.mag),
+            (COMMAND, &c.rotor_speeds[..log.rotors]),
+            (TRUTH, &p.rotor_speeds[..log.rotors]),
         ];
         let mut first = true;
-        for v in cols.iter().flat_map(|c| c.iter()) {
-            if !first {
-                w.write_all(b",")?;
+        for (need, values) in cols {
+            let have = r.present & need == need;
+            for v in values {
+                if !first {
+                    w.write_all(b",")?;
+                }
+                first = false;
+                if have {
+                    write!(w, "{v}")?;
+                }
             }
-            first = false;
-            write!(w, "{v}")?;
         }
-        writeln!(w, ",{},{},{}", m.valid, e.header.flags, c.header.flags)?;
+        let field = |bit: u8, v: u32| {
+            if r.present & bit != 0 {
+                v.to_string()
+            } else {
+                String::new()
+            }
+        };
+        writeln!(
+            w,
+            ",{},{},{},{},{}",
+            r.present,
+            field(TRUTH, p.header.flags),
+            field(SENSORS, m.valid),
+            field(ESTIMATE, e.header.flags),
+            field(COMMAND, c.header.flags)
+        )?;
     }
     w.flush()
 }

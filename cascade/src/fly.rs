@@ -154,8 +154,84 @@ impl Monitor {
     }
 }
 
+/// A fault the supervisor injects (`--inject`), modelled on PX4's failure injection.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fault {
+    /// What.
+    pub kind: FaultKind,
+    /// Into which stage.
+    pub stage: StageId,
+    /// Flight time, s.
+    pub at_s: f64,
+}
+
+/// Kinds of [`Fault`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FaultKind {
+    /// SIGKILL: the stage crashes.
+    Kill,
+    /// SIGSTOP for this long, then SIGCONT: the stage hangs (a stop of 3 s or more is taken
+    /// as a hang and the stage killed).
+    Stop(f64),
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+    /// `kill:STAGE@T` or `stop:STAGE@T+D` (T, D in seconds).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let usage = || {
+            format!(
+                "--inject {s:?}: expected kill:STAGE@T or stop:STAGE@T+D (STAGE one of estimator, outer-loop, inner-loop, logger; T, D in s)"
+            )
+        };
+        let (kind, rest) = s.split_once(':').ok_or_else(usage)?;
+        let (stage, when) = rest.split_once('@').ok_or_else(usage)?;
+        let stage = [
+            StageId::Estimator,
+            StageId::OuterLoop,
+            StageId::InnerLoop,
+            StageId::Logger,
+        ]
+        .into_iter()
+        .find(|id| id.name() == stage)
+        .ok_or_else(|| {
+            format!("--inject {s:?}: stage {stage:?} is not one of estimator, outer-loop, inner-loop, logger (the plant is the vehicle: kill the flight instead)")
+        })?;
+        let num = |v: &str, what: &str| -> Result<f64, String> {
+            match v.parse::<f64>() {
+                Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+                _ => Err(format!(
+                    "--inject {s:?}: {what} {v:?} must be a number of seconds >= 0"
+                )),
+            }
+        };
+        let (at, kind) = match kind {
+            "kill" => (num(when, "time")?, FaultKind::Kill),
+            "stop" => {
+                let (t, d) = when.split_once('+').ok_or_else(usage)?;
+                (num(t, "time")?, FaultKind::Stop(num(d, "duration")?))
+            }
+            _ => return Err(usage()),
+        };
+        Ok(Fault {
+            kind,
+            stage,
+            at_s: at,
+        })
+    }
+}
+
 /// `cascade fly`.
-pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> Result<()> {
+pub fn fly(
+    config: &Path,
+    lockstep: bool,
+    duration: Option<f64>,
+    out: &Path,
+    faults: &[Fault],
+) -> Result<()> {
+    if lockstep && !faults.is_empty() {
+        bail!("--inject needs a real-time flight: lock-step has no deadlines to miss");
+    }
     let cfg = load_config(config, duration)?;
     crate::pipeline::check_flyable(&cfg, lockstep)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -203,6 +279,8 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
         order.insert(1, StageId::Fanout);
     }
     let mut procs: Vec<Proc> = Vec::new();
+    let mut events: Vec<(f64, String)> = Vec::new();
+    let mut failed: Vec<StageId> = Vec::new();
     let result = (|| -> Result<bool> {
         for &id in &order {
             procs.push(spawn(&cfg, id, config, &domain, lockstep, duration, out)?);
@@ -239,10 +317,16 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
             if lockstep { "lock-step" } else { "real time" }
         );
         // fly until the plant's last cycle
+        let t0 = Instant::now();
+        let keep_flying =
+            !lockstep && cfg.failsafe.on_stage_failure == config::StageFailurePolicy::FlyFailsafe;
+        let mut pending: Vec<(f64, Fault)> = faults.iter().map(|f| (f.at_s, f.clone())).collect();
         loop {
-            if !mon.wait(Duration::from_millis(20)) {
+            if !mon.wait(Duration::from_millis(5)) {
                 return Ok(false);
             }
+            let now = t0.elapsed().as_secs_f64();
+            inject(&mut pending, &procs, now, &mut events);
             mon.poll()?;
             reap(&mut procs)?;
             let plant = procs.iter().find(|p| p.id == StageId::Plant).unwrap();
@@ -252,22 +336,39 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
                 }
                 break;
             }
-            if let Some(p) = procs
-                .iter()
-                .find(|p| p.status.is_some_and(|s| !s.success()))
-            {
-                bail!(
-                    "stage {} failed ({}) during the flight",
-                    p.id.name(),
-                    p.status.unwrap()
-                );
+            for p in procs.iter_mut() {
+                if p.status.is_some_and(|s| !s.success()) && !failed.contains(&p.id) {
+                    failed.push(p.id);
+                    let what = format!("stage {} failed ({})", p.id.name(), p.status.unwrap());
+                    if !keep_flying {
+                        bail!("{what} during the flight");
+                    }
+                    eprintln!(
+                        "supervisor: t = {now:.3} s: {what}; the vehicle flies on (failsafe.on_stage_failure = \"fly_failsafe\")"
+                    );
+                    events.push((now, what));
+                }
             }
             if let Some(id) = mon.silent(&procs) {
-                bail!(
-                    "stage {} sent no heartbeat for {HEARTBEAT_TIMEOUT:?}: hung; the flight was stopped",
+                let what = format!(
+                    "stage {} sent no heartbeat for {HEARTBEAT_TIMEOUT:?}: hung",
                     id.name()
                 );
+                if !keep_flying {
+                    bail!("{what}; the flight was stopped");
+                }
+                eprintln!("supervisor: t = {now:.3} s: {what}; killing it, the vehicle flies on");
+                events.push((now, format!("{what}; killed")));
+                if let Some(p) = procs.iter_mut().find(|p| p.id == id) {
+                    signal(p, libc::SIGKILL);
+                    p.status = Some(p.child.wait()?);
+                    failed.push(id);
+                }
             }
+        }
+        if !failed.is_empty() {
+            // a stage is gone: its last cycles will never come, stop the rest now
+            return Ok(true);
         }
         // let the others finish the last cycle (the logger writes its files then)
         let until = Instant::now() + DRAIN_TIMEOUT;
@@ -299,6 +400,10 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
     if let Ok(text) = std::fs::read_to_string(&path) {
         let mut v: serde_json::Value = serde_json::from_str(&text)?;
         v["pipeline"]["stages"] = serde_json::Value::Array(stages.clone());
+        v["pipeline"]["events"] = events
+            .iter()
+            .map(|(t, what)| serde_json::json!({"t_s": t, "event": what}))
+            .collect();
         std::fs::write(&path, serde_json::to_string_pretty(&v)? + "\n")?;
         print_pipeline(&v);
     }
@@ -319,6 +424,24 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
             "flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written"
         );
     }
+    let failsafe_at = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["failsafe"]["engaged_at_s"].as_f64());
+    if failed.is_empty()
+        && let Some(t) = failsafe_at
+    {
+        bail!(
+            "the plant flew its failsafe from t = {t:.3} s (no fresh command within failsafe.command_timeout_s; log and summary written)"
+        );
+    }
+    if !failed.is_empty() {
+        let names: Vec<&str> = failed.iter().map(|id| id.name()).collect();
+        bail!(
+            "stage(s) {} failed during the flight; the plant flew its failsafe from the missed deadline to the end (log and summary written)",
+            names.join(", ")
+        );
+    }
     for p in &procs {
         if !p.status.is_some_and(|s| s.success()) {
             bail!("stage {} ended with {:?}", p.id.name(), p.status);
@@ -326,6 +449,41 @@ pub fn fly(config: &Path, lockstep: bool, duration: Option<f64>, out: &Path) -> 
     }
     println!("  wrote {}/{{log.csv, summary.json, *.png}}", out.display());
     Ok(())
+}
+
+/// Injects the faults due at flight time `now` (s); `pending` holds the times still to come
+/// (a stop's continue is queued as a second entry).
+fn inject(
+    pending: &mut Vec<(f64, Fault)>,
+    procs: &[Proc],
+    now: f64,
+    events: &mut Vec<(f64, String)>,
+) {
+    let mut i = 0;
+    while i < pending.len() {
+        if pending[i].0 > now {
+            i += 1;
+            continue;
+        }
+        let (_, f) = pending.swap_remove(i);
+        let Some(p) = procs.iter().find(|p| p.id == f.stage) else {
+            continue;
+        };
+        let (sig, what) = match f.kind {
+            FaultKind::Kill => (libc::SIGKILL, "SIGKILL"),
+            FaultKind::Stop(d) if f.at_s <= now - d + 1e-9 || d == 0.0 => {
+                (libc::SIGCONT, "SIGCONT")
+            }
+            FaultKind::Stop(d) => {
+                pending.push((f.at_s + d, f.clone()));
+                (libc::SIGSTOP, "SIGSTOP")
+            }
+        };
+        signal(p, sig);
+        let what = format!("injected {what} into {}", f.stage.name());
+        eprintln!("supervisor: t = {now:.3} s: {what}");
+        events.push((now, what));
+    }
 }
 
 fn print_pipeline(v: &serde_json::Value) {

@@ -48,6 +48,11 @@ enum Command {
         /// Output folder for log.csv, summary.json and the plots.
         #[arg(long, default_value = "out")]
         out: PathBuf,
+        /// Inject a fault (repeatable): kill:STAGE@T (SIGKILL at flight time T s) or
+        /// stop:STAGE@T+D (SIGSTOP at T, SIGCONT D s later); STAGE is estimator, outer-loop,
+        /// inner-loop or logger.
+        #[arg(long = "inject", value_name = "FAULT")]
+        inject: Vec<cascade::fly::Fault>,
     },
     /// Run one stage process of the pipeline (the supervisor starts these).
     Stage {
@@ -246,7 +251,8 @@ fn run(cli: Cli) -> Result<()> {
             lockstep,
             duration,
             out,
-        } => cascade::fly::fly(&config, lockstep, duration, &out),
+            inject,
+        } => cascade::fly::fly(&config, lockstep, duration, &out, &inject),
         Command::Stage { stage, args } => {
             let id = match stage {
                 StageArg::PlantSim => protocol::StageId::Plant,

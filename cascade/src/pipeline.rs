@@ -274,6 +274,8 @@ struct PlantOut<S, T> {
     truth: T,
     /// The estimator reads the truth (ground-truth mode), not the sensors.
     truth_feeds_estimator: bool,
+    /// Status bits set on both samples ([`flags::FAILSAFE`] while the failsafe flies).
+    flags: u32,
 }
 
 impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
@@ -292,6 +294,7 @@ impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
         for h in [&mut truth.header, &mut measured.header] {
             h.scheduled_time_ns = scheduled_ns;
             h.wake_time_ns = wake_ns;
+            h.flags |= self.flags;
         }
         let mut send_truth = |t: &mut PlantSample| {
             let now = monotonic_ns();
@@ -375,6 +378,7 @@ fn plant<X: Transport>(
         sensors: x.publisher::<SensorSample>(Channel::Sensors)?,
         truth: x.publisher::<PlantSample>(Channel::Truth)?,
         truth_feeds_estimator: cfg.estimator.kind == EstimatorKind::Truth,
+        flags: 0,
     };
     let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
     let b = cfg.build();
@@ -432,9 +436,20 @@ fn plant<X: Transport>(
     let start = monotonic_ns();
     let mut seq = Some(latest.header.sequence);
     let mut last_beat = start;
+    let mut watchdog = plant_sim::watchdog::Watchdog::new(cfg.command_timeout_ticks());
+    let failsafe = cfg.failsafe_law();
+    let mut engaged = watchdog.check(0, &latest);
     for k in 0..last {
         let t0 = monotonic_ns();
-        sched.hold(&mut plant, k, &latest);
+        // never a command older than the deadline, flagged, or not finite: the failsafe
+        match engaged {
+            None => sched.hold(&mut plant, k, &latest),
+            Some(e) => {
+                let since = (k - e.cycle) as f64 / cfg.controller.rate_hz;
+                let c = failsafe.command(&sched.sample(&plant, k), since);
+                sched.hold(&mut plant, k, &c);
+            }
+        }
         let deadline = start + (k + 1) * period;
         let done = monotonic_ns();
         p.stats.max_step_ns = p.stats.max_step_ns.max(done - t0);
@@ -447,9 +462,23 @@ fn plant<X: Transport>(
             p.stats.track_sequence(&mut seq, c.header.sequence);
             latest = c;
         }
-        // the command of cycle k should be here by tick k + 1
-        if latest.header.cycle < k {
+        // the command of cycle k should be here by tick k + 1 (the failsafe needs none)
+        if latest.header.cycle < k && engaged.is_none() {
             p.stats.overruns += 1;
+        }
+        // decided before sample k + 1 goes out, so it is flagged when period k + 1 is not
+        // flown on a command
+        engaged = watchdog.check(k + 1, &latest);
+        if let Some(e) = engaged
+            && e.cycle == k + 1
+        {
+            out.flags |= flags::FAILSAFE;
+            eprintln!(
+                "plant-sim: failsafe at t = {:.3} s ({}; last command of cycle {})",
+                e.cycle as f64 / cfg.controller.rate_hz,
+                e.reason.name(),
+                latest.header.cycle
+            );
         }
         out.publish(&sched, &mut plant, &mut sensors, k + 1, (deadline, wake))?;
         p.stats.cycles += 1;
@@ -496,8 +525,12 @@ fn fanout<X: Transport>(p: &mut StageProcess, x: &X, cfg: &FlightConfig) -> Resu
 pub struct PipelineStats {
     /// "lockstep" or "realtime".
     pub mode: String,
-    /// Cycles with all four samples logged.
+    /// Cycles with all five samples logged.
     pub cycles_logged: usize,
+    /// Cycles in log.csv: every cycle whose true state arrived, complete or not.
+    pub cycles_in_log: usize,
+    /// Per channel (truth, sensors, state, setpoint, command): logged cycles without it.
+    pub missing: [usize; CHANNELS],
     /// Cycles expected.
     pub cycles_expected: usize,
     /// Sequence gaps seen by the logger per channel (truth, sensors, state, setpoint,
@@ -613,12 +646,18 @@ fn logger<X: Transport>(
     };
     // outputs are written after the flight: the loop itself does no I/O
     let (have, gap_counts) = (book.have, book.gaps);
-    let mut kept: Vec<Record> = records
+    // every cycle the plant lived through goes to log.csv, with what arrived of it (a failed
+    // stage leaves holes); timing and the summary use the complete cycles
+    let logged: Vec<Record> = records
         .into_iter()
         .zip(&have)
-        .filter(|(_, h)| **h == ALL)
-        .map(|(r, _)| r)
+        .filter(|(_, h)| **h & crate::sim::present::TRUTH != 0)
+        .map(|(mut r, h)| {
+            r.present = *h;
+            r
+        })
         .collect();
+    let mut kept: Vec<Record> = logged.iter().filter(|r| r.complete()).copied().collect();
     let truth_in = cfg.estimator.kind == EstimatorKind::Truth;
     let timing: Vec<CycleTiming> = kept.iter().map(|r| cycle_timing(r, truth_in)).collect();
     for (r, t) in kept.iter_mut().zip(&timing) {
@@ -633,17 +672,26 @@ fn logger<X: Transport>(
         }
         .into(),
         cycles_logged: kept.len(),
+        cycles_in_log: logged.len(),
+        missing: std::array::from_fn(|ch| {
+            logged.iter().filter(|r| r.present & (1 << ch) == 0).count()
+        }),
         cycles_expected: n,
         gaps: gap_counts,
         latency_ns: Percentiles::of(kept.iter().map(|r| r.compute_ns).collect()),
         hop_latency_ns: [hop(0), hop(1), hop(2)],
         stages: Vec::new(),
     };
+    let rotors = cfg.rotor_count();
+    let all = FlightLog {
+        records: logged,
+        rotors,
+    };
     let log = FlightLog {
         records: kept,
-        rotors: cfg.rotor_count(),
+        rotors,
     };
-    write_outputs(&out_dir, cfg, &log, &timing, &stats)?;
+    write_outputs(&out_dir, cfg, (&all, &log), &timing, &stats)?;
     Ok(exit)
 }
 
@@ -677,19 +725,21 @@ struct FlySummary<'a> {
 fn write_outputs(
     dir: &Path,
     cfg: &FlightConfig,
-    log: &FlightLog,
+    (all, log): (&FlightLog, &FlightLog),
     timing: &[CycleTiming],
     stats: &PipelineStats,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let f = std::fs::File::create(dir.join("log.csv"))
         .with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
-    crate::csv::write(log, f)?;
+    crate::csv::write(all, f)?;
     let f = std::fs::File::create(dir.join("timing.csv"))
         .with_context(|| format!("cannot write {}/timing.csv", dir.display()))?;
     bench::timing::write_csv(timing, f)?;
     let case = "flight";
     let mut tracking = summarize(case, cfg, log);
+    // the failsafe flies on incomplete cycles (a stage is gone): read it from all of them
+    tracking.failsafe = crate::summary::failsafe_summary(cfg, all);
     tracking.timing = "sensor->actuator latency (multi-process)";
     println!("{tracking}");
     std::fs::write(

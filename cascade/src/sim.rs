@@ -24,6 +24,32 @@ pub struct Record {
     pub command: ActuatorCommand,
     /// Wall-clock compute time of estimator + outer + inner loop, ns (not deterministic).
     pub compute_ns: u64,
+    /// Which samples the record holds, [`present`] bits (a pipeline flight with a failed stage
+    /// logs cycles without its samples; the simulator has all).
+    pub present: u8,
+}
+
+/// Bits of [`Record::present`].
+pub mod present {
+    /// The true state.
+    pub const TRUTH: u8 = 1 << 0;
+    /// The sensor sample.
+    pub const SENSORS: u8 = 1 << 1;
+    /// The estimate.
+    pub const ESTIMATE: u8 = 1 << 2;
+    /// The setpoint.
+    pub const SETPOINT: u8 = 1 << 3;
+    /// The command.
+    pub const COMMAND: u8 = 1 << 4;
+    /// All five.
+    pub const ALL: u8 = 0b1_1111;
+}
+
+impl Record {
+    /// True when the record holds every sample of its cycle.
+    pub fn complete(&self) -> bool {
+        self.present == present::ALL
+    }
 }
 
 /// The records of a flight, one per control cycle (t = 0 … duration inclusive).
@@ -67,6 +93,7 @@ pub fn simulate_stages(
             setpoint,
             command,
             compute_ns,
+            present: present::ALL,
         });
         observe(records.last().expect("just pushed"), &st);
         if k == cycles {

@@ -124,6 +124,46 @@ pub struct Summary {
     pub timing: &'static str,
     /// Estimation error.
     pub estimation: EstimationSummary,
+    /// The actuator side's failsafe, if it engaged.
+    pub failsafe: Option<FailsafeSummary>,
+}
+
+/// When the plant flew its failsafe (samples flagged [`flags::FAILSAFE`]).
+#[derive(Clone, Debug, Serialize)]
+pub struct FailsafeSummary {
+    /// First flagged sample, s.
+    pub engaged_at_s: f64,
+    /// Cycles flown on the failsafe.
+    pub cycles: usize,
+    /// Altitude at engagement, m.
+    pub altitude_at_engagement_m: f64,
+    /// Lowest altitude over the configured hold after engagement, m.
+    pub min_altitude_during_hold_m: f64,
+    /// Altitude at the end, m.
+    pub final_altitude_m: f64,
+}
+
+/// The failsafe part of the summary, from every logged cycle (complete or not).
+pub fn failsafe_summary(cfg: &FlightConfig, log: &FlightLog) -> Option<FailsafeSummary> {
+    let r = &log.records;
+    let on: Vec<&crate::sim::Record> = r
+        .iter()
+        .filter(|x| x.plant.header.flags & flags::FAILSAFE != 0)
+        .collect();
+    let first = on.first()?;
+    let t0 = first.plant.header.t;
+    let hold_end = t0 + cfg.failsafe.hold_s;
+    Some(FailsafeSummary {
+        engaged_at_s: t0,
+        cycles: on.len(),
+        altitude_at_engagement_m: first.plant.position[2],
+        min_altitude_during_hold_m: on
+            .iter()
+            .filter(|x| x.plant.header.t <= hold_end)
+            .map(|x| x.plant.position[2])
+            .fold(f64::INFINITY, f64::min),
+        final_altitude_m: on.last().map_or(f64::NAN, |x| x.plant.position[2]),
+    })
 }
 
 fn wrap_pi(a: f64) -> f64 {
@@ -224,26 +264,28 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
     let max_abs =
         |f: &dyn Fn(usize) -> f64| (0..r.len()).map(f).fold(0.0, |m: f64, v| m.max(v.abs()));
     let count = |f: u32| r.iter().filter(|x| x.command.header.flags & f != 0).count();
-    let rotors = (log.rotors > 0).then(|| {
-        let rp = cfg.vehicle_params().rotors;
-        let after = r
-            .iter()
-            .filter(|x| x.plant.header.t >= cfg.summary.limits_after_s);
-        let (mut lo, mut hi, mut sat) = (f64::INFINITY, 0.0f64, 0);
-        for x in after {
-            for w in &x.plant.rotor_speeds[..log.rotors] {
-                lo = lo.min(*w);
-                hi = hi.max(*w);
+    let rotors = (log.rotors > 0)
+        .then(|| {
+            let rp = cfg.vehicle_params().rotors;
+            let after = r
+                .iter()
+                .filter(|x| x.plant.header.t >= cfg.summary.limits_after_s);
+            let (mut lo, mut hi, mut sat) = (f64::INFINITY, 0.0f64, 0);
+            for x in after {
+                for w in &x.plant.rotor_speeds[..log.rotors] {
+                    lo = lo.min(*w);
+                    hi = hi.max(*w);
+                }
+                sat += usize::from(x.command.header.flags & flags::ROTOR_SATURATED != 0);
             }
-            sat += usize::from(x.command.header.flags & flags::ROTOR_SATURATED != 0);
-        }
-        RotorSummary {
-            min_speed_rad_s: lo,
-            max_speed_rad_s: hi,
-            limits_rad_s: [rp.speed_min_rad_s, rp.speed_max_rad_s],
-            saturated_cycles: sat,
-        }
-    });
+            (lo <= hi).then_some(RotorSummary {
+                min_speed_rad_s: lo,
+                max_speed_rad_s: hi,
+                limits_rad_s: [rp.speed_min_rad_s, rp.speed_max_rad_s],
+                saturated_cycles: sat,
+            })
+        })
+        .flatten();
     Summary {
         case: case.to_string(),
         duration_s: cfg.simulation.duration_s,
@@ -276,6 +318,7 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
         compute_ns: Percentiles::of(r.iter().map(|x| x.compute_ns).collect()),
         timing: "controller compute per cycle (in-process)",
         estimation: estimation(cfg, log, &in_win),
+        failsafe: failsafe_summary(cfg, log),
     }
 }
 
@@ -360,6 +403,17 @@ impl std::fmt::Display for Summary {
             }
         } else {
             writeln!(f, "  estimator: ground truth")?;
+        }
+        if let Some(fs) = &self.failsafe {
+            writeln!(
+                f,
+                "  FAILSAFE from t = {:.3} s ({} cycles): altitude {:.3} m at engagement, min {:.3} m during the hold, {:.3} m at the end",
+                fs.engaged_at_s,
+                fs.cycles,
+                fs.altitude_at_engagement_m,
+                fs.min_altitude_during_hold_m,
+                fs.final_altitude_m
+            )?;
         }
         let [s, n, i] = self.flagged_cycles;
         if s + n + i > 0 {

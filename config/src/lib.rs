@@ -4,9 +4,11 @@
 //! configuration into the stage objects, so every front end (simulator, pipeline) builds the
 //! same stages from the same file.
 
+mod failsafe;
 mod schema;
 mod validate;
 
+pub use failsafe::FailsafeLaw;
 pub use schema::*;
 
 use estimator::{Eskf, EskfInitialSigma, EskfNoise, EskfParams, Estimator, PassThrough};

@@ -34,6 +34,83 @@ pub struct FlightConfig {
     /// What the controllers fly on.
     #[serde(default)]
     pub estimator: EstimatorConfig,
+    /// Watchdogs and failsafes of the real-time pipeline.
+    #[serde(default)]
+    pub failsafe: FailsafeConfig,
+}
+
+/// What the actuator side flies when it has no fresh, valid command.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailsafeAction {
+    /// Level attitude at the current heading with hover thrust for `hold_s`, then a descent
+    /// at `descent_rate_m_s`.
+    #[default]
+    HoldThenDescend,
+    /// Rotors to their minimum speed (no thrust) at once.
+    MotorsOff,
+}
+
+/// What the supervisor does when a stage crashes or hangs during a real-time flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageFailurePolicy {
+    /// Keep the plant (the vehicle) and the logger running: the plant's watchdog flies the
+    /// failsafe to the end of the flight; a hung stage is killed.
+    #[default]
+    FlyFailsafe,
+    /// Stop the whole flight at once.
+    Stop,
+}
+
+/// `[failsafe]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FailsafeConfig {
+    /// The plant applies no command older than this, s.
+    #[serde(default = "default_command_timeout")]
+    pub command_timeout_s: f64,
+    /// What it flies instead.
+    #[serde(default)]
+    pub action: FailsafeAction,
+    /// `hold_then_descend`: level hold before the descent, s.
+    #[serde(default = "default_hold")]
+    pub hold_s: f64,
+    /// `hold_then_descend`: descent rate, m/s.
+    #[serde(default = "default_descent")]
+    pub descent_rate_m_s: f64,
+    /// Gain of the vertical-velocity loop of the hold, 1/s.
+    #[serde(default = "default_kv_z")]
+    pub vertical_gain: f64,
+    /// The supervisor's policy when a stage fails.
+    #[serde(default)]
+    pub on_stage_failure: StageFailurePolicy,
+}
+
+fn default_command_timeout() -> f64 {
+    0.05
+}
+fn default_hold() -> f64 {
+    2.0
+}
+fn default_descent() -> f64 {
+    0.5
+}
+fn default_kv_z() -> f64 {
+    2.0
+}
+
+impl Default for FailsafeConfig {
+    fn default() -> Self {
+        Self {
+            command_timeout_s: default_command_timeout(),
+            action: FailsafeAction::default(),
+            hold_s: default_hold(),
+            descent_rate_m_s: default_descent(),
+            vertical_gain: default_kv_z(),
+            on_stage_failure: StageFailurePolicy::default(),
+        }
+    }
 }
 
 /// Which estimator runs.

@@ -290,6 +290,25 @@ impl FlightConfig {
                 format!("allowed range [0, {}]", protocol::services::MAX_FANOUT),
             ));
         }
+        let f = &self.failsafe;
+        let period = 1.0 / self.controller.rate_hz;
+        range("failsafe.command_timeout_s", f.command_timeout_s, 2.0 * period, 10.0, true)
+            .map_err(|_| {
+                ConfigError::invalid(
+                    "failsafe.command_timeout_s",
+                    f.command_timeout_s,
+                    format!("allowed range [{}, 10] s (at least two control periods: every command is one period old when applied)", 2.0 * period),
+                )
+            })?;
+        range("failsafe.hold_s", f.hold_s, 0.0, 3600.0, true)?;
+        range(
+            "failsafe.descent_rate_m_s",
+            f.descent_rate_m_s,
+            0.0,
+            5.0,
+            false,
+        )?;
+        range("failsafe.vertical_gain", f.vertical_gain, 0.0, 50.0, false)?;
         self.validate_sensors()?;
         self.validate_estimator()?;
         self.trajectory.validate()

@@ -9,6 +9,7 @@
 pub mod reduced;
 pub mod rigid_body;
 pub mod sensors;
+pub mod watchdog;
 
 use nalgebra::{SVector, Vector3};
 use protocol::{ActuatorCommand, PlantSample, SensorSample};

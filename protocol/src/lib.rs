@@ -147,6 +147,11 @@ pub mod flags {
     /// An IMU axis read at its range limit this tick (sensor) or the estimator propagated
     /// through such a reading (estimate).
     pub const SENSOR_SATURATED: u32 = 1 << 5;
+    /// The actuator side flies its failsafe (no fresh, valid command): set on the plant's
+    /// samples while it lasts; set by the inner loop on a command to ask for it.
+    pub const FAILSAFE: u32 = 1 << 6;
+    /// An input was stale (older than its deadline) and the output is a hold, not the law.
+    pub const STALE_INPUT: u32 = 1 << 7;
     /// Not a cycle but an intermediate evaluation of the continuous-time closed loop (lock-step
     /// flights of `controller.continuous` configs): stages answer with `Stage::evaluate`,
     /// which changes no state, and the logger ignores it.

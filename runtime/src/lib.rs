@@ -105,6 +105,7 @@ impl StageProcess {
     /// Creates the node `cascade-<stage>` (cleaning dead nodes of earlier crashes) and the
     /// heartbeat publisher, after applying the process options.
     pub fn new(id: StageId, domain: &str, opts: &ProcessOptions) -> Result<Self, RuntimeError> {
+        process::stop_with_parent();
         if let Some(w) = opts
             .apply()
             .map_err(|e| RuntimeError(format!("{}: {e}", id.name())))?

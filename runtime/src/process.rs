@@ -175,3 +175,17 @@ pub fn options_for(
         mlockall: sc.mlockall,
     }
 }
+
+/// Asks the kernel to send SIGTERM to this process when its parent dies (a supervisor killed
+/// with SIGKILL cannot stop its stages): the stages then end as on Ctrl-C and the logger
+/// writes its files. A parent already gone (re-parented to init) counts as dead.
+pub fn stop_with_parent() {
+    // SAFETY: prctl(PR_SET_PDEATHSIG) only records a signal number for this process; getppid
+    // and raise have no preconditions.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+        if libc::getppid() == 1 {
+            libc::raise(libc::SIGTERM);
+        }
+    }
+}

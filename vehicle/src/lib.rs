@@ -16,6 +16,7 @@
 //! | (12), (28) quadrotor reduced plant | [`reduced::quadrotor_accel`] |
 //! | (39) octorotor reduced plant | [`reduced::octorotor_accel`] |
 
+pub mod failsafe;
 pub mod gains;
 pub mod jet;
 pub mod kinematics;
