@@ -10,21 +10,11 @@ use std::time::{Duration, Instant};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn cascade() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_cascade"));
-    c.current_dir(root());
-    c
-}
+mod common;
+use common::{cascade, summary};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cascade-faults-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp("faults", name)
 }
 
 fn fly(dir: &Path, duration: &str, inject: &[&str]) -> Output {
@@ -42,10 +32,6 @@ fn fly(dir: &Path, duration: &str, inject: &[&str]) -> Output {
         c.args(["--inject", f]);
     }
     c.output().unwrap()
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
 /// Rows of log.csv as maps of column → value.

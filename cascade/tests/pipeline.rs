@@ -11,21 +11,11 @@ use std::time::{Duration, Instant};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn cascade() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_cascade"));
-    c.current_dir(root());
-    c
-}
+mod common;
+use common::{cascade, root, summary};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cascade-pipe-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp("pipe", name)
 }
 
 /// Waits until a process of group `pgid` matches `pattern`; returns its pid.
@@ -189,26 +179,23 @@ fn continuous_time_configs_fly_lock_step_equal_to_the_simulator_and_are_refused_
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A successful real-time flight of `config` for `duration` s into `dir`; its summary.
+fn fly_real_time(config: &str, duration: &str, dir: &Path) -> serde_json::Value {
+    let o = cascade()
+        .args(["fly", "--duration", duration, "--config", config, "--out"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    ok(&o);
+    summary(dir)
+}
+
 #[test]
 fn a_short_real_time_flight_converges() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("realtime");
     // starts 0.9 m off the path
-    let o = cascade()
-        .args([
-            "fly",
-            "--duration",
-            "4",
-            "--config",
-            "configs/lmi-designed.toml",
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    ok(&o);
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s = fly_real_time("configs/lmi-designed.toml", "4", &dir);
     assert_eq!(s["pipeline"]["mode"], "realtime");
     let logged = s["pipeline"]["cycles_logged"].as_f64().unwrap();
     assert!(
@@ -227,21 +214,7 @@ fn a_short_real_time_flight_converges() {
 fn the_default_flight_flies_in_real_time_on_the_filter_and_noisy_sensors() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("realtime-eskf");
-    let o = cascade()
-        .args([
-            "fly",
-            "--duration",
-            "4",
-            "--config",
-            "configs/default.toml",
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    ok(&o);
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s = fly_real_time("configs/default.toml", "4", &dir);
     let e = &s["estimation"];
     assert_eq!(e["estimator"], "eskf", "{s}");
     // 4 s at 100 Hz, the first 10 ms late: ~400 fixes reach the filter

@@ -3,8 +3,9 @@
 //! the plant stands for the flight controller's own attitude stabiliser).
 
 use crate::{FailsafeAction, FailsafeConfig, FlightConfig};
+use estimator::PassThrough;
 use inner_loop::InnerLoop;
-use protocol::{ActuatorCommand, AttitudeSetpoint, PlantSample, StateEstimate, flags};
+use protocol::{ActuatorCommand, AttitudeSetpoint, PlantSample, flags};
 use vehicle::failsafe::LevelHold;
 
 /// The failsafe of a flight.
@@ -35,16 +36,8 @@ impl FailsafeLaw {
                     force_body: [0.0, 0.0, l.thrust],
                     ..Default::default()
                 };
-                let st = StateEstimate {
-                    header: s.header,
-                    position: s.position,
-                    velocity: s.velocity,
-                    euler: s.euler,
-                    euler_rates: s.euler_rates,
-                    quaternion: s.quaternion,
-                    ..Default::default()
-                };
-                self.inner.evaluate(&st, &sp)
+                // the true state as the estimate: the stabiliser reads its own sensors
+                self.inner.evaluate(&PassThrough::new().evaluate(s), &sp)
             }
         };
         c.header = s.header;

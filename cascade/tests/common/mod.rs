@@ -1,0 +1,31 @@
+//! Helpers of the tests that run the `cascade` binary.
+
+#![allow(dead_code)] // each test binary uses its own part
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The repository root (configs are named relative to it).
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The `cascade` binary, run from the repository root.
+pub fn cascade() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cascade"));
+    c.current_dir(root());
+    c
+}
+
+/// A fresh, empty folder `cascade-<suite>-<pid>-<name>` in the temp dir.
+pub fn tmp(suite: &str, name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cascade-{suite}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// `summary.json` of an output folder.
+pub fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
