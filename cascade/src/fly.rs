@@ -397,6 +397,7 @@ pub fn fly(
         })
         .collect();
     let path = out.join("summary.json");
+    let mut failsafe_at = None;
     if let Ok(text) = std::fs::read_to_string(&path) {
         let mut v: serde_json::Value = serde_json::from_str(&text)?;
         v["pipeline"]["stages"] = serde_json::Value::Array(stages.clone());
@@ -406,6 +407,7 @@ pub fn fly(
             .collect();
         std::fs::write(&path, serde_json::to_string_pretty(&v)? + "\n")?;
         print_pipeline(&v);
+        failsafe_at = v["failsafe"]["engaged_at_s"].as_f64();
     }
     for s in &stages {
         println!(
@@ -424,10 +426,6 @@ pub fn fly(
             "flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written"
         );
     }
-    let failsafe_at = std::fs::read_to_string(&path)
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["failsafe"]["engaged_at_s"].as_f64());
     if failed.is_empty()
         && let Some(t) = failsafe_at
     {

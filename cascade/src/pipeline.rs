@@ -296,29 +296,22 @@ impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
             h.wake_time_ns = wake_ns;
             h.flags |= self.flags;
         }
-        let mut send_truth = |t: &mut PlantSample| {
-            let now = monotonic_ns();
-            (t.header.publish_time_ns, t.header.source_time_ns) = (now, now);
-            self.truth.send(t)
-        };
         if self.truth_feeds_estimator {
-            let now = monotonic_ns();
-            (
-                measured.header.publish_time_ns,
-                measured.header.source_time_ns,
-            ) = (now, now);
-            self.sensors.send(&measured)?;
-            send_truth(&mut truth)
+            self.sensors.send(&stamp_source(measured))?;
+            self.truth.send(&stamp_source(truth))
         } else {
-            send_truth(&mut truth)?;
-            let now = monotonic_ns();
-            (
-                measured.header.publish_time_ns,
-                measured.header.source_time_ns,
-            ) = (now, now);
-            self.sensors.send(&measured)
+            self.truth.send(&stamp_source(truth))?;
+            self.sensors.send(&stamp_source(measured))
         }
     }
+}
+
+/// Stamps a plant sample's publish time, which is also the source time of all it sets off.
+fn stamp_source<T: Sample>(mut s: T) -> T {
+    let h = s.header_mut();
+    let now = monotonic_ns();
+    (h.publish_time_ns, h.source_time_ns) = (now, now);
+    s
 }
 
 /// Sends `s` as an evaluation and waits for the stages' answer.

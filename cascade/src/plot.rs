@@ -6,6 +6,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
+use vehicle::kinematics::quaternion;
 
 type Res = Result<(), Box<dyn std::error::Error>>;
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
@@ -123,9 +124,6 @@ fn estimation_figure(path: &Path, t: &[f64], log: &FlightLog) -> Res {
     let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let parts = root.split_evenly((3, 2));
-    let quat = |q: &[f64; 4]| {
-        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
-    };
     for i in 0..3 {
         let two_sigma =
             |r: &crate::sim::Record, j: usize| 2.0 * r.estimate.variance[j].max(0.0).sqrt();
@@ -144,7 +142,8 @@ fn estimation_figure(path: &Path, t: &[f64], log: &FlightLog) -> Res {
             &p,
         )?;
         let att = |r: &crate::sim::Record| {
-            (quat(&r.estimate.quaternion).inverse() * quat(&r.plant.quaternion)).scaled_axis()[i]
+            (quaternion(&r.estimate.quaternion).inverse() * quaternion(&r.plant.quaternion))
+                .scaled_axis()[i]
         };
         let a = [
             ("error", column(log, |r| -att(r))),

@@ -6,6 +6,7 @@ use config::FlightConfig;
 use nalgebra::Vector3;
 use protocol::flags;
 use serde::Serialize;
+use vehicle::kinematics::quaternion;
 
 /// Percentiles of a set of durations, ns.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -170,10 +171,6 @@ fn wrap_pi(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
-fn quat(q: &[f64; 4]) -> nalgebra::UnitQuaternion<f64> {
-    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
-}
-
 /// Estimation error of `log` over the window `win` (indices).
 pub fn estimation(cfg: &FlightConfig, log: &FlightLog, win: &[usize]) -> EstimationSummary {
     let r = &log.records;
@@ -192,7 +189,8 @@ pub fn estimation(cfg: &FlightConfig, log: &FlightLog, win: &[usize]) -> Estimat
     let pos = |i: usize| sub(&r[i].estimate.position, &r[i].plant.position);
     let pos_n: Vec<f64> = win.iter().map(|&i| Vector3::from(pos(i)).norm()).collect();
     let att = |i: usize| -> Vector3<f64> {
-        (quat(&r[i].estimate.quaternion).inverse() * quat(&r[i].plant.quaternion)).scaled_axis()
+        (quaternion(&r[i].estimate.quaternion).inverse() * quaternion(&r[i].plant.quaternion))
+            .scaled_axis()
     };
     let eskf = cfg.estimator.kind == config::EstimatorKind::Eskf;
     let nees = (eskf && !win.is_empty()).then(|| {

@@ -1,7 +1,7 @@
 //! The estimator in the loop, against truths: convergence without noise, NEES consistency
 //! with noise, a late fix applied at its measurement time, a fix outage.
 
-use cascade::sim::{FlightLog, simulate, simulate_stages};
+use cascade::sim::{FlightLog, Record, simulate, simulate_stages};
 use config::{EstimatorKind, FlightConfig};
 use estimator::Estimator;
 use estimator::eskf::{Eskf, block};
@@ -9,6 +9,7 @@ use nalgebra::{SVector, UnitQuaternion, Vector3};
 use plant_sim::sensors::ImuNoise;
 use protocol::{SensorSample, flags, sensor};
 use std::path::Path;
+use vehicle::kinematics::quaternion;
 
 fn default_cfg(duration: f64) -> FlightConfig {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
@@ -23,17 +24,17 @@ fn default_cfg(duration: f64) -> FlightConfig {
     cfg
 }
 
-fn quat(q: &[f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
-}
-
 /// Error state [δη, δη̇, δθ] of the estimate of record `i` against the truth.
 fn error9(log: &FlightLog, i: usize) -> SVector<f64, 9> {
-    let r = &log.records[i];
+    error9_of(&log.records[i])
+}
+
+/// Error state [δη, δη̇, δθ] of a record's estimate against its truth.
+fn error9_of(r: &Record) -> SVector<f64, 9> {
     let (e, t) = (&r.estimate, &r.plant);
     let dp = Vector3::from(t.position) - Vector3::from(e.position);
     let dv = Vector3::from(t.velocity) - Vector3::from(e.velocity);
-    let dth = (quat(&e.quaternion).inverse() * quat(&t.quaternion)).scaled_axis();
+    let dth = (quaternion(&e.quaternion).inverse() * quaternion(&t.quaternion)).scaled_axis();
     SVector::<f64, 9>::from_iterator(dp.iter().chain(dv.iter()).chain(dth.iter()).copied())
 }
 
@@ -130,13 +131,7 @@ fn nees_over_seeded_runs_is_consistent() {
                 panic!("eskf")
             };
             let p = f.covariance().fixed_view::<9, 9>(0, 0).into_owned();
-            let (e, t) = (&r.estimate, &r.plant);
-            let dp = Vector3::from(t.position) - Vector3::from(e.position);
-            let dv = Vector3::from(t.velocity) - Vector3::from(e.velocity);
-            let dth = (quat(&e.quaternion).inverse() * quat(&t.quaternion)).scaled_axis();
-            let d = SVector::<f64, 9>::from_iterator(
-                dp.iter().chain(dv.iter()).chain(dth.iter()).copied(),
-            );
+            let d = error9_of(r);
             let nees = (d.transpose() * p.try_inverse().unwrap() * d)[0];
             sum += nees;
             n += 1;

@@ -22,7 +22,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 use protocol::{ERROR_STATES, Header, SensorSample, StageId, StateEstimate, flags, sensor};
-use vehicle::kinematics::{euler_of, euler_rate_matrix};
+use vehicle::kinematics::{euler_of, euler_rate_matrix, quaternion, quaternion_array};
 
 /// Error-state covariance.
 pub type Cov = SMatrix<f64, ERROR_STATES, ERROR_STATES>;
@@ -430,8 +430,7 @@ impl Eskf {
             rejected += 1;
         }
         if s.has(sensor::ATTITUDE) {
-            let [w, i, j, k] = s.fix_quaternion;
-            let qm = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, i, j, k));
+            let qm = quaternion(&s.fix_quaternion);
             let y = (x.q.inverse() * qm).scaled_axis();
             if !Self::update(
                 x,
@@ -453,6 +452,16 @@ impl Eskf {
             && (!s.has(sensor::ATTITUDE) || s.fix_quaternion.iter().all(|v| v.is_finite()))
     }
 
+    /// Time from the last sample to cycle `k`, s (0 for the first sample or one not newer; a
+    /// lost sample in between: the IMU mean stands for the whole interval).
+    fn interval_to(&self, k: u64) -> f64 {
+        if self.started && k > self.last_cycle {
+            (k - self.last_cycle) as f64 / self.prm.rate_hz
+        } else {
+            0.0
+        }
+    }
+
     /// Advances the filter by sample `s` (the filter's state changes; see [`Eskf::evaluate`]).
     fn advance(&mut self, s: &SensorSample) -> u32 {
         let k = s.header.cycle;
@@ -468,12 +477,7 @@ impl Eskf {
         if s.valid & (sensor::GYRO_SATURATED | sensor::ACCEL_SATURATED) != 0 {
             out_flags |= flags::SENSOR_SATURATED;
         }
-        let dt = if self.started && k > self.last_cycle {
-            // a lost sample: the IMU mean stands for the whole interval
-            (k - self.last_cycle) as f64 / self.prm.rate_hz
-        } else {
-            0.0
-        };
+        let dt = self.interval_to(k);
         let (gyro, accel) = (self.gyro, self.accel);
         Self::propagate(&mut self.x, &mut self.p, &self.prm, &gyro, &accel, dt);
         let mag = (s.has(sensor::MAG) && finite3(&s.mag)).then(|| Vector3::from(s.mag));
@@ -588,7 +592,7 @@ impl Eskf {
             velocity: x.v.into(),
             euler: xi.into(),
             euler_rates: xi_dot.into(),
-            quaternion: [x.q.w, x.q.i, x.q.j, x.q.k],
+            quaternion: quaternion_array(&x.q),
             gyro_bias: x.bg.into(),
             accel_bias: x.ba.into(),
             variance,
@@ -620,11 +624,7 @@ impl Eskf {
     pub fn evaluate(&self, s: &SensorSample) -> StateEstimate {
         let mut x = self.x;
         let mut p = self.p;
-        let dt = if self.started && s.header.cycle > self.last_cycle {
-            (s.header.cycle - self.last_cycle) as f64 / self.prm.rate_hz
-        } else {
-            0.0
-        };
+        let dt = self.interval_to(s.header.cycle);
         let (gyro, accel) = if finite3(&s.gyro) && finite3(&s.accel) {
             (Vector3::from(s.gyro), Vector3::from(s.accel))
         } else {

@@ -111,7 +111,7 @@ impl ReducedPlant {
             velocity: v3(3),
             euler: v3(6),
             euler_rates: v3(9),
-            quaternion: [q.w, q.i, q.j, q.k],
+            quaternion: vehicle::kinematics::quaternion_array(&q),
             body_rates: omega.into(),
             rotor_speeds: [0.0; protocol::MAX_ROTORS],
         }

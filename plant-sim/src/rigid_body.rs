@@ -185,7 +185,7 @@ impl RigidBodyPlant {
             velocity: [x[V], x[V + 1], x[V + 2]],
             euler: xi.into(),
             euler_rates: xi_dot.into(),
-            quaternion: [q.w, q.i, q.j, q.k],
+            quaternion: vehicle::kinematics::quaternion_array(&q),
             body_rates: omega.into(),
             rotor_speeds,
         }

@@ -22,6 +22,7 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
+use vehicle::kinematics::{quaternion, quaternion_array};
 
 /// Noise of one IMU sensor (three identical axes). Units: gyroscope rad/s, accelerometer m/s².
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -273,12 +274,7 @@ impl Sensors {
         self.gyro_bias += wg;
         self.accel_bias += wa;
 
-        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-            truth.quaternion[0],
-            truth.quaternion[1],
-            truth.quaternion[2],
-            truth.quaternion[3],
-        ));
+        let q = quaternion(&truth.quaternion);
         if k.is_multiple_of(self.fix_every) && !self.in_gap(t) {
             let p = Vector3::from(truth.position) + self.n3(self.params.fix.position_sigma_m);
             let (qm, attitude) = match self.params.fix.attitude_sigma_rad {
@@ -291,7 +287,7 @@ impl Sensors {
                     cycle: k,
                     t,
                     position: p.into(),
-                    quaternion: [qm.w, qm.i, qm.j, qm.k],
+                    quaternion: quaternion_array(&qm),
                     attitude,
                 });
             }
@@ -472,7 +468,7 @@ mod tests {
         // yawed by +90°: north (world x) is body −y
         let q = UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2);
         let mut t = truth(0, 1000.0);
-        t.quaternion = [q.w, q.i, q.j, q.k];
+        t.quaternion = quaternion_array(&q);
         let m = s.measure(&t, &ImuTruth::default());
         assert!((Vector3::from(m.mag) - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
     }

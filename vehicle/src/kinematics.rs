@@ -4,7 +4,7 @@
 //! ξ = (ψ, θ, φ) throughout; (47)–(48) in the paper are written in (φ, θ, ψ) order.
 
 use crate::jet::Real;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 /// R(ξ) of (8) as rows, generic so the outer loop can evaluate it on jets.
 pub fn rotation_rows<T: Real>(xi: [T; 3]) -> [[T; 3]; 3] {
@@ -43,6 +43,16 @@ pub fn thrust_axis<T: Real>(xi: [T; 3]) -> [T; 3] {
 pub fn mat_vec<T: Real>(m: &[[T; 3]; 3], v: [T; 3], transpose: bool) -> [T; 3] {
     let at = |i: usize, j: usize| if transpose { m[j][i] } else { m[i][j] };
     [0, 1, 2].map(|i| at(i, 0) * v[0] + at(i, 1) * v[1] + at(i, 2) * v[2])
+}
+
+/// The unit quaternion of a wire sample's `[w, x, y, z]` (normalised).
+pub fn quaternion(q: &[f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
+/// The `[w, x, y, z]` of a unit quaternion, as samples carry it.
+pub fn quaternion_array(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.w, q.i, q.j, q.k]
 }
 
 /// ZYX Euler angles (ψ, θ, φ) of R, with ψ and φ taken nearest to `near` (unwrapped: continuous
