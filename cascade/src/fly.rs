@@ -7,12 +7,15 @@ use crate::pipeline::load_config;
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use protocol::services::{Channel, Inbox};
+use protocol::validate::{REJECT_REASONS, Reject};
 use protocol::{Heartbeat, PROTOCOL_VERSION, StageId, lifecycle};
 use runtime::clock::monotonic_ns;
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
+
+pub use runtime::inject::{Fault, FaultKind};
 
 /// How long a stage may take to report ready.
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
@@ -29,6 +32,7 @@ struct Proc {
     status: Option<std::process::ExitStatus>,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn spawn(
     cfg: &config::FlightConfig,
     id: StageId,
@@ -37,6 +41,7 @@ fn spawn(
     lockstep: bool,
     duration: Option<f64>,
     out: &Path,
+    faults: &[Fault],
 ) -> Result<Proc> {
     let sc = cfg.stages.of(id);
     let mut cmd = match &sc.executable {
@@ -58,6 +63,13 @@ fn spawn(
     }
     if id == StageId::Logger {
         cmd.arg("--out").arg(out);
+    }
+    // the stage applies its own output faults; the supervisor sends the signals
+    for f in faults
+        .iter()
+        .filter(|f| f.stage == id && !f.kind.is_signal())
+    {
+        cmd.arg("--inject").arg(f.to_string());
     }
     cmd.args(&sc.args);
     let child = cmd
@@ -154,73 +166,6 @@ impl Monitor {
     }
 }
 
-/// A fault the supervisor injects (`--inject`), modelled on PX4's failure injection.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Fault {
-    /// What.
-    pub kind: FaultKind,
-    /// Into which stage.
-    pub stage: StageId,
-    /// Flight time, s.
-    pub at_s: f64,
-}
-
-/// Kinds of [`Fault`].
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum FaultKind {
-    /// SIGKILL: the stage crashes.
-    Kill,
-    /// SIGSTOP for this long, then SIGCONT: the stage hangs (a stop of 3 s or more is taken
-    /// as a hang and the stage killed).
-    Stop(f64),
-}
-
-impl std::str::FromStr for Fault {
-    type Err = String;
-    /// `kill:STAGE@T` or `stop:STAGE@T+D` (T, D in seconds).
-    fn from_str(s: &str) -> Result<Self, String> {
-        let usage = || {
-            format!(
-                "--inject {s:?}: expected kill:STAGE@T or stop:STAGE@T+D (STAGE one of estimator, outer-loop, inner-loop, logger; T, D in s)"
-            )
-        };
-        let (kind, rest) = s.split_once(':').ok_or_else(usage)?;
-        let (stage, when) = rest.split_once('@').ok_or_else(usage)?;
-        let stage = [
-            StageId::Estimator,
-            StageId::OuterLoop,
-            StageId::InnerLoop,
-            StageId::Logger,
-        ]
-        .into_iter()
-        .find(|id| id.name() == stage)
-        .ok_or_else(|| {
-            format!("--inject {s:?}: stage {stage:?} is not one of estimator, outer-loop, inner-loop, logger (the plant is the vehicle: kill the flight instead)")
-        })?;
-        let num = |v: &str, what: &str| -> Result<f64, String> {
-            match v.parse::<f64>() {
-                Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-                _ => Err(format!(
-                    "--inject {s:?}: {what} {v:?} must be a number of seconds >= 0"
-                )),
-            }
-        };
-        let (at, kind) = match kind {
-            "kill" => (num(when, "time")?, FaultKind::Kill),
-            "stop" => {
-                let (t, d) = when.split_once('+').ok_or_else(usage)?;
-                (num(t, "time")?, FaultKind::Stop(num(d, "duration")?))
-            }
-            _ => return Err(usage()),
-        };
-        Ok(Fault {
-            kind,
-            stage,
-            at_s: at,
-        })
-    }
-}
-
 /// `cascade fly`.
 pub fn fly(
     config: &Path,
@@ -240,6 +185,7 @@ pub fn fly(
         std::process::id(),
         monotonic_ns() % 1_000_000_007
     );
+    runtime::process::owner_only();
     let node = NodeBuilder::new()
         .name(&"cascade-supervisor".try_into()?)
         .create::<ipc::Service>()
@@ -281,9 +227,13 @@ pub fn fly(
     let mut procs: Vec<Proc> = Vec::new();
     let mut events: Vec<(f64, String)> = Vec::new();
     let mut failed: Vec<StageId> = Vec::new();
+    // processes replaced by a restart, for the summary
+    let mut retired: Vec<Proc> = Vec::new();
     let result = (|| -> Result<bool> {
         for &id in &order {
-            procs.push(spawn(&cfg, id, config, &domain, lockstep, duration, out)?);
+            procs.push(spawn(
+                &cfg, id, config, &domain, lockstep, duration, out, faults,
+            )?);
             let since = Instant::now();
             while !mon.ready(id) {
                 if !mon.wait(Duration::from_millis(10)) {
@@ -318,9 +268,15 @@ pub fn fly(
         );
         // fly until the plant's last cycle
         let t0 = Instant::now();
-        let keep_flying =
-            !lockstep && cfg.failsafe.on_stage_failure == config::StageFailurePolicy::FlyFailsafe;
-        let mut pending: Vec<(f64, Fault)> = faults.iter().map(|f| (f.at_s, f.clone())).collect();
+        let policy = cfg.failsafe.on_stage_failure;
+        let keep_flying = !lockstep && policy != config::StageFailurePolicy::Stop;
+        let mut restarts = 0u32;
+        let mut pending: Vec<(f64, Fault)> = faults
+            .iter()
+            .filter(|f| f.kind.is_signal())
+            .map(|f| (f.at_s, f.clone()))
+            .collect();
+        let mut reported: HashMap<u32, [u64; REJECT_REASONS]> = HashMap::new();
         loop {
             if !mon.wait(Duration::from_millis(5)) {
                 return Ok(false);
@@ -329,6 +285,24 @@ pub fn fly(
             inject(&mut pending, &procs, now, &mut events);
             mon.poll()?;
             reap(&mut procs)?;
+            // rejected inputs, by stage and reason, as they are counted (heartbeat period)
+            for (stage, h) in &mon.last {
+                let seen = reported.entry(*stage).or_default();
+                for r in Reject::ALL {
+                    let (n, before) = (h.rejected[r as usize], seen[r as usize]);
+                    if n > before {
+                        let name = StageId::from_wire(*stage).map_or("?", |s| s.name());
+                        let what = format!(
+                            "{name} rejected {} input sample(s): {} (total {n})",
+                            n - before,
+                            r.name()
+                        );
+                        eprintln!("supervisor: t = {now:.3} s: {what}");
+                        events.push((now, what));
+                    }
+                }
+                *seen = h.rejected;
+            }
             let plant = procs.iter().find(|p| p.id == StageId::Plant).unwrap();
             if let Some(st) = plant.status {
                 if !st.success() {
@@ -336,17 +310,16 @@ pub fn fly(
                 }
                 break;
             }
+            let mut gone: Vec<StageId> = Vec::new();
             for p in procs.iter_mut() {
                 if p.status.is_some_and(|s| !s.success()) && !failed.contains(&p.id) {
-                    failed.push(p.id);
                     let what = format!("stage {} failed ({})", p.id.name(), p.status.unwrap());
                     if !keep_flying {
                         bail!("{what} during the flight");
                     }
-                    eprintln!(
-                        "supervisor: t = {now:.3} s: {what}; the vehicle flies on (failsafe.on_stage_failure = \"fly_failsafe\")"
-                    );
+                    eprintln!("supervisor: t = {now:.3} s: {what}");
                     events.push((now, what));
+                    gone.push(p.id);
                 }
             }
             if let Some(id) = mon.silent(&procs) {
@@ -357,11 +330,41 @@ pub fn fly(
                 if !keep_flying {
                     bail!("{what}; the flight was stopped");
                 }
-                eprintln!("supervisor: t = {now:.3} s: {what}; killing it, the vehicle flies on");
+                eprintln!("supervisor: t = {now:.3} s: {what}; killing it");
                 events.push((now, format!("{what}; killed")));
                 if let Some(p) = procs.iter_mut().find(|p| p.id == id) {
                     signal(p, libc::SIGKILL);
                     p.status = Some(p.child.wait()?);
+                    gone.push(id);
+                }
+            }
+            for id in gone {
+                // the logger holds the flight's record: a new one would start empty
+                let restartable = id != StageId::Logger && id != StageId::Plant;
+                if policy == config::StageFailurePolicy::Restart
+                    && restartable
+                    && restarts < cfg.failsafe.max_restarts
+                {
+                    restarts += 1;
+                    let p = spawn(&cfg, id, config, &domain, lockstep, duration, out, faults)?;
+                    let what = format!(
+                        "restarted {} (pid {}, restart {restarts} of failsafe.max_restarts = {})",
+                        id.name(),
+                        p.child.id(),
+                        cfg.failsafe.max_restarts
+                    );
+                    eprintln!("supervisor: t = {now:.3} s: {what}");
+                    events.push((now, what));
+                    mon.seen.remove(&id.wire());
+                    let slot = procs.iter_mut().find(|q| q.id == id).unwrap();
+                    let old = std::mem::replace(slot, p);
+                    retired.push(old);
+                } else {
+                    eprintln!(
+                        "supervisor: t = {now:.3} s: the vehicle flies on without {} (failsafe.on_stage_failure = \"{}\")",
+                        id.name(),
+                        policy.name()
+                    );
                     failed.push(id);
                 }
             }
@@ -390,9 +393,15 @@ pub fn fly(
         .iter()
         .map(|p| {
             let h = mon.last.get(&p.id.wire()).copied().unwrap_or_default();
+            let rejected: serde_json::Map<String, serde_json::Value> = Reject::ALL
+                .iter()
+                .map(|r| (r.name().to_string(), h.rejected[*r as usize].into()))
+                .collect();
             serde_json::json!({
                 "stage": p.id.name(), "pid": p.child.id(), "exit": p.status.map(|s| s.to_string()),
                 "cycles": h.cycles, "overruns": h.overruns, "dropped": h.dropped, "max_step_ns": h.max_step_ns,
+                "rejected": rejected,
+                "restarts": retired.iter().filter(|r| r.id == p.id).count(),
             })
         })
         .collect();
@@ -430,7 +439,7 @@ pub fn fly(
         && let Some(t) = failsafe_at
     {
         bail!(
-            "the plant flew its failsafe from t = {t:.3} s (no fresh command within failsafe.command_timeout_s; log and summary written)"
+            "the plant flew its failsafe from t = {t:.3} s (its reason is printed above: a stale, invalid or flagged command; log and summary written)"
         );
     }
     if !failed.is_empty() {
@@ -449,8 +458,8 @@ pub fn fly(
     Ok(())
 }
 
-/// Injects the faults due at flight time `now` (s); `pending` holds the times still to come
-/// (a stop's continue is queued as a second entry).
+/// Sends the signal faults due at flight time `now` (s); `pending` holds the times still to
+/// come (a stop's SIGCONT is queued as a second entry).
 fn inject(
     pending: &mut Vec<(f64, Fault)>,
     procs: &[Proc],
@@ -463,19 +472,17 @@ fn inject(
             i += 1;
             continue;
         }
-        let (_, f) = pending.swap_remove(i);
+        let (due, f) = pending.swap_remove(i);
         let Some(p) = procs.iter().find(|p| p.id == f.stage) else {
             continue;
         };
-        let (sig, what) = match f.kind {
-            FaultKind::Kill => (libc::SIGKILL, "SIGKILL"),
-            FaultKind::Stop(d) if f.at_s <= now - d + 1e-9 || d == 0.0 => {
-                (libc::SIGCONT, "SIGCONT")
-            }
-            FaultKind::Stop(d) => {
-                pending.push((f.at_s + d, f.clone()));
+        let (sig, what) = match (f.kind, f.for_s) {
+            (FaultKind::Stop, Some(w)) if due > f.at_s || w == 0.0 => (libc::SIGCONT, "SIGCONT"),
+            (FaultKind::Stop, Some(w)) => {
+                pending.push((f.at_s + w, f.clone()));
                 (libc::SIGSTOP, "SIGSTOP")
             }
+            _ => (libc::SIGKILL, "SIGKILL"),
         };
         signal(p, sig);
         let what = format!("injected {what} into {}", f.stage.name());

@@ -15,11 +15,13 @@ use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice, WakeChoic
 use estimator::Estimator;
 use protocol::flags;
 use protocol::services::{Channel, Payload};
+use protocol::validate::{Checked, Gate, Limits, Reject};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, Stage, StageId,
     StateAndSetpoint, StateEstimate,
 };
 use runtime::clock::{monotonic_ns, sleep_until_ns};
+use runtime::inject::{Fault, FaultKind, Outlet, Plain};
 use runtime::transport::{
     Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy, Wake,
 };
@@ -46,6 +48,9 @@ pub struct StageArgs {
     /// Output folder (logger).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// A fault to inject into this stage (`runtime::inject` grammar); repeatable.
+    #[arg(long = "inject", value_name = "FAULT")]
+    pub inject: Vec<Fault>,
 }
 
 /// Loads the config with the duration override applied.
@@ -135,14 +140,24 @@ fn run_with<X: Transport>(
 ) -> Result<Exit> {
     let wait = wait_policy(cfg, args.lockstep);
     let b = cfg.build();
+    let f = &args.inject;
     Ok(match id {
-        StageId::Plant => plant(p, x, cfg, args.lockstep)?,
+        StageId::Plant => plant(p, x, cfg, f, args.lockstep)?,
         StageId::Estimator => match b.estimator {
-            Estimator::Truth(e) => pipe(p, x, wait, cfg, e, Channel::Truth, Channel::State)?,
-            Estimator::Eskf(e) => pipe(p, x, wait, cfg, *e, Channel::Sensors, Channel::State)?,
+            Estimator::Truth(e) => pipe(p, x, wait, cfg, f, e, Channel::Truth, Channel::State)?,
+            Estimator::Eskf(e) => pipe(p, x, wait, cfg, f, *e, Channel::Sensors, Channel::State)?,
         },
-        StageId::OuterLoop => pipe(p, x, wait, cfg, b.outer, Channel::State, Channel::Setpoint)?,
-        StageId::InnerLoop => inner(p, x, wait, cfg)?,
+        StageId::OuterLoop => pipe(
+            p,
+            x,
+            wait,
+            cfg,
+            f,
+            b.outer,
+            Channel::State,
+            Channel::Setpoint,
+        )?,
+        StageId::InnerLoop => inner(p, x, wait, cfg, f, args.lockstep)?,
         StageId::Logger => logger(p, x, cfg, args)?,
         StageId::Fanout => fanout(p, x, cfg)?,
         other => bail!("{} is not a stage process", other.name()),
@@ -169,28 +184,39 @@ fn step_done(stats: &mut Stats, t0: u64, cycle: u64, last: u64) -> Flow {
     }
 }
 
-/// A one-input stage: every input sample gives one output sample.
+/// A one-input stage: every admitted input sample gives one output sample; a rejected one gives
+/// none (downstream keeps its last good input until its own deadline). The output is flagged
+/// [`flags::STALE_INPUT`] when the input was, or when inputs were missing or rejected just
+/// before it: the stage does not extrapolate.
+#[allow(clippy::too_many_arguments)]
 fn pipe<S, X: Transport>(
     p: &mut StageProcess,
     x: &X,
     wait: WaitPolicy,
     cfg: &FlightConfig,
+    faults: &[Fault],
     mut stage: S,
     input: Channel,
     output: Channel,
 ) -> Result<Exit>
 where
     S: Stage,
-    S::Input: Sample + Payload,
-    S::Output: Payload,
+    S::Input: Sample + Payload + Checked,
+    S::Output: Payload + Plain + Checked,
 {
     let rx: X::Rx<S::Input> = x.subscriber(input, p.id.name(), true)?;
-    let mut tx: X::Tx<S::Output> = x.publisher(output)?;
+    let limits = cfg.limits();
+    let mut tx = Outlet::new(x.publisher::<S::Output>(output)?, p.id, faults, limits);
     let last = cfg.cycles();
     let mut seq = None;
+    let mut gate = Gate::new();
+    let mut last_cycle: Option<u64> = None;
     stage.start();
     let exit = p.run_on(&rx, wait, |stats, s, wake| {
         let input_ns = s.header().publish_time_ns;
+        if !stats.admit(&mut gate, s, &limits, wake) {
+            return Ok(Flow::Continue);
+        }
         if is_evaluation(s) {
             let mut o = stage.evaluate(s);
             o.header_mut().flags |= flags::EVALUATION;
@@ -198,73 +224,177 @@ where
             return Ok(Flow::Continue);
         }
         stats.track_sequence(&mut seq, s.header().sequence);
-        let out = stamp(stage.step(s), input_ns, wake);
-        tx.send(&out)?;
-        Ok(step_done(stats, wake, s.header().cycle, last))
+        let k = s.header().cycle;
+        let gap = last_cycle.is_some_and(|c| k > c + 1);
+        last_cycle = Some(k);
+        let mut out = stage.step(s);
+        if gap || s.header().has(flags::STALE_INPUT) {
+            out.header_mut().flags |= flags::STALE_INPUT;
+        }
+        tx.send(&stamp(out, input_ns, wake))?;
+        Ok(step_done(stats, wake, k, last))
     })?;
     stage.stop();
     Ok(exit)
 }
 
+/// The inner loop's view of its two inputs, and what it flies when they go stale.
+struct InnerWatch {
+    /// Newest admitted estimate.
+    state: Option<StateEstimate>,
+    /// When the newest admitted, unflagged estimate was taken, ns.
+    fresh_ns: u64,
+    /// When the newest admitted setpoint was taken, ns.
+    setpoint_ns: u64,
+    /// When the level hold began, ns.
+    hold_since: Option<u64>,
+    /// Deadlines (setpoint, estimate), ns; `None` in lock-step (no clock to miss).
+    timeouts: Option<(u64, u64)>,
+    gate: Gate,
+    seq: Option<u64>,
+}
+
+impl InnerWatch {
+    /// Books an estimate taken at `now`; false if rejected.
+    fn take(&mut self, stats: &mut Stats, s: &StateEstimate, lim: &Limits, now: u64) -> bool {
+        if !stats.admit(&mut self.gate, s, lim, now) {
+            return false;
+        }
+        if !is_evaluation(s) {
+            stats.track_sequence(&mut self.seq, s.header.sequence);
+            if !s.header.has(flags::STALE_INPUT) {
+                self.fresh_ns = now;
+            }
+        }
+        self.state = Some(*s);
+        true
+    }
+
+    /// The estimate is past its deadline at `now`.
+    fn estimate_stale(&self, now: u64) -> bool {
+        self.timeouts
+            .is_some_and(|(_, e)| now.saturating_sub(self.fresh_ns) > e)
+    }
+
+    /// The level hold of the newest estimate once setpoints are past their deadline at `now`
+    /// (flagged stale; and a failsafe request when the estimate is stale too).
+    fn hold(&mut self, law: &config::FailsafeLaw, now: u64) -> Option<ActuatorCommand> {
+        let (sp_timeout, _) = self.timeouts?;
+        if now.saturating_sub(self.setpoint_ns) <= sp_timeout {
+            return None;
+        }
+        let st = self.state?;
+        let since = *self.hold_since.get_or_insert(now);
+        let mut c = law.hold(&st, (now - since) as f64 * 1e-9);
+        c.header.flags |= flags::STALE_INPUT;
+        if self.estimate_stale(now) {
+            c.header.flags |= flags::FAILSAFE;
+        }
+        Some(c)
+    }
+}
+
 /// The inner loop: triggered by the setpoint of cycle k, paired with the estimate of cycle k
-/// (polled: the estimator does not wake the inner loop).
+/// (polled: the estimator does not wake the inner loop). Without a valid setpoint for
+/// `failsafe.setpoint_timeout_s` it holds level at hover thrust on its estimate; without a
+/// fresh estimate for `failsafe.estimate_timeout_s` it flags its commands
+/// [`flags::FAILSAFE`], which the actuator side answers with its failsafe.
 fn inner<X: Transport>(
     p: &mut StageProcess,
     x: &X,
     wait: WaitPolicy,
     cfg: &FlightConfig,
+    faults: &[Fault],
+    lockstep: bool,
 ) -> Result<Exit> {
     let me = p.id.name();
     let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, true)?;
     let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
-    let mut tx: X::Tx<ActuatorCommand> = x.publisher(Channel::Command)?;
+    let limits = cfg.limits();
+    let mut tx = Outlet::new(x.publisher(Channel::Command)?, p.id, faults, limits);
     let mut stage = cfg.build().inner;
+    let law = cfg.failsafe_law();
     let last = cfg.cycles();
-    let (mut seq, mut state_seq) = (None, None);
-    let mut state: Option<StateEstimate> = None;
-    stage.start();
-    let exit = p.run_on(&setpoints, wait, |stats, sp, wake| {
+    let period_ns = (1e9 / cfg.controller.rate_hz).round() as u64;
+    let (mut seq, mut gate) = (None, Gate::new());
+    let now = monotonic_ns();
+    let watch = std::cell::RefCell::new(InnerWatch {
+        state: None,
+        fresh_ns: now,
+        setpoint_ns: now,
+        hold_since: None,
+        timeouts: (!lockstep).then(|| cfg.inner_loop_timeouts_ns()),
+        gate: Gate::new(),
+        seq: None,
+    });
+    let stage = std::cell::RefCell::new(&mut stage);
+    let tx = std::cell::RefCell::new(&mut tx);
+    // the hold when the setpoints stop: checked while waiting, and on a rejected setpoint
+    let fallback = |stats: &mut Stats, now: u64| -> Result<(), RuntimeError> {
+        let mut w = watch.borrow_mut();
+        while let Some(s) = states.try_next()? {
+            w.take(stats, &s, &limits, now);
+        }
+        if let Some(c) = w.hold(&law, now) {
+            let c = stage.borrow_mut().number(c);
+            let input_ns = c.header.publish_time_ns;
+            tx.borrow_mut().send(&stamp(c, input_ns, now))?;
+        }
+        Ok(())
+    };
+    stage.borrow_mut().start();
+    let on_setpoint = |stats: &mut Stats, sp: &AttitudeSetpoint, wake: u64| {
         let input_ns = sp.header.publish_time_ns;
+        if !stats.admit(&mut gate, sp, &limits, wake) {
+            fallback(stats, wake)?;
+            return Ok(Flow::Continue);
+        }
+        let mut w = watch.borrow_mut();
         if is_evaluation(sp) {
             // lock-step: the newest estimate is the one this evaluation was made from
             while let Some(s) = states.try_next()? {
-                state = Some(s);
+                w.take(stats, &s, &limits, wake);
             }
             let both = StateAndSetpoint {
-                state: state.unwrap_or_default(),
+                state: w.state.unwrap_or_default(),
                 setpoint: *sp,
             };
-            tx.send(&stamp(Stage::evaluate(&stage, &both), input_ns, wake))?;
+            let c = Stage::evaluate(&**stage.borrow(), &both);
+            tx.borrow_mut().send(&stamp(c, input_ns, wake))?;
             return Ok(Flow::Continue);
         }
         stats.track_sequence(&mut seq, sp.header.sequence);
+        (w.setpoint_ns, w.hold_since) = (wake, None);
         // the estimate of this cycle was published before the outer loop ran on it
-        while state.is_none_or(|s| s.header.cycle < sp.header.cycle) {
+        while w.state.is_none_or(|s| s.header.cycle < sp.header.cycle) {
             match states.try_next()? {
                 Some(s) => {
-                    if !is_evaluation(&s) {
-                        stats.track_sequence(&mut state_seq, s.header.sequence);
-                    }
-                    state = Some(s);
+                    w.take(stats, &s, &limits, wake);
                 }
                 None => break,
             }
         }
-        let Some(st) = state else {
+        let Some(st) = w.state else {
             stats.dropped += 1;
             return Ok(Flow::Continue);
         };
-        if st.header.cycle != sp.header.cycle {
-            stats.dropped += 1;
-        }
         let both = StateAndSetpoint {
             state: st,
             setpoint: *sp,
         };
-        tx.send(&stamp(Stage::step(&mut stage, &both), input_ns, wake))?;
+        let mut c = Stage::step(&mut **stage.borrow_mut(), &both);
+        if st.header.cycle != sp.header.cycle || sp.header.has(flags::STALE_INPUT) {
+            c.header.flags |= flags::STALE_INPUT;
+        }
+        if w.estimate_stale(wake) {
+            c.header.flags |= flags::FAILSAFE;
+        }
+        tx.borrow_mut().send(&stamp(c, input_ns, wake))?;
         Ok(step_done(stats, wake, sp.header.cycle, last))
-    })?;
-    stage.stop();
+    };
+    let idle = (!lockstep).then_some(period_ns);
+    let exit = p.run_on_or_idle(&setpoints, wait, idle, on_setpoint, fallback)?;
+    stage.borrow_mut().stop();
     Ok(exit)
 }
 
@@ -276,6 +406,19 @@ struct PlantOut<S, T> {
     truth_feeds_estimator: bool,
     /// Status bits set on both samples ([`flags::FAILSAFE`] while the failsafe flies).
     flags: u32,
+    /// Injected sensor freezes, with the sample frozen at while one is active.
+    freezes: Vec<(Fault, Option<SensorSample>)>,
+}
+
+/// A stuck sensor: its values repeat those of `held` (the stamps go on).
+fn freeze(kind: FaultKind, held: &SensorSample, s: &mut SensorSample) {
+    match kind {
+        FaultKind::FreezeImu => (s.gyro, s.accel) = (held.gyro, held.accel),
+        FaultKind::FreezeFix => {
+            (s.fix_position, s.fix_quaternion) = (held.fix_position, held.fix_quaternion)
+        }
+        _ => {}
+    }
 }
 
 impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
@@ -291,6 +434,13 @@ impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
         (scheduled_ns, wake_ns): (u64, u64),
     ) -> Result<(), RuntimeError> {
         let (mut truth, mut measured) = sched.sense(plant, sensors, k);
+        for (f, held) in &mut self.freezes {
+            if f.active(measured.header.t) {
+                freeze(f.kind, held.get_or_insert(measured), &mut measured);
+            } else {
+                *held = None;
+            }
+        }
         for h in [&mut truth.header, &mut measured.header] {
             h.scheduled_time_ns = scheduled_ns;
             h.wake_time_ns = wake_ns;
@@ -365,14 +515,29 @@ fn plant<X: Transport>(
     p: &mut StageProcess,
     x: &X,
     cfg: &FlightConfig,
+    faults: &[Fault],
     lockstep: bool,
 ) -> Result<Exit> {
-    let mut out = PlantOut {
-        sensors: x.publisher::<SensorSample>(Channel::Sensors)?,
-        truth: x.publisher::<PlantSample>(Channel::Truth)?,
-        truth_feeds_estimator: cfg.estimator.kind == EstimatorKind::Truth,
-        flags: 0,
+    let limits = cfg.limits();
+    let truth_in = cfg.estimator.kind == EstimatorKind::Truth;
+    // the faults hit what the estimator reads; the logger's other channel stays true
+    let (f_sensors, f_truth) = if truth_in {
+        (&[][..], faults)
+    } else {
+        (faults, &[][..])
     };
+    let mut out = PlantOut {
+        sensors: Outlet::new(x.publisher(Channel::Sensors)?, p.id, f_sensors, limits),
+        truth: Outlet::new(x.publisher(Channel::Truth)?, p.id, f_truth, limits),
+        truth_feeds_estimator: truth_in,
+        flags: 0,
+        freezes: faults
+            .iter()
+            .filter(|f| matches!(f.kind, FaultKind::FreezeImu | FaultKind::FreezeFix))
+            .map(|f| (f.clone(), None))
+            .collect(),
+    };
+    let mut gate = Gate::new();
     let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
     let b = cfg.build();
     let (mut plant, mut sensors) = (b.plant, b.sensors);
@@ -386,6 +551,9 @@ fn plant<X: Transport>(
         let mut k = 0u64;
         let mut seq = None;
         return Ok(p.run_on(&commands, WaitPolicy::Block, |stats, cmd, wake| {
+            if !stats.admit(&mut gate, cmd, &limits, wake) {
+                return Ok(Flow::Continue);
+            }
             stats.track_sequence(&mut seq, cmd.header.sequence);
             if cmd.header.cycle != k {
                 stats.dropped += 1;
@@ -452,8 +620,15 @@ fn plant<X: Transport>(
         sleep_until_ns(deadline);
         let wake = monotonic_ns();
         while let Some(c) = commands.try_next()? {
-            p.stats.track_sequence(&mut seq, c.header.sequence);
-            latest = c;
+            // a command for a cycle not yet sensed is a lie
+            if c.header.cycle > k {
+                p.stats.rejected[Reject::Future as usize] += 1;
+                continue;
+            }
+            if p.stats.admit(&mut gate, &c, &limits, wake) {
+                p.stats.track_sequence(&mut seq, c.header.sequence);
+                latest = c;
+            }
         }
         // the command of cycle k should be here by tick k + 1 (the failsafe needs none)
         if latest.header.cycle < k && engaged.is_none() {
@@ -529,6 +704,9 @@ pub struct PipelineStats {
     /// Sequence gaps seen by the logger per channel (truth, sensors, state, setpoint,
     /// command).
     pub gaps: [u64; CHANNELS],
+    /// Samples that failed the value check (NaN, out of range) per channel, recorded in the
+    /// log when their cycle is one of the flight's.
+    pub invalid: [u64; CHANNELS],
     /// Sensor→actuator latency: command publish time − plant sample publish time, ns.
     pub latency_ns: Percentiles,
     /// Hops: plant→estimate, estimate→setpoint, setpoint→command publish times, ns.
@@ -547,11 +725,14 @@ struct Book {
     complete: usize,
     seqs: [Option<u64>; CHANNELS],
     gaps: [u64; CHANNELS],
+    /// Samples that failed the value check, per channel.
+    invalid: [u64; CHANNELS],
+    limits: Limits,
 }
 
 impl Book {
     /// Takes every pending sample of channel `ch` (0..5), handing cycle-indexed ones to `put`.
-    fn drain<T: Sample, R: Subscribe<T>>(
+    fn drain<T: Checked, R: Subscribe<T>>(
         &mut self,
         rx: &R,
         ch: usize,
@@ -564,13 +745,18 @@ impl Book {
     }
 
     /// Books one sample of channel `ch`.
-    fn take<T: Sample>(&mut self, ch: usize, s: T, put: &mut impl FnMut(usize, T)) {
-        if is_evaluation(&s) {
+    fn take<T: Checked>(&mut self, ch: usize, s: T, put: &mut impl FnMut(usize, T)) {
+        // a corrupt sample is recorded where its cycle says (if it says one of this flight),
+        // counted, and kept out of the sequence bookkeeping
+        if s.check_values(&self.limits).is_err() {
+            self.invalid[ch] += 1;
+        } else if is_evaluation(&s) {
             return;
+        } else {
+            let mut gaps = Stats::default();
+            gaps.track_sequence(&mut self.seqs[ch], s.header().sequence);
+            self.gaps[ch] = self.gaps[ch].saturating_add(gaps.dropped);
         }
-        let mut gaps = Stats::default();
-        gaps.track_sequence(&mut self.seqs[ch], s.header().sequence);
-        self.gaps[ch] += gaps.dropped;
         let i = s.header().cycle as usize;
         if i < self.have.len() && self.have[i] & (1 << ch) == 0 {
             self.have[i] |= 1 << ch;
@@ -604,10 +790,19 @@ fn logger<X: Transport>(
         complete: 0,
         seqs: [None; CHANNELS],
         gaps: [0; CHANNELS],
+        invalid: [0; CHANNELS],
+        limits: cfg.limits(),
     };
-    let done = |book: &Book, stats: &mut Stats| {
+    // after the plant's last sample, what is still missing gets this long to arrive (a stage
+    // that failed or skipped a cycle never sends it)
+    let grace_ns = 200_000_000;
+    let mut last_truth_ns: Option<u64> = None;
+    let mut done = |book: &Book, stats: &mut Stats| {
         stats.cycles = book.complete as u64;
-        if book.complete == n {
+        if book.have[n - 1] & crate::sim::present::TRUTH != 0 {
+            last_truth_ns.get_or_insert_with(monotonic_ns);
+        }
+        if book.complete == n || last_truth_ns.is_some_and(|t| monotonic_ns() > t + grace_ns) {
             Flow::Done
         } else {
             Flow::Continue
@@ -638,7 +833,7 @@ fn logger<X: Transport>(
         })?
     };
     // outputs are written after the flight: the loop itself does no I/O
-    let (have, gap_counts) = (book.have, book.gaps);
+    let (have, gap_counts, invalid) = (book.have, book.gaps, book.invalid);
     // every cycle the plant lived through goes to log.csv, with what arrived of it (a failed
     // stage leaves holes); timing and the summary use the complete cycles
     let logged: Vec<Record> = records
@@ -671,6 +866,7 @@ fn logger<X: Transport>(
         }),
         cycles_expected: n,
         gaps: gap_counts,
+        invalid,
         latency_ns: Percentiles::of(kept.iter().map(|r| r.compute_ns).collect()),
         hop_latency_ns: [hop(0), hop(1), hop(2)],
         stages: Vec::new(),

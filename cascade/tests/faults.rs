@@ -18,20 +18,38 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn fly(dir: &Path, duration: &str, inject: &[&str]) -> Output {
+    fly_with(Path::new("configs/default.toml"), dir, duration, inject)
+}
+
+fn fly_with(config: &Path, dir: &Path, duration: &str, inject: &[&str]) -> Output {
     let mut c = cascade();
-    c.args([
-        "fly",
-        "--config",
-        "configs/default.toml",
-        "--duration",
-        duration,
-        "--out",
-    ])
-    .arg(dir);
+    c.arg("fly")
+        .arg("--config")
+        .arg(config)
+        .args(["--duration", duration, "--out"])
+        .arg(dir);
     for f in inject {
         c.args(["--inject", f]);
     }
     c.output().unwrap()
+}
+
+/// A default flight in the background, its output silenced.
+fn spawn_flight(dir: &Path, duration: &str) -> std::process::Child {
+    cascade()
+        .args([
+            "fly",
+            "--config",
+            "configs/default.toml",
+            "--duration",
+            duration,
+            "--out",
+        ])
+        .arg(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
 }
 
 /// Rows of log.csv as maps of column → value.
@@ -149,20 +167,7 @@ fn a_stopped_estimator_trips_the_watchdog_and_the_flight_ends_cleanly() {
 fn a_killed_supervisor_leaves_a_written_log_and_no_stage() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("supervisor");
-    let mut child = cascade()
-        .args([
-            "fly",
-            "--config",
-            "configs/default.toml",
-            "--duration",
-            "30",
-            "--out",
-        ])
-        .arg(&dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_flight(&dir, "30");
     let pid = child.id();
     std::thread::sleep(Duration::from_secs(4));
     child.kill().unwrap(); // SIGKILL: no chance to stop anything
@@ -184,10 +189,12 @@ fn a_killed_supervisor_leaves_a_written_log_and_no_stage() {
 #[test]
 fn bad_injections_are_refused_naming_the_flag() {
     for (bad, says) in [
-        ("kill:plant-sim@1", "not one of"),
-        ("stop:estimator@1", "stop:STAGE@T+D"),
-        ("kill:estimator@-1", "seconds >= 0"),
-        ("freeze:estimator@1", "expected"),
+        ("kill:plant-sim@1", "the plant is the vehicle"),
+        ("stop:estimator@1", "stop needs +W"),
+        ("kill:estimator@-1", "must be a number >= 0"),
+        ("freeze:estimator@1", "imu or fix"),
+        ("drop:outer-loop@1,x", "integer >= 1"),
+        ("nan:logger@1", "publishes nothing"),
     ] {
         let o = cascade()
             .args([
@@ -207,4 +214,294 @@ fn bad_injections_are_refused_naming_the_flag() {
             "{bad}: {err}"
         );
     }
+}
+
+/// Column `name` of every row, parsed (empty cells — a channel that did not arrive — as None).
+fn column<T: std::str::FromStr>(dir: &Path, name: &str) -> Vec<Option<T>> {
+    let (head, rows) = log_rows(dir);
+    let c = col(&head, name);
+    rows.iter().map(|r| r[c].parse().ok()).collect()
+}
+
+fn rejected(s: &serde_json::Value, stage: &str) -> serde_json::Value {
+    s["pipeline"]["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|st| st["stage"] == stage)
+        .unwrap()["rejected"]
+        .clone()
+}
+
+fn total(v: &serde_json::Value) -> u64 {
+    v.as_object()
+        .unwrap()
+        .values()
+        .map(|x| x.as_u64().unwrap())
+        .sum()
+}
+
+const STALE: u32 = protocol::flags::STALE_INPUT;
+
+#[test]
+fn a_killed_outer_loop_gives_the_inner_loops_level_hold_and_no_failsafe() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("kill-outer");
+    let o = fly(&dir, "3", &["kill:outer-loop@1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("outer-loop failed"),
+        "{err}"
+    );
+    let s = summary(&dir);
+    assert!(
+        s["failsafe"].is_null(),
+        "the hold needs no failsafe: {}",
+        s["failsafe"]
+    );
+    let t: Vec<f64> = column(&dir, "t").into_iter().map(Option::unwrap).collect();
+    assert_eq!(t.len(), 3001, "every cycle is in the log");
+    let sp: Vec<Option<f64>> = column(&dir, "thrust");
+    let cmd_flags: Vec<Option<u32>> = column(&dir, "flags");
+    let last_sp = sp.iter().rposition(|x| x.is_some()).unwrap();
+    let first_hold = cmd_flags
+        .iter()
+        .position(|f| f.is_some_and(|f| f & STALE != 0))
+        .expect("the inner loop holds");
+    // setpoint_timeout_s = 20 ms (cycles), give or take the cycle in flight
+    let late = t[first_hold] - t[last_sp];
+    assert!(
+        (0.019..=0.023).contains(&late),
+        "hold {late} s after the last setpoint"
+    );
+    // from then on every command is the hold, and the vehicle stays level at its altitude
+    assert!(
+        cmd_flags[first_hold..]
+            .iter()
+            .flatten()
+            .all(|f| f & STALE != 0)
+    );
+    let (z, theta, phi) = (
+        column::<f64>(&dir, "z"),
+        column::<f64>(&dir, "theta"),
+        column::<f64>(&dir, "phi"),
+    );
+    let z0 = z[first_hold].unwrap();
+    for i in first_hold..t.len() {
+        let (zi, th, ph) = (z[i].unwrap(), theta[i].unwrap(), phi[i].unwrap());
+        assert!(
+            (zi - z0).abs() < 0.05,
+            "altitude {zi} m at {} s (held {z0})",
+            t[i]
+        );
+        assert!(
+            th.abs().max(ph.abs()) < 0.05,
+            "tilt ({th}, {ph}) rad at {} s",
+            t[i]
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_restarted_outer_loop_resumes_tracking_and_the_flight_succeeds() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("restart");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("restart.toml");
+    let text = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
+    std::fs::write(
+        &cfg,
+        text + "\n[failsafe]\non_stage_failure = \"restart\"\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = fly_with(&cfg, &out, "3", &["kill:outer-loop@1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let s = summary(&out);
+    let events = s["pipeline"]["events"].to_string();
+    assert!(events.contains("restarted outer-loop"), "{events}");
+    let outer = s["pipeline"]["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|st| st["stage"] == "outer-loop")
+        .unwrap()
+        .clone();
+    assert_eq!(
+        (outer["restarts"].as_u64(), outer["exit"].as_str()),
+        (Some(1), Some("exit status: 0"))
+    );
+    assert!(s["failsafe"].is_null());
+    // the new process publishes setpoints again: the last second is flown on them, unflagged
+    let cmd_flags: Vec<Option<u32>> = column(&out, "flags");
+    assert!(
+        cmd_flags[2000..]
+            .iter()
+            .all(|f| f.is_some_and(|f| f & STALE == 0))
+    );
+    assert!(s["rms_position_error_m"].as_f64().unwrap() < 0.02);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn nan_and_garbage_samples_are_rejected_counted_and_never_flown() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("garbage");
+    let o = fly(
+        &dir,
+        "3",
+        &["nan:estimator@1", "garbage:outer-loop@1.5+0.1"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let s = summary(&dir);
+    // one NaN estimate, seen by both its readers; 100 garbage setpoints (cycles 1500..1599)
+    let (outer, inner) = (rejected(&s, "outer-loop"), rejected(&s, "inner-loop"));
+    assert_eq!(outer["non_finite"], 1, "{outer}");
+    assert_eq!(total(&outer), 1, "{outer}");
+    assert_eq!(total(&inner), 101, "{inner}");
+    // the logger records them too, and counts them (state, setpoint channels)
+    let invalid = &s["pipeline"]["invalid"];
+    assert_eq!(
+        (invalid[2].as_u64(), invalid[3].as_u64()),
+        (Some(1), Some(100)),
+        "{invalid}"
+    );
+    let events = s["pipeline"]["events"].to_string();
+    assert!(
+        events.contains("outer-loop rejected 1 input sample(s): non_finite"),
+        "{events}"
+    );
+    // the commands stay finite, the hold covers the garbage, no failsafe
+    assert!(s["failsafe"].is_null());
+    let (head, rows) = log_rows(&dir);
+    for name in [
+        "tau_tilde_psi",
+        "tau_tilde_theta",
+        "tau_tilde_phi",
+        "tau_psi",
+        "tau_theta",
+        "tau_phi",
+    ] {
+        let c = col(&head, name);
+        assert!(
+            rows.iter()
+                .all(|r| r[c].is_empty() || r[c].parse::<f64>().unwrap().is_finite())
+        );
+    }
+    let cmd_flags: Vec<Option<u32>> = column(&dir, "flags");
+    assert!(
+        cmd_flags[1530..1600]
+            .iter()
+            .flatten()
+            .all(|f| f & STALE != 0)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_frozen_imu_is_detected_and_the_inner_loop_asks_for_the_failsafe() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("freeze");
+    let o = fly(&dir, "3", &["freeze:imu@1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("requested by the inner loop"), "{err}");
+    let s = summary(&dir);
+    let engaged = s["failsafe"]["engaged_at_s"].as_f64().unwrap();
+    // stuck_imu_s (20 ms) + estimate_timeout_s (20 ms), before the command deadline (50 ms)
+    assert!(
+        (1.038..=1.045).contains(&engaged),
+        "failsafe at {engaged} s"
+    );
+    let est_flags: Vec<Option<u32>> = column(&dir, "estimate_flags");
+    let first = est_flags
+        .iter()
+        .position(|f| f.is_some_and(|f| f & STALE != 0))
+        .unwrap();
+    assert!((1019..=1022).contains(&first), "stale from cycle {first}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn delayed_commands_trip_the_watchdog_and_dropped_estimates_are_flagged() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("delay");
+    let o = fly(
+        &dir,
+        "3",
+        &["drop:estimator@0.5,5", "delay:inner-loop@1+1,0.08"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("stale command"), "{err}");
+    let s = summary(&dir);
+    // 80 ms late commands: the newest is 80 cycles old, the deadline is 50
+    let engaged = s["failsafe"]["engaged_at_s"].as_f64().unwrap();
+    assert!(
+        (1.049..=1.053).contains(&engaged),
+        "failsafe at {engaged} s"
+    );
+    // five estimates never published: missing in the log, the setpoint after the gap flagged
+    assert_eq!(
+        s["pipeline"]["missing"][2], 5,
+        "{}",
+        s["pipeline"]["missing"]
+    );
+    let sp_t: Vec<Option<f64>> = column(&dir, "thrust");
+    let est: Vec<Option<f64>> = column(&dir, "x_hat");
+    let gap: Vec<usize> = (0..est.len())
+        .filter(|&i| est[i].is_none() && i < 1000)
+        .collect();
+    assert_eq!(gap.len(), 5, "{gap:?}");
+    assert!(
+        gap.iter().all(|&i| sp_t[i].is_none()),
+        "no setpoint without an estimate"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn shared_memory_is_owner_only() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tmp("perm");
+    let files = || -> Vec<PathBuf> {
+        ["/dev/shm", "/tmp/iceoryx2"]
+            .iter()
+            .flat_map(|d| walk(Path::new(d)))
+            .collect()
+    };
+    let before = files();
+    let mut child = spawn_flight(&dir, "3");
+    std::thread::sleep(Duration::from_millis(2000));
+    let new: Vec<PathBuf> = files()
+        .into_iter()
+        .filter(|f| !before.contains(f))
+        .collect();
+    child.wait().unwrap();
+    assert!(new.len() > 10, "the flight's files: {new:?}");
+    for f in &new {
+        if let Ok(m) = std::fs::metadata(f) {
+            let mode = m.permissions().mode();
+            assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f.display());
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Every file (not directory) below `d`.
+fn walk(d: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(d) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                out.extend(walk(&p));
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
 }

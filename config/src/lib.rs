@@ -244,6 +244,13 @@ impl FlightConfig {
             history_ticks: (e.max_fix_latency_s * rate).ceil() as usize,
             fix_timeout_ticks: (e.fix_timeout_s * rate).round() as u64,
             innovation_gate: e.innovation_gate,
+            // a noise-free IMU on a still vehicle repeats its values legitimately
+            stale_after_ticks: (e.max_dead_reckoning_s * rate).round() as u64,
+            stuck_imu_ticks: if s.gyro.noise_density > 0.0 && s.accel.noise_density > 0.0 {
+                (e.stuck_imu_s * rate).round() as u64
+            } else {
+                0
+            },
         }
     }
 }

@@ -37,6 +37,49 @@ pub struct FlightConfig {
     /// Watchdogs and failsafes of the real-time pipeline.
     #[serde(default)]
     pub failsafe: FailsafeConfig,
+    /// Plausibility bounds every stage checks its input samples against.
+    #[serde(default)]
+    pub validation: ValidationConfig,
+}
+
+/// `[validation]`: bounds of the input check of every stage (`protocol::validate`). A sample
+/// outside them is corrupt and rejected (counted by reason); they are far beyond any flight,
+/// so they never refuse a vehicle that flies.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValidationConfig {
+    /// Position component bound, m.
+    pub max_position_m: f64,
+    /// Velocity component bound, m/s.
+    pub max_speed_m_s: f64,
+    /// Euler angle component bound (unwrapped), rad.
+    pub max_angle_rad: f64,
+    /// Angular rate component bound, rad/s.
+    pub max_rate_rad_s: f64,
+    /// Linear (m/s²) and angular (rad/s²) acceleration component bound.
+    pub max_accel: f64,
+    /// Force (N) and torque (N·m) component bound.
+    pub max_force_n: f64,
+    /// Largest deviation of a quaternion's norm from 1.
+    pub quaternion_norm_tolerance: f64,
+    /// How far a sample's publish time may be ahead of the receiver's CLOCK_MONOTONIC, s.
+    pub max_clock_skew_s: f64,
+}
+
+impl Default for ValidationConfig {
+    fn default() -> Self {
+        let l = protocol::validate::Limits::default();
+        Self {
+            max_position_m: l.max_position_m,
+            max_speed_m_s: l.max_speed_m_s,
+            max_angle_rad: l.max_angle_rad,
+            max_rate_rad_s: l.max_rate_rad_s,
+            max_accel: l.max_accel,
+            max_force_n: l.max_force_n,
+            quaternion_norm_tolerance: l.quaternion_norm_tolerance,
+            max_clock_skew_s: l.max_future_ns as f64 * 1e-9,
+        }
+    }
 }
 
 /// What the actuator side flies when it has no fresh, valid command.
@@ -59,8 +102,23 @@ pub enum StageFailurePolicy {
     /// failsafe to the end of the flight; a hung stage is killed.
     #[default]
     FlyFailsafe,
+    /// Start the failed stage again (at most `failsafe.max_restarts` times a flight); it
+    /// re-opens its services after iceoryx2 cleaned the dead node's, and the others keep
+    /// running. Until it is back, the watchdogs fly the vehicle.
+    Restart,
     /// Stop the whole flight at once.
     Stop,
+}
+
+impl StageFailurePolicy {
+    /// The config value.
+    pub fn name(self) -> &'static str {
+        match self {
+            StageFailurePolicy::FlyFailsafe => "fly_failsafe",
+            StageFailurePolicy::Restart => "restart",
+            StageFailurePolicy::Stop => "stop",
+        }
+    }
 }
 
 /// `[failsafe]`.
@@ -85,6 +143,23 @@ pub struct FailsafeConfig {
     /// The supervisor's policy when a stage fails.
     #[serde(default)]
     pub on_stage_failure: StageFailurePolicy,
+    /// `restart`: restarts allowed per flight (all stages together).
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// The inner loop holds level at hover thrust after this long without a valid setpoint, s.
+    #[serde(default = "default_input_timeout")]
+    pub setpoint_timeout_s: f64,
+    /// The inner loop asks the actuator side for its failsafe after this long without a valid,
+    /// fresh state estimate, s.
+    #[serde(default = "default_input_timeout")]
+    pub estimate_timeout_s: f64,
+}
+
+fn default_max_restarts() -> u32 {
+    3
+}
+fn default_input_timeout() -> f64 {
+    0.02
 }
 
 fn default_command_timeout() -> f64 {
@@ -109,6 +184,9 @@ impl Default for FailsafeConfig {
             descent_rate_m_s: default_descent(),
             vertical_gain: default_kv_z(),
             on_stage_failure: StageFailurePolicy::default(),
+            max_restarts: default_max_restarts(),
+            setpoint_timeout_s: default_input_timeout(),
+            estimate_timeout_s: default_input_timeout(),
         }
     }
 }
@@ -141,6 +219,16 @@ pub struct EstimatorConfig {
     /// degrees of freedom) is rejected.
     #[serde(default = "default_gate")]
     pub innovation_gate: f64,
+    /// The IMU is taken as stuck (the estimate flagged stale) when gyro and accelerometer
+    /// repeat the very same values for this long, s; a noisy sensor never does (0: off; off
+    /// as well when the configured IMU noise is zero).
+    #[serde(default = "default_stuck_imu")]
+    pub stuck_imu_s: f64,
+    /// Without a position fix for this long the estimate is flagged stale (the inner loop
+    /// then asks for the failsafe): dead reckoning on the IMU is not flown forever, s (0:
+    /// never). A fix source that repeats its values bit for bit counts as none.
+    #[serde(default = "default_max_dead_reckoning")]
+    pub max_dead_reckoning_s: f64,
     /// Initial standard deviations; the filter starts at `plant.initial`.
     #[serde(default)]
     pub initial_sigma: InitialSigmaConfig,
@@ -159,6 +247,12 @@ fn default_max_fix_latency() -> f64 {
 fn default_gate() -> f64 {
     100.0
 }
+fn default_stuck_imu() -> f64 {
+    0.02
+}
+fn default_max_dead_reckoning() -> f64 {
+    2.0
+}
 
 impl Default for EstimatorConfig {
     fn default() -> Self {
@@ -167,6 +261,8 @@ impl Default for EstimatorConfig {
             fix_timeout_s: default_fix_timeout(),
             max_fix_latency_s: default_max_fix_latency(),
             innovation_gate: default_gate(),
+            stuck_imu_s: default_stuck_imu(),
+            max_dead_reckoning_s: default_max_dead_reckoning(),
             initial_sigma: InitialSigmaConfig::default(),
             noise: EstimatorNoiseConfig::default(),
         }

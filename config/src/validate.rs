@@ -309,6 +309,55 @@ impl FlightConfig {
             false,
         )?;
         range("failsafe.vertical_gain", f.vertical_gain, 0.0, 50.0, false)?;
+        range(
+            "failsafe.max_restarts",
+            f.max_restarts as f64,
+            0.0,
+            100.0,
+            true,
+        )?;
+        for (name, t) in [
+            ("failsafe.setpoint_timeout_s", f.setpoint_timeout_s),
+            ("failsafe.estimate_timeout_s", f.estimate_timeout_s),
+        ] {
+            // the inner loop must act before the actuator side's own deadline
+            if !(t.is_finite() && t >= 2.0 * period && t < f.command_timeout_s) {
+                return Err(ConfigError::invalid(
+                    name,
+                    t,
+                    format!(
+                        "allowed range [{}, {}) s: at least two control periods and less than failsafe.command_timeout_s, or the actuator side's failsafe comes first",
+                        2.0 * period,
+                        f.command_timeout_s
+                    ),
+                ));
+            }
+        }
+        let v = &self.validation;
+        for (name, x) in [
+            ("validation.max_position_m", v.max_position_m),
+            ("validation.max_speed_m_s", v.max_speed_m_s),
+            ("validation.max_angle_rad", v.max_angle_rad),
+            ("validation.max_rate_rad_s", v.max_rate_rad_s),
+            ("validation.max_accel", v.max_accel),
+            ("validation.max_force_n", v.max_force_n),
+        ] {
+            range(name, x, 0.0, 1e12, false)?;
+        }
+        range(
+            "validation.quaternion_norm_tolerance",
+            v.quaternion_norm_tolerance,
+            0.0,
+            0.5,
+            false,
+        )?;
+        range(
+            "validation.max_clock_skew_s",
+            v.max_clock_skew_s,
+            0.0,
+            1.0,
+            true,
+        )?;
         self.validate_sensors()?;
         self.validate_estimator()?;
         self.trajectory.validate()
@@ -382,6 +431,14 @@ impl FlightConfig {
             ));
         }
         range("estimator.fix_timeout_s", e.fix_timeout_s, 0.0, 60.0, false)?;
+        range("estimator.stuck_imu_s", e.stuck_imu_s, 0.0, 10.0, true)?;
+        range(
+            "estimator.max_dead_reckoning_s",
+            e.max_dead_reckoning_s,
+            0.0,
+            3600.0,
+            true,
+        )?;
         range(
             "estimator.max_fix_latency_s",
             e.max_fix_latency_s,

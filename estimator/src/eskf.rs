@@ -102,6 +102,12 @@ pub struct EskfParams {
     pub fix_timeout_ticks: u64,
     /// Reject a measurement whose squared Mahalanobis innovation exceeds this (χ², 3 dof).
     pub innovation_gate: f64,
+    /// Flag [`flags::STALE_INPUT`] once gyro and accelerometer repeated the very same values
+    /// for this many ticks: a noisy IMU never does, a stuck one always (0: off).
+    pub stuck_imu_ticks: u64,
+    /// Flag [`flags::STALE_INPUT`] after this many ticks without a fix: dead reckoning has
+    /// gone on too long to fly on (0: never).
+    pub stale_after_ticks: u64,
 }
 
 impl EskfParams {
@@ -134,6 +140,8 @@ impl EskfParams {
             history_ticks: (0.1 * rate_hz).ceil() as usize,
             fix_timeout_ticks: (0.25 * rate_hz).round() as u64,
             innovation_gate: 100.0,
+            stuck_imu_ticks: (0.02 * rate_hz).round() as u64,
+            stale_after_ticks: (2.0 * rate_hz).round() as u64,
         }
     }
 }
@@ -177,6 +185,9 @@ pub struct EskfCounters {
     pub stale_fixes: u64,
     /// Measurements rejected by the innovation gate.
     pub rejected: u64,
+    /// Fixes refused because they repeated the previous fix's values bit for bit (a stuck
+    /// source; checked like the IMU, when `stuck_imu_ticks` > 0).
+    pub stuck_fixes: u64,
     /// Magnetometer readings applied.
     pub mags: u64,
     /// Samples with a non-finite value (the value was not used).
@@ -199,6 +210,10 @@ pub struct Eskf {
     euler: Vector3<f64>,
     sequence: u64,
     counters: EskfCounters,
+    /// Consecutive samples whose IMU values equal the previous ones bit for bit.
+    repeats: u64,
+    /// The previous fix's position.
+    last_fix: [f64; 3],
 }
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -253,6 +268,8 @@ impl Eskf {
             euler: Vector3::from(e),
             sequence: 0,
             counters: EskfCounters::default(),
+            repeats: 0,
+            last_fix: [f64::NAN; 3],
             prm,
         }
     }
@@ -467,6 +484,13 @@ impl Eskf {
         let k = s.header.cycle;
         let mut out_flags = 0;
         let imu_ok = finite3(&s.gyro) && finite3(&s.accel) && s.imu_dt.is_finite();
+        let same = self.started
+            && Vector3::from(s.gyro) == self.gyro
+            && Vector3::from(s.accel) == self.accel;
+        self.repeats = if same { self.repeats + 1 } else { 0 };
+        if self.prm.stuck_imu_ticks > 0 && self.repeats >= self.prm.stuck_imu_ticks {
+            out_flags |= flags::STALE_INPUT;
+        }
         if imu_ok {
             self.gyro = s.gyro.into();
             self.accel = s.accel.into();
@@ -505,9 +529,14 @@ impl Eskf {
         self.started = true;
         self.last_cycle = k;
         if s.has(sensor::POSITION) {
+            let stuck = self.prm.stuck_imu_ticks > 0 && s.fix_position == self.last_fix;
+            self.last_fix = s.fix_position;
             if !Self::fix_is_finite(s) || s.fix_cycle > k {
                 self.counters.invalid += 1;
                 out_flags |= flags::INVALID_INPUT;
+            } else if stuck {
+                // a noisy fix never repeats: a stuck one is no fix (dead reckoning follows)
+                self.counters.stuck_fixes += 1;
             } else {
                 self.apply_fix(s);
             }
@@ -519,6 +548,14 @@ impl Eskf {
             && k > timeout
         {
             out_flags |= flags::DEAD_RECKONING;
+            let stale = self.prm.stale_after_ticks;
+            if stale > 0
+                && self
+                    .last_fix_cycle
+                    .is_none_or(|c| k.saturating_sub(c) > stale)
+            {
+                out_flags |= flags::STALE_INPUT;
+            }
         }
         out_flags
     }

@@ -118,6 +118,15 @@ impl InnerLoop {
         self.sequence += 1;
         out
     }
+
+    /// Numbers `c`, a command made by another law (the level hold when setpoints stop), as
+    /// this stage's next output.
+    pub fn number(&mut self, mut c: ActuatorCommand) -> ActuatorCommand {
+        c.header.sequence = self.sequence;
+        c.header.stage = StageId::InnerLoop.wire();
+        self.sequence += 1;
+        c
+    }
 }
 
 impl protocol::Stage for InnerLoop {

@@ -15,9 +15,10 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod services;
+pub mod validate;
 
 /// Version of the wire contract; part of every `type_name`.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
@@ -106,7 +107,7 @@ impl StageId {
 /// Header carried by every sample.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Header.v3")]
+#[type_name("cascade.Header.v4")]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
     pub sequence: u64,
@@ -162,7 +163,7 @@ pub mod flags {
 /// ground-truth mode), never what a controller should fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.PlantSample.v3")]
+#[type_name("cascade.PlantSample.v4")]
 pub struct PlantSample {
     /// Header.
     pub header: Header,
@@ -201,7 +202,7 @@ pub mod sensor {
 /// and the magnetometer at its rate. This is the estimator's input.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.SensorSample.v3")]
+#[type_name("cascade.SensorSample.v4")]
 pub struct SensorSample {
     /// Header.
     pub header: Header,
@@ -242,7 +243,7 @@ pub const ERROR_STATES: usize = 15;
 /// The estimator's output: what the controllers fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.StateEstimate.v3")]
+#[type_name("cascade.StateEstimate.v4")]
 pub struct StateEstimate {
     /// Header.
     pub header: Header,
@@ -268,7 +269,7 @@ pub struct StateEstimate {
 /// The outer loop's output: the attitude the inner loop must track and the translational input.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.AttitudeSetpoint.v3")]
+#[type_name("cascade.AttitudeSetpoint.v4")]
 pub struct AttitudeSetpoint {
     /// Header.
     pub header: Header,
@@ -291,7 +292,7 @@ pub struct AttitudeSetpoint {
 /// The inner loop's output: what the actuators must do.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.ActuatorCommand.v3")]
+#[type_name("cascade.ActuatorCommand.v4")]
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
@@ -329,7 +330,7 @@ pub mod lifecycle {
 /// Liveness and statistics of a stage process, published at start, periodically and at exit.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Heartbeat.v3")]
+#[type_name("cascade.Heartbeat.v4")]
 pub struct Heartbeat {
     /// Header (`stage` says who).
     pub header: Header,
@@ -345,10 +346,12 @@ pub struct Heartbeat {
     pub cycles: u64,
     /// Cycles whose work ended after the deadline (the next tick).
     pub overruns: u64,
-    /// Input samples lost (sequence gaps) or rejected.
+    /// Input samples lost (sequence gaps).
     pub dropped: u64,
     /// Longest step, ns.
     pub max_step_ns: u64,
+    /// Input samples rejected, by [`validate::Reject`] reason.
+    pub rejected: [u64; validate::REJECT_REASONS],
 }
 
 /// Access to the header of any sample type.

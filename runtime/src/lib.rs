@@ -9,11 +9,13 @@
 //! are copied in and out of shared memory by value.
 
 pub mod clock;
+pub mod inject;
 pub mod process;
 pub mod transport;
 
 use iceoryx2::prelude::*;
 use protocol::services::{Channel, Outbox, ServiceError};
+use protocol::validate::{Checked, Gate, Limits, REJECT_REASONS};
 use protocol::{Header, Heartbeat, PROTOCOL_VERSION, Sample, StageId, lifecycle};
 use std::time::Duration;
 use transport::{Subscribe, WaitPolicy};
@@ -33,21 +35,36 @@ pub struct Stats {
     pub cycles: u64,
     /// Cycles past their deadline.
     pub overruns: u64,
-    /// Input samples lost (sequence gaps) or rejected.
+    /// Input samples lost (sequence gaps).
     pub dropped: u64,
     /// Longest step, ns.
     pub max_step_ns: u64,
+    /// Input samples rejected by validation, by [`protocol::validate::Reject`] reason.
+    pub rejected: [u64; REJECT_REASONS],
 }
 
 impl Stats {
     /// Counts a gap when `sequence` does not follow `last`.
     pub fn track_sequence(&mut self, last: &mut Option<u64>, sequence: u64) {
+        // saturating: a corrupt sequence number must not overflow the count
         if let Some(l) = *last
-            && sequence > l + 1
+            && sequence > l.saturating_add(1)
         {
-            self.dropped += sequence - l - 1;
+            self.dropped = self.dropped.saturating_add(sequence - l - 1);
         }
         *last = Some(sequence);
+    }
+
+    /// Passes `s`, taken at `now_ns`, through `gate`: true when it may be used; a rejection is
+    /// counted here and in the gate.
+    pub fn admit<T: Checked>(&mut self, gate: &mut Gate, s: &T, lim: &Limits, now_ns: u64) -> bool {
+        match gate.admit(s, lim, now_ns) {
+            Ok(()) => true,
+            Err(why) => {
+                self.rejected[why as usize] += 1;
+                false
+            }
+        }
     }
 }
 
@@ -106,6 +123,7 @@ impl StageProcess {
     /// heartbeat publisher, after applying the process options.
     pub fn new(id: StageId, domain: &str, opts: &ProcessOptions) -> Result<Self, RuntimeError> {
         process::stop_with_parent();
+        process::owner_only();
         if let Some(w) = opts
             .apply()
             .map_err(|e| RuntimeError(format!("{}: {e}", id.name())))?
@@ -154,6 +172,7 @@ impl StageProcess {
             overruns: self.stats.overruns,
             dropped: self.stats.dropped,
             max_step_ns: self.stats.max_step_ns,
+            rejected: self.stats.rejected,
         };
         self.beats += 1;
         // a lost heartbeat is not worth stopping a control stage for
@@ -168,11 +187,26 @@ impl StageProcess {
         &mut self,
         rx: &R,
         policy: WaitPolicy,
+        on_sample: impl FnMut(&mut Stats, &T, u64) -> Result<Flow, RuntimeError>,
+    ) -> Result<Exit, RuntimeError> {
+        self.run_on_or_idle(rx, policy, None, on_sample, |_, _| Ok(()))
+    }
+
+    /// [`run_on`](Self::run_on), and `on_idle` with the time whenever `idle_ns` passed without
+    /// a sample (then every `idle_ns` while none comes): how a stage notices that its input
+    /// stopped.
+    pub fn run_on_or_idle<T: Sample, R: Subscribe<T>>(
+        &mut self,
+        rx: &R,
+        policy: WaitPolicy,
+        idle_ns: Option<u64>,
         mut on_sample: impl FnMut(&mut Stats, &T, u64) -> Result<Flow, RuntimeError>,
+        mut on_idle: impl FnMut(&mut Stats, u64) -> Result<(), RuntimeError>,
     ) -> Result<Exit, RuntimeError> {
         let beat_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
         self.beat(lifecycle::READY);
         let mut next_beat = clock::monotonic_ns() + beat_ns;
+        let mut next_idle = idle_ns.map(|d| clock::monotonic_ns() + d);
         // when the next input should be published, known from the tick schedule
         let mut due: Option<u64> = None;
         loop {
@@ -196,10 +230,19 @@ impl StageProcess {
                 }
             }
             if got.is_none() {
-                let left = next_beat.saturating_sub(clock::monotonic_ns());
+                let until = next_idle.map_or(next_beat, |i| i.min(next_beat));
+                let left = until.saturating_sub(clock::monotonic_ns());
                 got = rx.wait(Duration::from_nanos(left.max(MIN_WAIT_NS)))?;
             }
             let now = clock::monotonic_ns();
+            if let (Some(d), Some(i)) = (idle_ns, next_idle) {
+                if got.is_some() {
+                    next_idle = Some(now + d);
+                } else if now >= i {
+                    next_idle = Some(now + d);
+                    on_idle(&mut self.stats, now)?;
+                }
+            }
             if let Some(s) = got {
                 if let WaitPolicy::Spin { period_ns, .. } = policy {
                     due = Some(s.header().publish_time_ns + period_ns);

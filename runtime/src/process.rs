@@ -189,3 +189,14 @@ pub fn stop_with_parent() {
         }
     }
 }
+
+/// Creates every file of this process from now on readable and writable by its owner only
+/// (umask 077): iceoryx2's shared memory, its service files and the logger's outputs. The
+/// pipeline's threat model: processes of the same user are trusted; no other user can open
+/// the shared memory to read the samples or inject commands.
+pub fn owner_only() {
+    // SAFETY: umask only sets this process's file-creation mask; it cannot fail.
+    unsafe {
+        libc::umask(0o077);
+    }
+}
