@@ -21,8 +21,6 @@ pub use runtime::inject::{Fault, FaultKind};
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long the other stages may take to finish after the plant's last cycle.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
-/// A running stage silent for this long is taken as hung (stages beat every 200 ms).
-const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long a stage may take to exit after SIGTERM before it is killed.
 const TERM_TIMEOUT: Duration = Duration::from_secs(3);
 
@@ -147,7 +145,7 @@ impl Monitor {
     }
 
     /// A running stage whose heartbeats stopped.
-    fn silent(&self, procs: &[Proc]) -> Option<StageId> {
+    fn silent(&self, procs: &[Proc], timeout: Duration) -> Option<StageId> {
         procs
             .iter()
             .filter(|p| p.status.is_none())
@@ -155,7 +153,7 @@ impl Monitor {
             .find(|id| {
                 self.seen
                     .get(&id.wire())
-                    .is_some_and(|t| t.elapsed() > HEARTBEAT_TIMEOUT)
+                    .is_some_and(|t| t.elapsed() > timeout)
             })
     }
 
@@ -271,6 +269,8 @@ pub fn fly(
         let policy = cfg.failsafe.on_stage_failure;
         let keep_flying = !lockstep && policy != config::StageFailurePolicy::Stop;
         let mut restarts = 0u32;
+        // a running stage silent for this long is hung (stages beat every 200 ms)
+        let heartbeat_timeout = Duration::from_secs_f64(cfg.failsafe.heartbeat_timeout_s);
         let mut pending: Vec<(f64, Fault)> = faults
             .iter()
             .filter(|f| f.kind.is_signal())
@@ -322,9 +322,9 @@ pub fn fly(
                     gone.push(p.id);
                 }
             }
-            if let Some(id) = mon.silent(&procs) {
+            if let Some(id) = mon.silent(&procs, heartbeat_timeout) {
                 let what = format!(
-                    "stage {} sent no heartbeat for {HEARTBEAT_TIMEOUT:?}: hung",
+                    "stage {} sent no heartbeat for {heartbeat_timeout:?}: hung",
                     id.name()
                 );
                 if !keep_flying {
@@ -386,6 +386,8 @@ pub fn fly(
     })();
     // whatever happened: no stage is left running
     stop_all(&mut procs)?;
+    // a stage killed during the flight left its node behind: remove its resources now
+    let _ = mon.node.try_cleanup_dead_nodes();
     runtime::transport::cleanup(&domain);
     let _ = mon.poll();
     let completed = result?;
@@ -445,7 +447,7 @@ pub fn fly(
     if !failed.is_empty() {
         let names: Vec<&str> = failed.iter().map(|id| id.name()).collect();
         bail!(
-            "stage(s) {} failed during the flight; the plant flew its failsafe from the missed deadline to the end (log and summary written)",
+            "stage(s) {} failed during the flight; the watchdogs flew the vehicle from then on (see the failsafe line and the events; log and summary written)",
             names.join(", ")
         );
     }

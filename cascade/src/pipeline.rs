@@ -238,56 +238,71 @@ where
     Ok(exit)
 }
 
-/// The inner loop's view of its two inputs, and what it flies when they go stale.
+/// The inner loop's view of its two inputs, and what it flies when they go stale. Deadlines
+/// count plant cycles (the newest sample of the estimator's input, read polled), like the
+/// actuator side's watchdog: a plant that stalls (a simulator descheduled) trips nothing, a
+/// stage that stops while the plant runs does.
 struct InnerWatch {
     /// Newest admitted estimate.
     state: Option<StateEstimate>,
-    /// When the newest admitted, unflagged estimate was taken, ns.
-    fresh_ns: u64,
-    /// When the newest admitted setpoint was taken, ns.
-    setpoint_ns: u64,
-    /// When the level hold began, ns.
+    /// Newest plant cycle seen.
+    now: u64,
+    /// Cycle of the newest admitted, unflagged estimate.
+    fresh: u64,
+    /// Plant cycle at which the newest admitted setpoint arrived.
+    setpoint: u64,
+    /// Plant cycle at which the level hold began.
     hold_since: Option<u64>,
-    /// Deadlines (setpoint, estimate), ns; `None` in lock-step (no clock to miss).
+    /// Deadlines (setpoint, estimate), cycles; `None` in lock-step (nothing can be late).
     timeouts: Option<(u64, u64)>,
+    rate_hz: f64,
     gate: Gate,
+    clock_gate: Gate,
     seq: Option<u64>,
 }
 
 impl InnerWatch {
-    /// Books an estimate taken at `now`; false if rejected.
-    fn take(&mut self, stats: &mut Stats, s: &StateEstimate, lim: &Limits, now: u64) -> bool {
-        if !stats.admit(&mut self.gate, s, lim, now) {
+    /// Books an estimate taken at `now_ns`; false if rejected.
+    fn take(&mut self, stats: &mut Stats, s: &StateEstimate, lim: &Limits, now_ns: u64) -> bool {
+        if !stats.admit(&mut self.gate, s, lim, now_ns) {
             return false;
         }
         if !is_evaluation(s) {
             stats.track_sequence(&mut self.seq, s.header.sequence);
             if !s.header.has(flags::STALE_INPUT) {
-                self.fresh_ns = now;
+                self.fresh = self.fresh.max(s.header.cycle);
             }
+            self.now = self.now.max(s.header.cycle);
         }
         self.state = Some(*s);
         true
     }
 
-    /// The estimate is past its deadline at `now`.
-    fn estimate_stale(&self, now: u64) -> bool {
-        self.timeouts
-            .is_some_and(|(_, e)| now.saturating_sub(self.fresh_ns) > e)
+    /// Books a sample of the plant's clock.
+    fn tick<T: Checked>(&mut self, stats: &mut Stats, s: &T, lim: &Limits, now_ns: u64) {
+        if !is_evaluation(s) && stats.admit(&mut self.clock_gate, s, lim, now_ns) {
+            self.now = self.now.max(s.header().cycle);
+        }
     }
 
-    /// The level hold of the newest estimate once setpoints are past their deadline at `now`
-    /// (flagged stale; and a failsafe request when the estimate is stale too).
-    fn hold(&mut self, law: &config::FailsafeLaw, now: u64) -> Option<ActuatorCommand> {
+    /// The estimate is past its deadline at plant cycle `at`.
+    fn estimate_stale(&self, at: u64) -> bool {
+        self.timeouts
+            .is_some_and(|(_, e)| at.saturating_sub(self.fresh) > e)
+    }
+
+    /// The level hold of the newest estimate once setpoints are past their deadline (flagged
+    /// stale; and a failsafe request when the estimate is stale too).
+    fn hold(&mut self, law: &config::FailsafeLaw) -> Option<ActuatorCommand> {
         let (sp_timeout, _) = self.timeouts?;
-        if now.saturating_sub(self.setpoint_ns) <= sp_timeout {
+        if self.now.saturating_sub(self.setpoint) <= sp_timeout {
             return None;
         }
         let st = self.state?;
-        let since = *self.hold_since.get_or_insert(now);
-        let mut c = law.hold(&st, (now - since) as f64 * 1e-9);
+        let since = *self.hold_since.get_or_insert(self.now);
+        let mut c = law.hold(&st, (self.now - since) as f64 / self.rate_hz);
         c.header.flags |= flags::STALE_INPUT;
-        if self.estimate_stale(now) {
+        if self.estimate_stale(self.now) {
             c.header.flags |= flags::FAILSAFE;
         }
         Some(c)
@@ -307,35 +322,67 @@ fn inner<X: Transport>(
     faults: &[Fault],
     lockstep: bool,
 ) -> Result<Exit> {
+    if cfg.estimator.kind == EstimatorKind::Truth {
+        inner_on::<X, PlantSample>(p, x, wait, cfg, faults, lockstep, Channel::Truth)
+    } else {
+        inner_on::<X, SensorSample>(p, x, wait, cfg, faults, lockstep, Channel::Sensors)
+    }
+}
+
+/// [`inner`], with the plant's clock read from `clock` (the estimator's input, of type `C`).
+#[allow(clippy::too_many_arguments)]
+fn inner_on<X: Transport, C: Payload + Checked>(
+    p: &mut StageProcess,
+    x: &X,
+    wait: WaitPolicy,
+    cfg: &FlightConfig,
+    faults: &[Fault],
+    lockstep: bool,
+    clock: Channel,
+) -> Result<Exit> {
     let me = p.id.name();
     let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, true)?;
     let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
+    let ticks: X::Rx<C> = x.subscriber(clock, me, false)?;
     let limits = cfg.limits();
     let mut tx = Outlet::new(x.publisher(Channel::Command)?, p.id, faults, limits);
     let mut stage = cfg.build().inner;
     let law = cfg.failsafe_law();
     let last = cfg.cycles();
-    let period_ns = (1e9 / cfg.controller.rate_hz).round() as u64;
+    let rate = cfg.controller.rate_hz;
+    let ticks_of = |ns: u64| (ns as f64 * 1e-9 * rate).round() as u64;
     let (mut seq, mut gate) = (None, Gate::new());
-    let now = monotonic_ns();
     let watch = std::cell::RefCell::new(InnerWatch {
         state: None,
-        fresh_ns: now,
-        setpoint_ns: now,
+        now: 0,
+        fresh: 0,
+        setpoint: 0,
         hold_since: None,
-        timeouts: (!lockstep).then(|| cfg.inner_loop_timeouts_ns()),
+        timeouts: (!lockstep).then(|| {
+            let (sp, est) = cfg.inner_loop_timeouts_ns();
+            (ticks_of(sp), ticks_of(est))
+        }),
+        rate_hz: rate,
         gate: Gate::new(),
+        clock_gate: Gate::new(),
         seq: None,
     });
     let stage = std::cell::RefCell::new(&mut stage);
     let tx = std::cell::RefCell::new(&mut tx);
+    let catch_up = |w: &mut InnerWatch, stats: &mut Stats, now: u64| -> Result<(), RuntimeError> {
+        while let Some(c) = ticks.try_next()? {
+            w.tick(stats, &c, &limits, now);
+        }
+        Ok(())
+    };
     // the hold when the setpoints stop: checked while waiting, and on a rejected setpoint
     let fallback = |stats: &mut Stats, now: u64| -> Result<(), RuntimeError> {
         let mut w = watch.borrow_mut();
+        catch_up(&mut w, stats, now)?;
         while let Some(s) = states.try_next()? {
             w.take(stats, &s, &limits, now);
         }
-        if let Some(c) = w.hold(&law, now) {
+        if let Some(c) = w.hold(&law) {
             let c = stage.borrow_mut().number(c);
             let input_ns = c.header.publish_time_ns;
             tx.borrow_mut().send(&stamp(c, input_ns, now))?;
@@ -350,6 +397,7 @@ fn inner<X: Transport>(
             return Ok(Flow::Continue);
         }
         let mut w = watch.borrow_mut();
+        catch_up(&mut w, stats, wake)?;
         if is_evaluation(sp) {
             // lock-step: the newest estimate is the one this evaluation was made from
             while let Some(s) = states.try_next()? {
@@ -364,7 +412,8 @@ fn inner<X: Transport>(
             return Ok(Flow::Continue);
         }
         stats.track_sequence(&mut seq, sp.header.sequence);
-        (w.setpoint_ns, w.hold_since) = (wake, None);
+        w.now = w.now.max(sp.header.cycle);
+        (w.setpoint, w.hold_since) = (w.now, None);
         // the estimate of this cycle was published before the outer loop ran on it
         while w.state.is_none_or(|s| s.header.cycle < sp.header.cycle) {
             match states.try_next()? {
@@ -386,12 +435,14 @@ fn inner<X: Transport>(
         if st.header.cycle != sp.header.cycle || sp.header.has(flags::STALE_INPUT) {
             c.header.flags |= flags::STALE_INPUT;
         }
-        if w.estimate_stale(wake) {
+        // at the setpoint's cycle: a backlog of this stage's own is no stale estimate
+        if w.estimate_stale(sp.header.cycle) {
             c.header.flags |= flags::FAILSAFE;
         }
         tx.borrow_mut().send(&stamp(c, input_ns, wake))?;
         Ok(step_done(stats, wake, sp.header.cycle, last))
     };
+    let period_ns = (1e9 / rate).round() as u64;
     let idle = (!lockstep).then_some(period_ns);
     let exit = p.run_on_or_idle(&setpoints, wait, idle, on_setpoint, fallback)?;
     stage.borrow_mut().stop();
@@ -597,7 +648,7 @@ fn plant<X: Transport>(
     let start = monotonic_ns();
     let mut seq = Some(latest.header.sequence);
     let mut last_beat = start;
-    let mut watchdog = plant_sim::watchdog::Watchdog::new(cfg.command_timeout_ticks());
+    let mut watchdog = cfg.watchdog();
     let failsafe = cfg.failsafe_law();
     let mut engaged = watchdog.check(0, &latest);
     for k in 0..last {
@@ -636,7 +687,15 @@ fn plant<X: Transport>(
         }
         // decided before sample k + 1 goes out, so it is flagged when period k + 1 is not
         // flown on a command
+        let was = engaged;
         engaged = watchdog.check(k + 1, &latest);
+        if was.is_some() && engaged.is_none() {
+            out.flags &= !flags::FAILSAFE;
+            eprintln!(
+                "plant-sim: failsafe released at t = {:.3} s (fresh commands for failsafe.release_after_s)",
+                (k + 1) as f64 / cfg.controller.rate_hz
+            );
+        }
         if let Some(e) = engaged
             && e.cycle == k + 1
         {

@@ -112,8 +112,9 @@ pub struct Summary {
     pub peak_tau_nm: [f64; 3],
     /// Largest tilt of the body z axis from vertical, degrees.
     pub max_tilt_deg: f64,
-    /// Cycles flagged singular / negative thrust / invalid input.
-    pub flagged_cycles: [usize; 3],
+    /// Cycles flagged singular / negative thrust / invalid input / tilt saturated / thrust
+    /// saturated (the outer loop's setpoints).
+    pub flagged_cycles: [usize; 5],
     /// First time the plant state was not finite (null: never), s.
     pub diverged_at_s: Option<f64>,
     /// Rotors (rigid-body plant only).
@@ -310,6 +311,8 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
             count(flags::SINGULAR),
             count(flags::NEGATIVE_THRUST),
             count(flags::INVALID_INPUT),
+            count(flags::TILT_SATURATED),
+            count(flags::THRUST_SATURATED),
         ],
         diverged_at_s,
         rotors,
@@ -413,11 +416,11 @@ impl std::fmt::Display for Summary {
                 fs.final_altitude_m
             )?;
         }
-        let [s, n, i] = self.flagged_cycles;
-        if s + n + i > 0 {
+        let [s, n, i, tilt, thrust] = self.flagged_cycles;
+        if s + n + i + tilt + thrust > 0 {
             writeln!(
                 f,
-                "  flagged cycles: singular {s}, negative thrust {n}, invalid input {i}"
+                "  flagged cycles: singular {s}, negative thrust {n}, invalid input {i}, tilt saturated {tilt}, thrust saturated {thrust}"
             )?;
         }
         write!(

@@ -100,7 +100,7 @@ fn default_flight_tracks_within_the_rotor_limits_after_the_entry() {
         "RMS {}",
         s.rms_position_error_m
     );
-    assert_eq!(s.flagged_cycles, [0, 0, 0]);
+    assert_eq!(s.flagged_cycles, [0; 5]);
 }
 
 #[test]

@@ -57,6 +57,29 @@ fn out_of_range_values_name_field_value_and_range() {
 }
 
 #[test]
+fn unsafe_limits_and_timeouts_are_refused_naming_the_field() {
+    // a thrust limit below the weight cannot hover
+    let e = error_of(&default_text().replace("max_thrust_n = 40.0", "max_thrust_n = 20.0"));
+    assert!(
+        e.contains("controller.max_thrust_n") && e.contains("hover thrust"),
+        "{e}"
+    );
+    let e = error_of(&default_text().replace("max_tilt_deg = 35.0", "max_tilt_deg = 120.0"));
+    assert!(
+        e.contains("controller.max_tilt_deg") && e.contains("90"),
+        "{e}"
+    );
+    // the inner loop's deadline must come before the actuator side's
+    let e = error_of(&(default_text() + "\n[failsafe]\nsetpoint_timeout_s = 0.08\n"));
+    assert!(
+        e.contains("failsafe.setpoint_timeout_s") && e.contains("command_timeout_s"),
+        "{e}"
+    );
+    let e = error_of(&(default_text() + "\n[validation]\nmax_speed_m_s = -1\n"));
+    assert!(e.contains("validation.max_speed_m_s"), "{e}");
+}
+
+#[test]
 fn nan_values_are_refused() {
     let e = error_of(&default_text().replace(
         "position_m = [5.0, 0.0, 2.0]",

@@ -34,6 +34,25 @@ fn fly_with(config: &Path, dir: &Path, duration: &str, inject: &[&str]) -> Outpu
     c.output().unwrap()
 }
 
+/// Flight times of log.csv and whether the plant flew its failsafe in each cycle.
+fn failsafe_cycles(dir: &Path) -> (Vec<f64>, Vec<bool>) {
+    let t = column(dir, "t").into_iter().map(Option::unwrap).collect();
+    let fs = column::<u32>(dir, "plant_flags")
+        .into_iter()
+        .map(|f| f.unwrap() & protocol::flags::FAILSAFE != 0)
+        .collect();
+    (t, fs)
+}
+
+/// `configs/default.toml` with `extra` appended, written as `dir/name`.
+fn default_with(dir: &Path, name: &str, extra: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let text = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
+    let cfg = dir.join(name);
+    std::fs::write(&cfg, text + extra).unwrap();
+    cfg
+}
+
 /// A default flight in the background, its output silenced.
 fn spawn_flight(dir: &Path, duration: &str) -> std::process::Child {
     cascade()
@@ -247,7 +266,10 @@ const STALE: u32 = protocol::flags::STALE_INPUT;
 fn a_killed_outer_loop_gives_the_inner_loops_level_hold_and_no_failsafe() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("kill-outer");
+    let before = common::iceoryx_files();
     let o = fly(&dir, "3", &["kill:outer-loop@1"]);
+    // the killed stage's node too: the supervisor cleans dead nodes at the end
+    assert_eq!(common::iceoryx_files(), before, "iceoryx2 files left");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("outer-loop failed"),
@@ -307,16 +329,15 @@ fn a_killed_outer_loop_gives_the_inner_loops_level_hold_and_no_failsafe() {
 fn a_restarted_outer_loop_resumes_tracking_and_the_flight_succeeds() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("restart");
-    std::fs::create_dir_all(&dir).unwrap();
-    let cfg = dir.join("restart.toml");
-    let text = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
-    std::fs::write(
-        &cfg,
-        text + "\n[failsafe]\non_stage_failure = \"restart\"\n",
-    )
-    .unwrap();
+    let cfg = default_with(
+        &dir,
+        "restart.toml",
+        "\n[failsafe]\non_stage_failure = \"restart\"\n",
+    );
     let out = dir.join("out");
+    let before = common::iceoryx_files();
     let o = fly_with(&cfg, &out, "3", &["kill:outer-loop@1"]);
+    assert_eq!(common::iceoryx_files(), before, "iceoryx2 files left");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     let s = summary(&out);
@@ -466,16 +487,10 @@ fn shared_memory_is_owner_only() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use std::os::unix::fs::PermissionsExt;
     let dir = tmp("perm");
-    let files = || -> Vec<PathBuf> {
-        ["/dev/shm", "/tmp/iceoryx2"]
-            .iter()
-            .flat_map(|d| walk(Path::new(d)))
-            .collect()
-    };
-    let before = files();
+    let before = common::iceoryx_files();
     let mut child = spawn_flight(&dir, "3");
     std::thread::sleep(Duration::from_millis(2000));
-    let new: Vec<PathBuf> = files()
+    let new: Vec<String> = common::iceoryx_files()
         .into_iter()
         .filter(|f| !before.contains(f))
         .collect();
@@ -484,24 +499,97 @@ fn shared_memory_is_owner_only() {
     for f in &new {
         if let Ok(m) = std::fs::metadata(f) {
             let mode = m.permissions().mode();
-            assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f.display());
+            assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f);
         }
     }
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// Every file (not directory) below `d`.
-fn walk(d: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    if let Ok(rd) = std::fs::read_dir(d) {
-        for e in rd.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                out.extend(walk(&p));
-            } else {
-                out.push(p);
-            }
-        }
-    }
-    out
+#[test]
+fn a_stalled_plant_trips_no_deadline_the_deadlines_count_plant_cycles() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("stall");
+    // the simulator (or a driver) descheduled for 30 ms: no stage is late in plant time
+    let o = fly(&dir, "3", &["stop:plant-sim@1+0.03"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let s = summary(&dir);
+    assert!(s["failsafe"].is_null(), "{}", s["failsafe"]);
+    let cmd_flags: Vec<Option<u32>> = column(&dir, "flags");
+    assert!(
+        cmd_flags.iter().flatten().all(|f| f & STALE == 0),
+        "no hold"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_released_failsafe_hands_the_vehicle_back_once_commands_are_good_again() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("release");
+    let cfg = default_with(
+        &dir,
+        "release.toml",
+        "\n[failsafe]\nrelease_after_s = 0.3\n",
+    );
+    let out = dir.join("out");
+    // the inner loop hangs for 0.2 s: failsafe after 50 ms, commands back at 1.2 s
+    let o = fly_with(&cfg, &out, "3", &["stop:inner-loop@1+0.2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("failsafe released"), "{err}");
+    let (t, fs) = failsafe_cycles(&out);
+    let first = fs.iter().position(|f| *f).unwrap();
+    let last = fs.iter().rposition(|f| *f).unwrap();
+    assert!((1.04..1.10).contains(&t[first]), "engaged at {}", t[first]);
+    // one stretch: engaged, then released 0.3 s after the commands came back (SIGCONT at
+    // 1.2 s of the supervisor's clock, give or take its 5-ms poll)
+    assert!(fs[first..=last].iter().all(|f| *f));
+    assert!(
+        (1.49..1.60).contains(&t[last]),
+        "released after {}",
+        t[last]
+    );
+    assert!(!fs[t.len() - 1]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_restarted_estimator_starts_from_a_fix_settles_and_gets_the_vehicle_back() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("restart-estimator");
+    let cfg = default_with(
+        &dir,
+        "rr.toml",
+        "\n[failsafe]\non_stage_failure = \"restart\"\nrelease_after_s = 0.3\n",
+    );
+    let out = dir.join("out");
+    let o = fly_with(&cfg, &out, "3", &["kill:estimator@1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("restarted estimator") && err.contains("failsafe released"),
+        "{err}"
+    );
+    let ef: Vec<Option<u32>> = column(&out, "estimate_flags");
+    let (t, fs) = failsafe_cycles(&out);
+    let first = fs.iter().position(|f| *f).unwrap();
+    let last = fs.iter().rposition(|f| *f).unwrap();
+    // the new filter's estimates are flagged until it settled, then the release follows
+    let settled = (first..t.len())
+        .find(|&i| ef[i].is_some_and(|f| f & STALE == 0))
+        .unwrap();
+    assert!(
+        t[first] < 1.1 && t[settled] < 1.5,
+        "failsafe {} settled {}",
+        t[first],
+        t[settled]
+    );
+    assert!(
+        t[last] >= t[settled] + 0.29 && t[last] < t[settled] + 0.4,
+        "released {}",
+        t[last]
+    );
+    // back on the trajectory, on the new filter's estimate
+    let s = summary(&out);
+    assert!(s["final_position_error_m"].as_f64().unwrap() < 0.02, "{s}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 static SERIAL: Mutex<()> = Mutex::new(());
 
 mod common;
-use common::{cascade, root, summary};
+use common::{cascade, iceoryx_files, root, summary};
 
 fn tmp(name: &str) -> PathBuf {
     common::tmp("pipe", name)
@@ -76,25 +76,6 @@ fn simulate_and_fly_lockstep(
         std::fs::read(fly.join("log.csv")).unwrap(),
         fly,
     )
-}
-
-/// Every file iceoryx2 keeps, except its machine-wide management file.
-fn iceoryx_files() -> BTreeSet<String> {
-    let mut out = BTreeSet::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        let mut stack = vec![PathBuf::from(dir)];
-        while let Some(d) = stack.pop() {
-            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    stack.push(p);
-                } else if !p.to_string_lossy().ends_with("global_mgmt") {
-                    out.insert(p.to_string_lossy().into_owned());
-                }
-            }
-        }
-    }
-    out
 }
 
 /// A copy of `config` with ZOH (the pipeline cannot evaluate inside the plant's RK4 stages).

@@ -73,6 +73,15 @@ impl FlightConfig {
         }
     }
 
+    /// The actuator side's command watchdog of `[failsafe]`.
+    pub fn watchdog(&self) -> plant_sim::watchdog::Watchdog {
+        let w = plant_sim::watchdog::Watchdog::new(self.command_timeout_ticks());
+        match self.failsafe.release_after_s {
+            Some(s) => w.releasing_after((s * self.controller.rate_hz).round() as u64),
+            None => w,
+        }
+    }
+
     /// The command deadline in control periods.
     pub fn command_timeout_ticks(&self) -> u64 {
         (self.failsafe.command_timeout_s * self.controller.rate_hz).round() as u64

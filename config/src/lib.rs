@@ -194,7 +194,11 @@ impl FlightConfig {
                 EstimatorKind::Truth => Estimator::Truth(PassThrough::new()),
                 EstimatorKind::Eskf => Estimator::Eskf(Box::new(Eskf::new(self.eskf_params()))),
             },
-            outer: OuterLoop::new(law, self.trajectory.build(), self.trajectory.yaw_rad()),
+            outer: OuterLoop::new(law, self.trajectory.build(), self.trajectory.yaw_rad())
+                .with_limits(outer_loop::CommandLimits {
+                    max_tilt_rad: self.controller.max_tilt_deg.map(f64::to_radians),
+                    max_thrust_n: self.controller.max_thrust_n,
+                }),
             inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer),
         }
     }

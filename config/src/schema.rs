@@ -143,6 +143,15 @@ pub struct FailsafeConfig {
     /// The supervisor's policy when a stage fails.
     #[serde(default)]
     pub on_stage_failure: StageFailurePolicy,
+    /// Release the failsafe after this long of fresh, valid, unflagged commands, s (absent:
+    /// latched to the end of the flight). With `restart`, a restarted stage takes the vehicle
+    /// back.
+    #[serde(default)]
+    pub release_after_s: Option<f64>,
+    /// The supervisor takes a running stage as hung after this long without a heartbeat (they
+    /// beat every 0.2 s), s.
+    #[serde(default = "default_heartbeat_timeout")]
+    pub heartbeat_timeout_s: f64,
     /// `restart`: restarts allowed per flight (all stages together).
     #[serde(default = "default_max_restarts")]
     pub max_restarts: u32,
@@ -155,6 +164,9 @@ pub struct FailsafeConfig {
     pub estimate_timeout_s: f64,
 }
 
+fn default_heartbeat_timeout() -> f64 {
+    3.0
+}
 fn default_max_restarts() -> u32 {
     3
 }
@@ -184,6 +196,8 @@ impl Default for FailsafeConfig {
             descent_rate_m_s: default_descent(),
             vertical_gain: default_kv_z(),
             on_stage_failure: StageFailurePolicy::default(),
+            release_after_s: None,
+            heartbeat_timeout_s: default_heartbeat_timeout(),
             max_restarts: default_max_restarts(),
             setpoint_timeout_s: default_input_timeout(),
             estimate_timeout_s: default_input_timeout(),
@@ -630,6 +644,14 @@ pub struct ControllerConfig {
     /// instead of at `rate_hz` with zero-order hold.
     #[serde(default)]
     pub continuous: bool,
+    /// The outer loop never commands a tilt beyond this, degrees (absent: no limit, the
+    /// paper's exact law); flagged `TILT_SATURATED` when it acts.
+    #[serde(default)]
+    pub max_tilt_deg: Option<f64>,
+    /// The outer loop never commands ‖U‖ beyond this, N (absent: no limit); flagged
+    /// `THRUST_SATURATED` when it acts. Refused below the hover thrust m g.
+    #[serde(default)]
+    pub max_thrust_n: Option<f64>,
 }
 
 fn default_rate() -> f64 {

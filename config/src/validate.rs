@@ -142,6 +142,20 @@ impl FlightConfig {
 
         let c = &self.controller;
         range("controller.rate_hz", c.rate_hz, 0.0, 100_000.0, false)?;
+        if let Some(t) = c.max_tilt_deg {
+            range("controller.max_tilt_deg", t, 0.0, 90.0, false)?;
+        }
+        if let Some(u) = c.max_thrust_n {
+            // a limit below the weight cannot even hover: unsafe, refused
+            let w = v.mass_kg * v.gravity_m_s2;
+            if !(u.is_finite() && u > w) {
+                return Err(ConfigError::invalid(
+                    "controller.max_thrust_n",
+                    u,
+                    format!("more than the hover thrust m g = {w:.3} N"),
+                ));
+            }
+        }
         let ratio = 1.0 / (c.rate_hz * p.step_s);
         if ratio < 0.999_999 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ConfigError::invalid(
@@ -316,6 +330,17 @@ impl FlightConfig {
             100.0,
             true,
         )?;
+        // at least two heartbeat periods, or a single late beat would kill a stage
+        range(
+            "failsafe.heartbeat_timeout_s",
+            f.heartbeat_timeout_s,
+            0.4,
+            600.0,
+            true,
+        )?;
+        if let Some(r) = f.release_after_s {
+            range("failsafe.release_after_s", r, 0.0, 3600.0, false)?;
+        }
         for (name, t) in [
             ("failsafe.setpoint_timeout_s", f.setpoint_timeout_s),
             ("failsafe.estimate_timeout_s", f.estimate_timeout_s),

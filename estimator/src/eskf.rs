@@ -140,7 +140,8 @@ impl EskfParams {
             history_ticks: (0.1 * rate_hz).ceil() as usize,
             fix_timeout_ticks: (0.25 * rate_hz).round() as u64,
             innovation_gate: 100.0,
-            stuck_imu_ticks: (0.02 * rate_hz).round() as u64,
+            // the examples' samples are noise-free: repeats are legitimate, no stuck check
+            stuck_imu_ticks: 0,
             stale_after_ticks: (2.0 * rate_hz).round() as u64,
         }
     }
@@ -214,7 +215,30 @@ pub struct Eskf {
     repeats: u64,
     /// The previous fix's position.
     last_fix: [f64; 3],
+    /// Started mid-flight (a restart): the initial state is unknown until the first fix.
+    joined: Joined,
 }
+
+/// How a filter that started mid-flight comes to an estimate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Joined {
+    /// Started at cycle 0 from the configured initial state.
+    AtStart,
+    /// Started later: waiting for a fix to start from.
+    AwaitingFix,
+    /// Started from a fix; flagged stale until the velocity is known to [`SETTLED_SIGMA_V`].
+    Settling,
+    /// Settled.
+    Settled,
+}
+
+/// Velocity standard deviation below which a filter that joined mid-flight is flown on, m/s.
+pub const SETTLED_SIGMA_V: f64 = 0.05;
+/// Velocity standard deviation a filter joining mid-flight starts with, m/s.
+const JOIN_SIGMA_V: f64 = 2.0;
+/// Attitude standard deviation a filter joining mid-flight starts with without an attitude
+/// fix, rad.
+const JOIN_SIGMA_ATTITUDE: f64 = 0.2;
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     v.cross_matrix()
@@ -270,6 +294,7 @@ impl Eskf {
             counters: EskfCounters::default(),
             repeats: 0,
             last_fix: [f64::NAN; 3],
+            joined: Joined::AtStart,
             prm,
         }
     }
@@ -647,9 +672,65 @@ impl Eskf {
         e
     }
 
+    /// Starts the filter from the fix of `s` (position, and attitude if it has one), at rest,
+    /// with wide velocity and attitude uncertainty, forgetting the history.
+    fn join_at(&mut self, s: &SensorSample) {
+        let prm = &self.prm;
+        self.x.p = s.fix_position.into();
+        self.x.v = Vector3::zeros();
+        let mut sig_th = JOIN_SIGMA_ATTITUDE;
+        if s.has(sensor::ATTITUDE) && s.fix_quaternion.iter().all(|v| v.is_finite()) {
+            self.x.q = quaternion(&s.fix_quaternion);
+            sig_th = prm.noise.attitude_sigma_rad;
+        }
+        let i = prm.initial_sigma;
+        let mut d = Vec15::zeros();
+        for (o, sig) in [
+            (P, prm.noise.position_sigma_m),
+            (V, JOIN_SIGMA_V),
+            (TH, sig_th),
+            (BG, i.gyro_bias_rad_s),
+            (BA, i.accel_bias_m_s2),
+        ] {
+            d.fixed_rows_mut::<3>(o).fill(sig * sig);
+        }
+        self.p = Cov::from_diagonal(&d);
+        for slot in &mut self.history {
+            slot.cycle = u64::MAX;
+        }
+        self.last_fix_cycle = Some(s.fix_cycle);
+    }
+
+    /// A filter started after cycle 0 (a restarted stage) knows nothing of the vehicle: it
+    /// starts from the first fix and is flagged stale until it has settled.
+    fn join(&mut self, s: &SensorSample) {
+        if !self.started && s.header.cycle > 0 {
+            self.joined = Joined::AwaitingFix;
+        }
+        if self.joined == Joined::AwaitingFix && s.has(sensor::POSITION) && Self::fix_is_finite(s) {
+            self.join_at(s);
+            self.joined = Joined::Settling;
+        }
+    }
+
+    /// After a tick: [`flags::STALE_INPUT`] while a filter that joined mid-flight has no
+    /// estimate to fly on yet.
+    fn settle(&mut self) -> u32 {
+        if self.joined == Joined::Settling
+            && (0..3).all(|i| self.p[(V + i, V + i)] < SETTLED_SIGMA_V * SETTLED_SIGMA_V)
+        {
+            self.joined = Joined::Settled;
+        }
+        match self.joined {
+            Joined::AwaitingFix | Joined::Settling => flags::STALE_INPUT,
+            _ => 0,
+        }
+    }
+
     /// One tick: propagate with the IMU, apply the magnetometer and any (late) fix.
     pub fn step(&mut self, s: &SensorSample) -> StateEstimate {
-        let f = self.advance(s);
+        self.join(s);
+        let f = self.advance(s) | self.settle();
         let out = self.output((&self.x, &self.p), s, &self.gyro, &self.euler, f);
         self.euler = out.euler.into();
         self.sequence += 1;
@@ -706,6 +787,44 @@ mod tests {
         s.fix_position = position;
         s.valid |= sensor::POSITION;
         s
+    }
+
+    #[test]
+    fn a_filter_started_mid_flight_waits_for_a_fix_starts_from_it_and_settles() {
+        // configured for (10, 10, 10), started at cycle 5000 with the vehicle at rest at
+        // (0, 0, 2): nothing to fly on until a fix, then the fix, flagged until settled
+        let mut f = Eskf::new(EskfParams::example(1000.0, [10.0, 10.0, 10.0]));
+        let k0 = 5000;
+        for k in k0..k0 + 5 {
+            assert!(f.step(&at_rest(k)).header.has(flags::STALE_INPUT));
+        }
+        let mut settled = None;
+        for k in k0 + 5..k0 + 3000 {
+            let s = if k % 10 == 5 {
+                with_fix(at_rest(k), k, [0.0, 0.0, 2.0])
+            } else {
+                at_rest(k)
+            };
+            let e = f.step(&s);
+            if k == k0 + 5 {
+                assert!((Vector3::from(e.position) - Vector3::new(0.0, 0.0, 2.0)).norm() < 1e-9);
+                assert!(e.header.has(flags::STALE_INPUT));
+            }
+            if settled.is_none() && !e.header.has(flags::STALE_INPUT) {
+                settled = Some(k - k0);
+                // settled: the velocity variance is below the threshold on every axis
+                assert!(
+                    e.variance[V..V + 3]
+                        .iter()
+                        .all(|v| *v < SETTLED_SIGMA_V.powi(2))
+                );
+            }
+        }
+        let after = settled.expect("the filter settles");
+        assert!(after < 3000, "settled after {after} ticks");
+        // a filter started at cycle 0 is not flagged
+        let mut g = Eskf::new(EskfParams::example(1000.0, [0.0, 0.0, 2.0]));
+        assert!(!g.step(&at_rest(0)).header.has(flags::STALE_INPUT));
     }
 
     #[test]

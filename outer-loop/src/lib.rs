@@ -118,6 +118,54 @@ impl OuterLaw {
     }
 }
 
+/// What the vehicle can do: the outer loop never asks for more (`None`: no limit, the exact
+/// law as the paper flies it).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CommandLimits {
+    /// Largest tilt of the body z axis from the vertical, acos(cos θ cos φ), rad.
+    pub max_tilt_rad: Option<f64>,
+    /// Largest ‖U‖ (the quadrotor's thrust u), N.
+    pub max_thrust_n: Option<f64>,
+}
+
+/// Bisection steps of the tilt scaling: 2⁻⁴⁰ of the angle, far below any sensor.
+const TILT_BISECTION_STEPS: usize = 40;
+
+impl CommandLimits {
+    /// Scales θ_d, φ_d back to the tilt limit and U to the thrust limit, flagging each; an
+    /// output within both is returned untouched (bit for bit the exact law).
+    pub fn saturate(&self, out: &mut LawOutput) {
+        if let Some(max) = self.max_tilt_rad {
+            let (th, ph) = (out.xi_d[1].v, out.xi_d[2].v);
+            let tilt = |s: f64| ((s * th).cos() * (s * ph).cos()).clamp(-1.0, 1.0).acos();
+            if tilt(1.0) > max {
+                // tilt(0) = 0 <= max: the bisection keeps tilt(lo) <= max < tilt(hi)
+                let (mut lo, mut hi) = (0.0, 1.0);
+                for _ in 0..TILT_BISECTION_STEPS {
+                    let mid = 0.5 * (lo + hi);
+                    if tilt(mid) > max {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                out.xi_d[1] = Jet::constant(lo * th);
+                out.xi_d[2] = Jet::constant(lo * ph);
+                out.flags |= flags::TILT_SATURATED;
+            }
+        }
+        if let Some(max) = self.max_thrust_n {
+            let n = out.force_body.norm();
+            if n > max {
+                let s = max / n;
+                out.force_body *= s;
+                out.thrust *= s;
+                out.flags |= flags::THRUST_SATURATED;
+            }
+        }
+    }
+}
+
 /// The outer-loop stage: trajectory + law, a pure step on the wire types.
 #[derive(Clone, Debug)]
 pub struct OuterLoop {
@@ -125,6 +173,7 @@ pub struct OuterLoop {
     trajectory: Trajectory,
     yaw: f64,
     sequence: u64,
+    limits: CommandLimits,
 }
 
 impl OuterLoop {
@@ -135,7 +184,14 @@ impl OuterLoop {
             trajectory,
             yaw,
             sequence: 0,
+            limits: CommandLimits::default(),
         }
+    }
+
+    /// The same stage, never commanding beyond `limits`.
+    pub fn with_limits(mut self, limits: CommandLimits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// The reference at time t.
@@ -159,6 +215,7 @@ impl OuterLoop {
             out = self.fallback(&r);
             out.flags |= f | flags::INVALID_INPUT;
         }
+        self.limits.saturate(&mut out);
         let e = r.pos[0] - k.eta;
         AttitudeSetpoint {
             header: Header {
@@ -248,6 +305,57 @@ mod tests {
             .chain(&sp.position_error);
         assert!(all.copied().chain([sp.thrust]).all(f64::is_finite));
         assert!((sp.thrust - 2.335 * 9.81).abs() < 1e-12);
+    }
+
+    fn hover_stage(limits: CommandLimits) -> OuterLoop {
+        let law = OuterLaw::Quad1Level(Quad1Level {
+            mass: 2.335,
+            g: 9.81,
+            gains: PdGains::diagonal([4.0, 4.0, 6.0], [4.0, 4.0, 5.0]),
+        });
+        let hover = Trajectory::Hover {
+            position: Vector3::new(0.0, 0.0, 1.0),
+        };
+        OuterLoop::new(law, hover, 0.0).with_limits(limits)
+    }
+
+    fn at(position: [f64; 3]) -> StateEstimate {
+        StateEstimate {
+            position,
+            quaternion: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn limits_leave_a_feasible_setpoint_untouched_and_scale_an_infeasible_one_to_the_limit() {
+        let limits = CommandLimits {
+            max_tilt_rad: Some(30f64.to_radians()),
+            max_thrust_n: Some(1.5 * 2.335 * 9.81),
+        };
+        let (free, held) = (hover_stage(CommandLimits::default()), hover_stage(limits));
+        // 1 cm off: well inside both limits, the exact law bit for bit
+        let near = at([0.01, -0.01, 1.0]);
+        assert_eq!(free.evaluate(&near), held.evaluate(&near));
+        // 40 m off in x and y, 5 m low: the exact law asks for a steep tilt and a large thrust
+        let far = at([40.0, -30.0, -4.0]);
+        let (a, b) = (free.evaluate(&far), held.evaluate(&far));
+        let tilt = |sp: &AttitudeSetpoint| (sp.xi_d[1].cos() * sp.xi_d[2].cos()).acos();
+        assert!(tilt(&a) > 30f64.to_radians() && a.thrust > 1.5 * 2.335 * 9.81);
+        assert!(
+            b.header
+                .has(flags::TILT_SATURATED | flags::THRUST_SATURATED)
+        );
+        assert!((tilt(&b) - 30f64.to_radians()).abs() < 1e-9, "{}", tilt(&b));
+        // the same direction of tilt, held still while saturated
+        assert!((b.xi_d[1] / b.xi_d[2] - a.xi_d[1] / a.xi_d[2]).abs() < 1e-12);
+        assert_eq!(
+            [b.xi_d_dot[1], b.xi_d_dot[2], b.xi_d_ddot[1], b.xi_d_ddot[2]],
+            [0.0; 4]
+        );
+        assert!((b.thrust - 1.5 * 2.335 * 9.81).abs() < 1e-9);
+        let n = Vector3::from(b.force_body).norm();
+        assert!((n - b.thrust).abs() < 1e-9);
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! The actuator side's command watchdog: a command older than the deadline, one flagged
 //! [`flags::FAILSAFE`] by the inner loop, or one that is not finite is never applied; the
-//! plant (or the hardware driver in its place) flies its own failsafe instead, latched until
-//! the end of the flight.
+//! plant (or the hardware driver in its place) flies its own failsafe instead: latched until
+//! the end of the flight, or, when configured, released after a stretch of fresh, valid,
+//! unflagged commands (a restarted stage taking the vehicle back).
 
 use protocol::{ActuatorCommand, flags};
 
@@ -52,6 +53,10 @@ pub fn command_is_finite(c: &ActuatorCommand) -> bool {
 pub struct Watchdog {
     timeout_ticks: u64,
     engaged: Option<Engaged>,
+    /// Release the failsafe after this many ticks of good commands (`None`: latched).
+    release_ticks: Option<u64>,
+    /// Since when the commands are good again, while engaged.
+    good_since: Option<u64>,
 }
 
 impl Watchdog {
@@ -60,7 +65,23 @@ impl Watchdog {
         Self {
             timeout_ticks,
             engaged: None,
+            release_ticks: None,
+            good_since: None,
         }
+    }
+
+    /// The same watchdog, releasing the failsafe after `ticks` consecutive ticks whose newest
+    /// command is on time (of the previous cycle), finite and not flagged.
+    pub fn releasing_after(mut self, ticks: u64) -> Self {
+        self.release_ticks = Some(ticks);
+        self
+    }
+
+    /// Whether `latest` at tick `k` is a good command: on time, finite, not a request.
+    fn good(k: u64, latest: &ActuatorCommand) -> bool {
+        latest.header.cycle + 1 >= k
+            && command_is_finite(latest)
+            && !latest.header.has(flags::FAILSAFE)
     }
 
     /// The engagement, if any.
@@ -82,6 +103,17 @@ impl Watchdog {
                 None
             };
             self.engaged = reason.map(|reason| Engaged { cycle: k, reason });
+            self.good_since = None;
+        } else if let Some(n) = self.release_ticks {
+            if Self::good(k, latest) {
+                let since = *self.good_since.get_or_insert(k);
+                if k - since >= n {
+                    self.engaged = None;
+                    self.good_since = None;
+                }
+            } else {
+                self.good_since = None;
+            }
         }
         self.engaged
     }
@@ -112,6 +144,26 @@ mod tests {
         assert_eq!((e.cycle, e.reason), (60, Reason::StaleCommand));
         // a fresh command does not release it
         assert_eq!(w.check(61, &cmd(60)), Some(e));
+    }
+
+    #[test]
+    fn a_releasing_watchdog_lets_go_after_a_stretch_of_good_commands_only() {
+        let mut w = Watchdog::new(50).releasing_after(100);
+        let e = w.check(60, &cmd(9)).unwrap();
+        // good from tick 61; a late one at 120 restarts the count
+        for k in 61..120 {
+            assert_eq!(w.check(k, &cmd(k - 1)), Some(e));
+        }
+        assert_eq!(w.check(120, &cmd(100)), Some(e));
+        let mut flagged = cmd(121);
+        flagged.header.flags = flags::FAILSAFE;
+        assert_eq!(w.check(122, &flagged), Some(e));
+        for k in 123..223 {
+            assert_eq!(w.check(k, &cmd(k - 1)), Some(e), "tick {k}");
+        }
+        assert_eq!(w.check(223, &cmd(222)), None);
+        // and engages again on the next stale command
+        assert_eq!(w.check(300, &cmd(222)).unwrap().cycle, 300);
     }
 
     #[test]

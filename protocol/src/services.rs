@@ -67,7 +67,8 @@ impl Channel {
     /// every other copy delivered — as iceoryx2 delivers all before it notifies).
     pub fn consumers(self) -> &'static [&'static str] {
         match self {
-            Channel::Sensors | Channel::Truth => &["logger", "estimator"],
+            // the inner loop reads the plant's cycle to time its deadlines (polled)
+            Channel::Sensors | Channel::Truth => &["logger", "inner-loop", "estimator"],
             Channel::State => &["inner-loop", "logger", "outer-loop"],
             Channel::Setpoint => &["logger", "inner-loop"],
             Channel::Command => &["logger", "plant-sim"],

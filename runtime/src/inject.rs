@@ -102,9 +102,9 @@ impl std::str::FromStr for Fault {
                 .into_iter()
                 .find(|id| id.name() == target)
                 .ok_or_else(|| usage(&format!("unknown stage {target:?}")))?;
-            if kind.is_signal() && id == StageId::Plant {
+            if kind == FaultKind::Kill && id == StageId::Plant {
                 return Err(usage(
-                    "the plant is the vehicle: kill or stop the flight instead",
+                    "the plant is the vehicle: stop the flight instead (stop:plant-sim@T+W stalls it)",
                 ));
             }
             if !kind.is_signal() && id == StageId::Logger {

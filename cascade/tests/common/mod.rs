@@ -29,3 +29,22 @@ pub fn tmp(suite: &str, name: &str) -> PathBuf {
 pub fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
+
+/// Every file iceoryx2 keeps, except its machine-wide management file.
+pub fn iceoryx_files() -> std::collections::BTreeSet<String> {
+    let mut out = std::collections::BTreeSet::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let mut stack = vec![PathBuf::from(dir)];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else if !p.to_string_lossy().ends_with("global_mgmt") {
+                    out.insert(p.to_string_lossy().into_owned());
+                }
+            }
+        }
+    }
+    out
+}
