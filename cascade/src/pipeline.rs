@@ -486,10 +486,18 @@ impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
     ) -> Result<(), RuntimeError> {
         let (mut truth, mut measured) = sched.sense(plant, sensors, k);
         for (f, held) in &mut self.freezes {
-            if f.active(measured.header.t) {
-                freeze(f.kind, held.get_or_insert(measured), &mut measured);
-            } else {
+            if !f.active(measured.header.t) {
                 *held = None;
+                continue;
+            }
+            // a fix freezes at the first one delivered, the IMU at once
+            if held.is_none()
+                && (f.kind != FaultKind::FreezeFix || measured.has(protocol::sensor::POSITION))
+            {
+                *held = Some(measured);
+            }
+            if let Some(h) = held {
+                freeze(f.kind, h, &mut measured);
             }
         }
         for h in [&mut truth.header, &mut measured.header] {

@@ -31,7 +31,19 @@ fn fly_with(config: &Path, dir: &Path, duration: &str, inject: &[&str]) -> Outpu
     for f in inject {
         c.args(["--inject", f]);
     }
-    c.output().unwrap()
+    let child = c
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let o = child.wait_with_output().unwrap();
+    // whatever the fault, the supervisor leaves no stage behind
+    assert!(
+        no_stage_left(pid),
+        "a stage of flight {pid} is still running"
+    );
+    o
 }
 
 /// Flight times of log.csv and whether the plant flew its failsafe in each cycle.
@@ -591,5 +603,29 @@ fn a_restarted_estimator_starts_from_a_fix_settles_and_gets_the_vehicle_back() {
     // back on the trajectory, on the new filter's estimate
     let s = summary(&out);
     assert!(s["final_position_error_m"].as_f64().unwrap() < 0.02, "{s}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_frozen_fix_is_refused_and_dead_reckoning_ends_in_the_failsafe() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("freeze-fix");
+    let o = fly(&dir, "4", &["freeze:fix@1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("requested by the inner loop"), "{err}");
+    let s = summary(&dir);
+    // the last good fix is from just before 1 s: dead reckoning after fix_timeout_s (0.25 s),
+    // stale after max_dead_reckoning_s (2 s), failsafe within estimate_timeout_s (20 ms)
+    let engaged = s["failsafe"]["engaged_at_s"].as_f64().unwrap();
+    assert!((2.99..=3.03).contains(&engaged), "failsafe at {engaged} s");
+    let ef: Vec<Option<u32>> = column(&dir, "estimate_flags");
+    let dr = ef
+        .iter()
+        .position(|f| f.is_some_and(|f| f & protocol::flags::DEAD_RECKONING != 0))
+        .unwrap();
+    assert!(
+        (1240..=1260).contains(&dr),
+        "dead reckoning from cycle {dr}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
