@@ -40,6 +40,7 @@ fn spawn(
     duration: Option<f64>,
     out: &Path,
     faults: &[Fault],
+    replay: Option<&Path>,
 ) -> Result<Proc> {
     let sc = cfg.stages.of(id);
     let mut cmd = match &sc.executable {
@@ -61,6 +62,9 @@ fn spawn(
     }
     if id == StageId::Logger {
         cmd.arg("--out").arg(out);
+    }
+    if let Some(r) = replay.filter(|_| id == StageId::Plant) {
+        cmd.arg("--replay").arg(r);
     }
     // the stage applies its own output faults; the supervisor sends the signals
     for f in faults
@@ -171,12 +175,27 @@ pub fn fly(
     duration: Option<f64>,
     out: &Path,
     faults: &[Fault],
+    replay: Option<&Path>,
 ) -> Result<()> {
     if lockstep && !faults.is_empty() {
         bail!("--inject needs a real-time flight: lock-step has no deadlines to miss");
     }
     let cfg = load_config(config, duration)?;
     crate::pipeline::check_flyable(&cfg, lockstep)?;
+    if let Some(r) = replay {
+        if cfg.stages.plant.executable.is_some() {
+            bail!(
+                "--replay takes the place of plant-sim: drop `stages.plant.executable` from the config to replay {}",
+                r.display()
+            );
+        }
+        if !r.is_file() {
+            bail!(
+                "--replay {}: no such file (a flight's out folder has samples.bin)",
+                r.display()
+            );
+        }
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let domain = format!(
         "fly{}x{}",
@@ -230,7 +249,7 @@ pub fn fly(
     let result = (|| -> Result<bool> {
         for &id in &order {
             procs.push(spawn(
-                &cfg, id, config, &domain, lockstep, duration, out, faults,
+                &cfg, id, config, &domain, lockstep, duration, out, faults, replay,
             )?);
             let since = Instant::now();
             while !mon.ready(id) {
@@ -346,7 +365,9 @@ pub fn fly(
                     && restarts < cfg.failsafe.max_restarts
                 {
                     restarts += 1;
-                    let p = spawn(&cfg, id, config, &domain, lockstep, duration, out, faults)?;
+                    let p = spawn(
+                        &cfg, id, config, &domain, lockstep, duration, out, faults, replay,
+                    )?;
                     let what = format!(
                         "restarted {} (pid {}, restart {restarts} of failsafe.max_restarts = {})",
                         id.name(),

@@ -48,11 +48,15 @@ enum Command {
         /// Output folder for log.csv, summary.json and the plots.
         #[arg(long, default_value = "out")]
         out: PathBuf,
-        /// Inject a fault (repeatable): kill:STAGE@T (SIGKILL at flight time T s) or
-        /// stop:STAGE@T+D (SIGSTOP at T, SIGCONT D s later); STAGE is estimator, outer-loop,
-        /// inner-loop or logger.
+        /// Inject a fault (repeatable), at flight time T s: kill:STAGE@T, stop:STAGE@T+W,
+        /// delay:STAGE@T[+W],D, drop:STAGE@T,N, nan:STAGE@T[+W], garbage:STAGE@T[+W],
+        /// freeze:imu@T[+W], freeze:fix@T[+W] (README, "Faults and failsafes").
         #[arg(long = "inject", value_name = "FAULT")]
         inject: Vec<cascade::fly::Fault>,
+        /// Replay the sensor and truth samples of a recorded flight (its samples.bin) in place
+        /// of the simulation: the estimator and controllers run on the same data again.
+        #[arg(long, value_name = "FILE")]
+        replay: Option<PathBuf>,
     },
     /// Run one stage process of the pipeline (the supervisor starts these).
     Stage {
@@ -252,7 +256,15 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             out,
             inject,
-        } => cascade::fly::fly(&config, lockstep, duration, &out, &inject),
+            replay,
+        } => cascade::fly::fly(
+            &config,
+            lockstep,
+            duration,
+            &out,
+            &inject,
+            replay.as_deref(),
+        ),
         Command::Stage { stage, args } => {
             let id = match stage {
                 StageArg::PlantSim => protocol::StageId::Plant,

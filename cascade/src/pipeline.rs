@@ -14,6 +14,7 @@ use bench::timing::{CycleTiming, StageTimes};
 use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice, WakeChoice};
 use estimator::Estimator;
 use protocol::flags;
+use protocol::record::Cycle;
 use protocol::services::{Channel, Payload};
 use protocol::validate::{Checked, Gate, Limits, Reject};
 use protocol::{
@@ -51,6 +52,10 @@ pub struct StageArgs {
     /// A fault to inject into this stage (`runtime::inject` grammar); repeatable.
     #[arg(long = "inject", value_name = "FAULT")]
     pub inject: Vec<Fault>,
+    /// plant-sim: publish the sensor and truth samples of this recording (`samples.bin`)
+    /// instead of simulating.
+    #[arg(long, value_name = "FILE")]
+    pub replay: Option<PathBuf>,
 }
 
 /// Loads the config with the duration override applied.
@@ -142,7 +147,13 @@ fn run_with<X: Transport>(
     let b = cfg.build();
     let f = &args.inject;
     Ok(match id {
-        StageId::Plant => plant(p, x, cfg, f, args.lockstep)?,
+        StageId::Plant => {
+            let replay = match &args.replay {
+                Some(path) => Some(load_replay(path, cfg)?),
+                None => None,
+            };
+            plant(p, x, cfg, f, replay, args.lockstep)?
+        }
         StageId::Estimator => match b.estimator {
             Estimator::Truth(e) => pipe(p, x, wait, cfg, f, e, Channel::Truth, Channel::State)?,
             Estimator::Eskf(e) => pipe(p, x, wait, cfg, f, *e, Channel::Sensors, Channel::State)?,
@@ -459,6 +470,35 @@ struct PlantOut<S, T> {
     flags: u32,
     /// Injected sensor freezes, with the sample frozen at while one is active.
     freezes: Vec<(Fault, Option<SensorSample>)>,
+    /// A recording to publish instead of the simulation, indexed by cycle.
+    replay: Option<Vec<Cycle>>,
+}
+
+/// The cycles of the recording at `path`, indexed by cycle, covering the flight of `cfg`.
+fn load_replay(path: &Path, cfg: &FlightConfig) -> Result<Vec<Cycle>> {
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("--replay {}: cannot read it", path.display()))?;
+    let cycles = protocol::record::read(&bytes)
+        .map_err(|e| anyhow::anyhow!("--replay {}: {e}", path.display()))?;
+    let n = cfg.cycles() as usize + 1;
+    let mut by_cycle = vec![None; n];
+    for c in cycles {
+        if let Some(slot) = by_cycle.get_mut(c.truth.header.cycle as usize) {
+            *slot = Some(c);
+        }
+    }
+    by_cycle
+        .into_iter()
+        .enumerate()
+        .map(|(k, c)| {
+            c.with_context(|| {
+                format!(
+                    "--replay {}: cycle {k} is not in the recording (it must cover the {n} cycles of this flight; shorten it with --duration)",
+                    path.display()
+                )
+            })
+        })
+        .collect()
 }
 
 /// A stuck sensor: its values repeat those of `held` (the stamps go on).
@@ -484,7 +524,10 @@ impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
         k: u64,
         (scheduled_ns, wake_ns): (u64, u64),
     ) -> Result<(), RuntimeError> {
-        let (mut truth, mut measured) = sched.sense(plant, sensors, k);
+        let (mut truth, mut measured) = match &self.replay {
+            Some(r) => (r[k as usize].truth, r[k as usize].sensors),
+            None => sched.sense(plant, sensors, k),
+        };
         for (f, held) in &mut self.freezes {
             if !f.active(measured.header.t) {
                 *held = None;
@@ -575,10 +618,13 @@ fn plant<X: Transport>(
     x: &X,
     cfg: &FlightConfig,
     faults: &[Fault],
+    replay: Option<Vec<Cycle>>,
     lockstep: bool,
 ) -> Result<Exit> {
     let limits = cfg.limits();
     let truth_in = cfg.estimator.kind == EstimatorKind::Truth;
+    // a replay publishes recorded cycles: no evaluation round trips (they change no stage)
+    let continuous = cfg.controller.continuous && replay.is_none();
     // the faults hit what the estimator reads; the logger's other channel stays true
     let (f_sensors, f_truth) = if truth_in {
         (&[][..], faults)
@@ -595,6 +641,7 @@ fn plant<X: Transport>(
             .filter(|f| matches!(f.kind, FaultKind::FreezeImu | FaultKind::FreezeFix))
             .map(|f| (f.clone(), None))
             .collect(),
+        replay,
     };
     let mut gate = Gate::new();
     let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
@@ -605,7 +652,6 @@ fn plant<X: Transport>(
     p.beat(protocol::lifecycle::READY);
     let now = monotonic_ns();
     out.publish(&sched, &mut plant, &mut sensors, 0, (now, now))?;
-    let continuous = cfg.controller.continuous;
     if lockstep {
         let mut k = 0u64;
         let mut seq = None;
@@ -989,6 +1035,22 @@ fn write_outputs(
     let f = std::fs::File::create(dir.join("log.csv"))
         .with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
     crate::csv::write(all, f)?;
+    // the same cycles as they travelled, for `cascade fly --replay`
+    let cycles: Vec<Cycle> = all
+        .records
+        .iter()
+        .map(|r| Cycle {
+            truth: r.plant,
+            sensors: r.sensors,
+            estimate: r.estimate,
+            setpoint: r.setpoint,
+            command: r.command,
+            present: r.present as u64,
+        })
+        .collect();
+    let f = std::fs::File::create(dir.join("samples.bin"))
+        .with_context(|| format!("cannot write {}/samples.bin", dir.display()))?;
+    protocol::record::write(std::io::BufWriter::new(f), &cycles)?;
     let f = std::fs::File::create(dir.join("timing.csv"))
         .with_context(|| format!("cannot write {}/timing.csv", dir.display()))?;
     bench::timing::write_csv(timing, f)?;

@@ -14,6 +14,8 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod record;
+pub mod schema;
 pub mod services;
 pub mod validate;
 
@@ -358,6 +360,49 @@ pub struct Heartbeat {
     /// Input samples rejected, by [`validate::Reject`] reason.
     pub rejected: [u64; validate::REJECT_REASONS],
 }
+
+/// Sample types whose every bit pattern is a valid value: they can be viewed as bytes and
+/// rebuilt from any bytes (recordings, fault injection).
+///
+/// # Safety
+/// Implement only for `#[repr(C)]` types without padding made of `u64`, `u32` and `f64` fields
+/// (and arrays and such structs of them).
+pub unsafe trait Plain: Copy {
+    /// The bytes of `self`.
+    fn as_bytes(&self) -> &[u8] {
+        // SAFETY: Plain: no padding, so every byte is initialised; the slice covers `*self`.
+        unsafe { std::slice::from_raw_parts(self as *const Self as *const u8, size_of::<Self>()) }
+    }
+
+    /// The bytes of `self`, writable: any bytes written leave a valid value.
+    fn as_bytes_mut(&mut self) -> &mut [u8] {
+        // SAFETY: Plain: every bit pattern is valid; the slice covers exactly `*self`.
+        unsafe { std::slice::from_raw_parts_mut(self as *mut Self as *mut u8, size_of::<Self>()) }
+    }
+
+    /// A value from the first `size_of::<Self>()` bytes of `b` (panics if shorter).
+    fn from_bytes(b: &[u8]) -> Self {
+        assert!(b.len() >= size_of::<Self>(), "too few bytes");
+        // SAFETY: enough bytes, every bit pattern valid; read_unaligned needs no alignment.
+        unsafe { std::ptr::read_unaligned(b.as_ptr() as *const Self) }
+    }
+}
+
+// SAFETY: #[repr(C)] structs of u64/u32/f64 fields and arrays, sizes multiples of 8 (the
+// schema test checks the fields cover each struct back to back: no padding).
+unsafe impl Plain for Header {}
+// SAFETY: as above.
+unsafe impl Plain for PlantSample {}
+// SAFETY: as above.
+unsafe impl Plain for SensorSample {}
+// SAFETY: as above.
+unsafe impl Plain for StateEstimate {}
+// SAFETY: as above.
+unsafe impl Plain for AttitudeSetpoint {}
+// SAFETY: as above.
+unsafe impl Plain for ActuatorCommand {}
+// SAFETY: as above.
+unsafe impl Plain for Heartbeat {}
 
 /// Access to the header of any sample type.
 pub trait Sample: Copy {

@@ -11,6 +11,7 @@
 
 use crate::RuntimeError;
 use crate::transport::Publish;
+pub use protocol::Plain;
 use protocol::validate::{Checked, Limits, Reject};
 use protocol::{Header, Sample, StageId};
 use rand::Rng;
@@ -200,40 +201,17 @@ impl std::fmt::Display for Fault {
     }
 }
 
-/// Sample types whose every bit pattern is a valid value, so a fault may write any bytes.
-///
-/// # Safety
-/// Implement only for `#[repr(C)]` structs made of `u64`, `u32` and `f64` fields (and arrays
-/// of them), starting with their [`Header`].
-pub unsafe trait Plain: Sample {}
-
-// SAFETY: all five are #[repr(C)] structs of u64/u32/f64 fields and arrays, header first.
-unsafe impl Plain for protocol::PlantSample {}
-// SAFETY: as above.
-unsafe impl Plain for protocol::SensorSample {}
-// SAFETY: as above.
-unsafe impl Plain for protocol::StateEstimate {}
-// SAFETY: as above.
-unsafe impl Plain for protocol::AttitudeSetpoint {}
-// SAFETY: as above.
-unsafe impl Plain for protocol::ActuatorCommand {}
-
-fn bytes_mut<T: Plain>(s: &mut T) -> &mut [u8] {
-    // SAFETY: T is Plain: any byte written leaves a valid T; the slice covers exactly `*s`.
-    unsafe { std::slice::from_raw_parts_mut(s as *mut T as *mut u8, size_of::<T>()) }
-}
-
 /// Every value after the header set to NaN (integer fields get NaN's bit pattern).
-pub fn poison<T: Plain>(s: &mut T) {
+pub fn poison<T: Plain + Sample>(s: &mut T) {
     let nan = f64::NAN.to_ne_bytes();
-    for word in bytes_mut(s)[size_of::<Header>()..].chunks_exact_mut(8) {
+    for word in s.as_bytes_mut()[size_of::<Header>()..].chunks_exact_mut(8) {
         word.copy_from_slice(&nan);
     }
 }
 
 /// Every byte of `s`, header included, random.
-pub fn scramble<T: Plain>(s: &mut T, rng: &mut impl Rng) {
-    rng.fill_bytes(bytes_mut(s));
+pub fn scramble<T: Plain + Sample>(s: &mut T, rng: &mut impl Rng) {
+    rng.fill_bytes(s.as_bytes_mut());
 }
 
 /// A stage's output port: refuses to publish a sample that is not finite (counted; the last
@@ -254,7 +232,7 @@ pub struct Outlet<T, P> {
 /// Most outputs a `delay` holds at once (a second at 1 kHz); more are dropped.
 pub const MAX_DELAYED: usize = 1024;
 
-impl<T: Plain + Checked, P: Publish<T>> Outlet<T, P> {
+impl<T: Plain + Sample + Checked, P: Publish<T>> Outlet<T, P> {
     /// An outlet for `tx` with the faults of `faults` meant for `stage` (allocated here, once).
     pub fn new(tx: P, stage: StageId, faults: &[Fault], limits: Limits) -> Self {
         let faults: Vec<Fault> = faults
@@ -297,7 +275,7 @@ impl<T: Plain + Checked, P: Publish<T>> Outlet<T, P> {
     }
 }
 
-impl<T: Plain + Checked, P: Publish<T>> Publish<T> for Outlet<T, P> {
+impl<T: Plain + Sample + Checked, P: Publish<T>> Publish<T> for Outlet<T, P> {
     fn send(&mut self, value: &T) -> Result<(), RuntimeError> {
         if value.check_values(&self.limits) == Err(Reject::NonFinite) {
             self.refused += 1;
