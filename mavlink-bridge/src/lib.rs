@@ -1,7 +1,8 @@
 //! The MAVLink side of a PX4 or ArduPilot vehicle, in our terms: the frame conversions between
 //! MAVLink's NED world / FRD body and our z-up world / FLU body, and the mapping of our outer
-//! loop's setpoint to an attitude-and-thrust target. Pure code, no I/O: the bridge process
-//! (MAVLink 2 over UDP or serial, offboard handshake, link-loss failsafe) builds on it.
+//! loop's setpoint to an attitude-and-thrust target, the MAVLink 2 messages, and PX4's offboard
+//! handshake. Pure code, no I/O: the `mavlink-bridge` binary (the stage process on a UDP link)
+//! is a thin loop around it.
 
 pub mod frames;
 pub mod messages;

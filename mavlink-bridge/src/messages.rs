@@ -91,6 +91,30 @@ pub fn encode(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
     out
 }
 
+/// `msg` from `header` as one MAVLink 2 frame in `buf`; its length (no allocation).
+pub fn encode_into(
+    header: MavHeader,
+    msg: &MavMessage,
+    buf: &mut [u8; mavlink::MAX_FRAME_SIZE],
+) -> usize {
+    let mut w: &mut [u8] = buf;
+    mavlink::write_v2_msg(&mut w, header, msg).expect("a frame fits MAX_FRAME_SIZE")
+}
+
+/// Calls `f` with every MAVLink 2 message of `bytes` (a datagram may hold several), skipping
+/// what does not parse; no allocation.
+pub fn for_each(bytes: &[u8], mut f: impl FnMut(&MavMessage)) {
+    let mut r = PeekReader::new(bytes);
+    loop {
+        match mavlink::read_v2_msg::<MavMessage, _>(&mut r) {
+            Ok((_, m)) => f(&m),
+            Err(mavlink::error::MessageReadError::Io(_)) => return,
+            // a bad frame: the reader has moved past its start byte, try the next one
+            Err(_) => {}
+        }
+    }
+}
+
 /// The first MAVLink 2 frame in `bytes`.
 pub fn decode(bytes: &[u8]) -> Result<(MavHeader, MavMessage), String> {
     let mut r = PeekReader::new(bytes);
@@ -222,6 +246,21 @@ mod tests {
         assert_eq!((p.velocity[2], p.q[0], p.body_rates[0]), (-0.5, 1.0, 0.25));
         // our own heartbeat is not the vehicle's
         assert_eq!(v.take(&heartbeat()), None);
+    }
+
+    #[test]
+    fn a_datagram_of_several_frames_gives_each_and_skips_a_bad_one() {
+        let mut buf = [0u8; mavlink::MAX_FRAME_SIZE];
+        let mut datagram = Vec::new();
+        for m in [heartbeat(), arm(PX4), heartbeat()] {
+            let n = encode_into(US, &m, &mut buf);
+            datagram.extend_from_slice(&buf[..n]);
+        }
+        let first = encode(US, &heartbeat()).len();
+        datagram[first + 12] ^= 0xff; // corrupt the second frame
+        let mut names = Vec::new();
+        for_each(&datagram, |m| names.push(mavlink::Message::message_name(m)));
+        assert_eq!(names, ["HEARTBEAT", "HEARTBEAT"]);
     }
 
     #[test]
