@@ -127,12 +127,14 @@ fn header(h: &Header, lim: &Limits) -> Result<(), Reject> {
     Ok(())
 }
 
-/// The kinematic state shared by the truth and the estimate.
-fn kinematics(
+/// The header and the kinematic state the truth and the estimate share.
+fn kinematics<T: Sample>(
+    s: &T,
     [p, v, xi, xi_dot]: [&[f64; 3]; 4],
     q: &[f64; 4],
     lim: &Limits,
 ) -> Result<(), Reject> {
+    header(s.header(), lim)?;
     within(p, lim.max_position_m)?;
     within(v, lim.max_speed_m_s)?;
     within(xi, lim.max_angle_rad)?;
@@ -142,9 +144,9 @@ fn kinematics(
 
 impl Checked for PlantSample {
     fn check_values(&self, lim: &Limits) -> Result<(), Reject> {
-        header(&self.header, lim)?;
         let s = self;
         kinematics(
+            s,
             [&s.position, &s.velocity, &s.euler, &s.euler_rates],
             &s.quaternion,
             lim,
@@ -156,9 +158,9 @@ impl Checked for PlantSample {
 
 impl Checked for StateEstimate {
     fn check_values(&self, lim: &Limits) -> Result<(), Reject> {
-        header(&self.header, lim)?;
         let s = self;
         kinematics(
+            s,
             [&s.position, &s.velocity, &s.euler, &s.euler_rates],
             &s.quaternion,
             lim,
