@@ -168,7 +168,12 @@ fn run_with<X: Transport>(
             Channel::State,
             Channel::Setpoint,
         )?,
-        StageId::InnerLoop => inner(p, x, wait, cfg, f, args.lockstep)?,
+        StageId::InnerLoop if cfg.estimator.kind == EstimatorKind::Truth => {
+            inner::<X, PlantSample>(p, x, wait, cfg, f, args.lockstep, Channel::Truth)?
+        }
+        StageId::InnerLoop => {
+            inner::<X, SensorSample>(p, x, wait, cfg, f, args.lockstep, Channel::Sensors)?
+        }
         StageId::Logger => logger(p, x, cfg, args)?,
         StageId::Fanout => fanout(p, x, cfg)?,
         other => bail!("{} is not a stage process", other.name()),
@@ -324,25 +329,10 @@ impl InnerWatch {
 /// (polled: the estimator does not wake the inner loop). Without a valid setpoint for
 /// `failsafe.setpoint_timeout_s` it holds level at hover thrust on its estimate; without a
 /// fresh estimate for `failsafe.estimate_timeout_s` it flags its commands
-/// [`flags::FAILSAFE`], which the actuator side answers with its failsafe.
-fn inner<X: Transport>(
-    p: &mut StageProcess,
-    x: &X,
-    wait: WaitPolicy,
-    cfg: &FlightConfig,
-    faults: &[Fault],
-    lockstep: bool,
-) -> Result<Exit> {
-    if cfg.estimator.kind == EstimatorKind::Truth {
-        inner_on::<X, PlantSample>(p, x, wait, cfg, faults, lockstep, Channel::Truth)
-    } else {
-        inner_on::<X, SensorSample>(p, x, wait, cfg, faults, lockstep, Channel::Sensors)
-    }
-}
-
-/// [`inner`], with the plant's clock read from `clock` (the estimator's input, of type `C`).
+/// [`flags::FAILSAFE`], which the actuator side answers with its failsafe. The plant's clock
+/// is read from `clock`, the estimator's input (of type `C`).
 #[allow(clippy::too_many_arguments)]
-fn inner_on<X: Transport, C: Payload + Checked>(
+fn inner<X: Transport, C: Payload + Checked>(
     p: &mut StageProcess,
     x: &X,
     wait: WaitPolicy,

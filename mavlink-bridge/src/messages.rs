@@ -4,13 +4,13 @@
 
 use crate::offboard::{PX4_MAIN_MODE_OFFBOARD, VehicleStatus};
 use crate::setpoint::{AttitudeTarget, PoseNed};
+use mavlink::MavHeader;
 use mavlink::common::{
     ATTITUDE_QUATERNION_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
     LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
     SET_ATTITUDE_TARGET_DATA,
 };
 use mavlink::peek_reader::PeekReader;
-use mavlink::{MavHeader, MavlinkVersion};
 
 /// MAVLink version the heartbeat announces.
 const MAVLINK_VERSION: u8 = 3;
@@ -120,9 +120,6 @@ pub fn decode(bytes: &[u8]) -> Result<(MavHeader, MavMessage), String> {
     let mut r = PeekReader::new(bytes);
     mavlink::read_v2_msg(&mut r).map_err(|e| format!("not a MAVLink 2 frame: {e}"))
 }
-
-/// The version the bridge speaks.
-pub const VERSION: MavlinkVersion = MavlinkVersion::V2;
 
 /// The vehicle's state, assembled from its messages.
 #[derive(Clone, Debug, Default)]

@@ -247,11 +247,13 @@ impl<T: Plain + Sample + Checked, P: Publish<T>> Outlet<T, P> {
                 _ => 0,
             })
             .collect();
+        let delays = faults.iter().any(|f| matches!(f.kind, FaultKind::Delay(_)));
         Self {
             tx,
             faults,
             to_drop,
-            delayed: VecDeque::with_capacity(MAX_DELAYED),
+            // the queue exists only for a `delay` fault, allocated here, never in a cycle
+            delayed: VecDeque::with_capacity(if delays { MAX_DELAYED } else { 0 }),
             rng: rand_pcg::Pcg64Mcg::new(0x5eed_cafe_f00d_d00d),
             // a stage's own output is checked for NaN only: range is the receiver's business
             limits: Limits {
@@ -280,6 +282,9 @@ impl<T: Plain + Sample + Checked, P: Publish<T>> Publish<T> for Outlet<T, P> {
         if value.check_values(&self.limits) == Err(Reject::NonFinite) {
             self.refused += 1;
             return Ok(());
+        }
+        if self.faults.is_empty() && self.delayed.is_empty() {
+            return self.tx.send(value);
         }
         let now = crate::clock::monotonic_ns();
         self.flush(now)?;
