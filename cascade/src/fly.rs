@@ -60,9 +60,9 @@ fn spawn(
     if let Some(d) = duration {
         cmd.arg("--duration").arg(d.to_string());
     }
-    if id == StageId::Logger {
-        cmd.arg("--out").arg(out);
-    }
+    // every stage gets the output folder: the logger writes the flight's files there, a
+    // driver (the MAVLink bridge) its own report
+    cmd.arg("--out").arg(out);
     if let Some(r) = replay.filter(|_| id == StageId::Plant) {
         cmd.arg("--replay").arg(r);
     }

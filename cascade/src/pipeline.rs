@@ -46,7 +46,8 @@ pub struct StageArgs {
     /// Override the flight duration, s.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Output folder (logger).
+    /// The flight's output folder (the logger writes the flight there; a driver may add its
+    /// own report).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// A fault to inject into this stage (`runtime::inject` grammar); repeatable.

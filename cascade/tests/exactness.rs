@@ -50,7 +50,16 @@ window_s = [0.0, 10.0]
 "#;
 
 fn config(vehicle: &str, law: &str, kp: &str, kv: &str) -> FlightConfig {
+    config_with(vehicle, law, kp, kv, "")
+}
+
+/// The same with `extra` lines in `[vehicle]`.
+fn config_with(vehicle: &str, law: &str, kp: &str, kv: &str, extra: &str) -> FlightConfig {
     let text = BASE
+        .replace(
+            "arm_length_m = 0.65",
+            &format!("arm_length_m = 0.65\n{extra}"),
+        )
         .replace("VEHICLE", vehicle)
         .replace("LAW", law)
         .replace("KP", kp)
@@ -141,6 +150,31 @@ fn quadrotor_position_error_is_the_linear_ode_solution() {
             "kp {kp}: position error deviates from exp(At) e(0) by {dev:e} m"
         );
     }
+}
+
+#[test]
+fn with_linear_drag_the_quadrotor_position_error_is_still_the_linear_ode_solution() {
+    // drag of 0.8 N s/m on 2.335 kg: up to ~0.5 m/s² on this path, modelled by the law
+    let drag = "linear_drag_n_s_m = 0.8";
+    let mut cfg = config_with(
+        "quadrotor",
+        "quad_1level",
+        "[20.0, 20.0, 30.0]",
+        "[10.0, 10.0, 28.0]",
+        drag,
+    );
+    start_on_attitude_reference(&mut cfg, Vector3::zeros());
+    let dev = max_deviation(&cfg, &simulate(&cfg), false);
+    assert!(dev <= 1e-8, "with drag: deviation {dev:e} m");
+    // and the law without the drag term, on the same dragged plant, is not exact: the test
+    // sees the difference
+    let mut stages = cfg.build();
+    if let outer_loop::OuterLaw::Quad1Level(l) = stages.outer.law_mut() {
+        l.drag = 0.0;
+    }
+    let log = cascade::sim::simulate_stages(&cfg, stages, |_, _| {});
+    let dev = max_deviation(&cfg, &log, false);
+    assert!(dev > 1e-3, "the unmodelled drag leaves only {dev:e} m");
 }
 
 #[test]

@@ -115,6 +115,7 @@ impl FlightConfig {
             inertia: v.inertia_kg_m2,
             arm_lc: v.arm_length_m / 2.0,
             rotors: v.rotors.unwrap_or_else(|| default_rotors(v.kind)),
+            linear_drag: v.linear_drag_n_s_m,
         }
     }
 
@@ -160,7 +161,9 @@ impl FlightConfig {
                     VehicleKind::Octorotor => ReducedKind::Octorotor,
                 };
                 (
-                    Plant::Reduced(ReducedPlant::new(kind, p.mass, p.g, &init)),
+                    Plant::Reduced(Box::new(
+                        ReducedPlant::new(kind, p.mass, p.g, &init).with_drag(p.linear_drag),
+                    )),
                     None,
                 )
             }
@@ -175,6 +178,7 @@ impl FlightConfig {
                 mass: p.mass,
                 g: p.g,
                 gains: pos,
+                drag: p.linear_drag / p.mass,
             }),
             OuterLawKind::Octo0level => OuterLaw::Octo0Level(Octo0Level {
                 mass: p.mass,

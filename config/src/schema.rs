@@ -566,6 +566,11 @@ pub struct VehicleConfig {
     /// Rotor constants; defaults documented in `vehicle::RotorParams`.
     #[serde(default)]
     pub rotors: Option<vehicle::RotorParams>,
+    /// Linear aerodynamic drag c: a world-frame force −c η̇ on the airframe, N·s/m (0: none,
+    /// the paper's model). Modelled by the quadrotor law and the rigid-body plant; PX4's SIH
+    /// simulator flies with c = SIH_KDV (1.0 by default).
+    #[serde(default)]
+    pub linear_drag_n_s_m: f64,
 }
 
 fn default_g() -> f64 {

@@ -62,6 +62,20 @@ impl FlightConfig {
     pub fn validate(&self) -> R {
         let v = &self.vehicle;
         range("vehicle.mass_kg", v.mass_kg, 0.0, 1000.0, false)?;
+        range(
+            "vehicle.linear_drag_n_s_m",
+            v.linear_drag_n_s_m,
+            0.0,
+            1000.0,
+            true,
+        )?;
+        if v.linear_drag_n_s_m != 0.0 && self.controller.outer != OuterLawKind::Quad1level {
+            return Err(ConfigError::invalid(
+                "vehicle.linear_drag_n_s_m",
+                v.linear_drag_n_s_m,
+                "allowed only with controller.outer = \"quad_1level\" (the octorotor laws do not model drag): 0",
+            ));
+        }
         range("vehicle.gravity_m_s2", v.gravity_m_s2, 0.0, 100.0, false)?;
         for (i, x) in v.inertia_kg_m2.iter().enumerate() {
             range(

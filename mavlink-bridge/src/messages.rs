@@ -1,16 +1,20 @@
 //! The MAVLink 2 messages of the bridge (common dialect, through the `mavlink` crate): what it
-//! sends — HEARTBEAT, SET_ATTITUDE_TARGET, the offboard and arming COMMAND_LONGs — and what it
-//! takes from the vehicle — HEARTBEAT, ATTITUDE_QUATERNION, LOCAL_POSITION_NED.
+//! sends — HEARTBEAT, SET_ATTITUDE_TARGET or SET_POSITION_TARGET_LOCAL_NED, the offboard,
+//! arming and message-interval COMMAND_LONGs, TIMESYNC, PARAM_REQUEST_READ — and what it takes
+//! from the vehicle — HEARTBEAT, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET,
+//! TIMESYNC, PARAM_VALUE, COMMAND_ACK.
 
 use crate::offboard::{PX4_MAIN_MODE_OFFBOARD, VehicleStatus};
-use crate::setpoint::{AttitudeTarget, PoseNed};
+use crate::setpoint::{AttitudeTarget, PoseNed, PositionTarget};
 use mavlink::MavHeader;
 use mavlink::common::{
-    ATTITUDE_QUATERNION_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
-    SET_ATTITUDE_TARGET_DATA,
+    ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA,
+    HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage,
+    MavModeFlag, MavResult, MavState, MavType, PARAM_REQUEST_READ_DATA, PositionTargetTypemask,
+    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
 };
 use mavlink::peek_reader::PeekReader;
+use mavlink::types::CharArray;
 
 /// MAVLink version the heartbeat announces.
 const MAVLINK_VERSION: u8 = 3;
@@ -36,18 +40,92 @@ pub fn heartbeat() -> MavMessage {
     })
 }
 
-/// SET_ATTITUDE_TARGET of `t`: attitude, body rates and thrust all used.
+/// The body-rate fields of SET_ATTITUDE_TARGET, all ignored: PX4 reads a rate it is not told
+/// to ignore as a rate setpoint of its own (`offboard_control_mode.body_rate`), which then
+/// competes with its attitude controller instead of feeding it forward. Its multicopter
+/// attitude controller takes no roll/pitch rate feed-forward from offboard, so none is sent.
+pub const IGNORE_BODY_RATES: AttitudeTargetTypemask =
+    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE);
+
+/// SET_ATTITUDE_TARGET of `t`: attitude and thrust, the body rates ignored
+/// ([`IGNORE_BODY_RATES`]).
 pub fn set_attitude_target(t: &AttitudeTarget, to: Target, time_boot_ms: u32) -> MavMessage {
     MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
         time_boot_ms,
         q: t.q,
-        body_roll_rate: t.body_rates[0],
-        body_pitch_rate: t.body_rates[1],
-        body_yaw_rate: t.body_rates[2],
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
         thrust: t.thrust,
         target_system: to.system,
         target_component: to.component,
-        type_mask: AttitudeTargetTypemask::empty(),
+        type_mask: IGNORE_BODY_RATES,
+    })
+}
+
+/// SET_POSITION_TARGET_LOCAL_NED of `t`: position, velocity and acceleration feed-forward
+/// and yaw, in the local NED frame; the yaw rate ignored. What a PX4 user flies a path with:
+/// PX4's own position controller then closes the loop.
+pub fn set_position_target(t: &PositionTarget, to: Target, time_boot_ms: u32) -> MavMessage {
+    let f = |v: f64| v as f32;
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms,
+        x: f(t.position[0]),
+        y: f(t.position[1]),
+        z: f(t.position[2]),
+        vx: f(t.velocity[0]),
+        vy: f(t.velocity[1]),
+        vz: f(t.velocity[2]),
+        afx: f(t.acceleration[0]),
+        afy: f(t.acceleration[1]),
+        afz: f(t.acceleration[2]),
+        yaw: f(t.yaw),
+        yaw_rate: 0.0,
+        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        target_system: to.system,
+        target_component: to.component,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+    })
+}
+
+/// MAV_CMD_SET_MESSAGE_INTERVAL: stream message `id` every `interval_us`.
+pub fn set_message_interval(to: Target, id: u32, interval_us: f32) -> MavMessage {
+    command(
+        to,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [id as f32, interval_us],
+    )
+}
+
+/// A TIMESYNC request stamped with our clock (ns): the vehicle answers with its own clock in
+/// `tc1` and our stamp echoed in `ts1`.
+pub fn timesync_request(our_ns: i64) -> MavMessage {
+    MavMessage::TIMESYNC(TIMESYNC_DATA {
+        tc1: 0,
+        ts1: our_ns,
+    })
+}
+
+/// Our answer to the vehicle's TIMESYNC request `their_ts1`, stamped with our clock (ns).
+pub fn timesync_reply(our_ns: i64, their_ts1: i64) -> MavMessage {
+    MavMessage::TIMESYNC(TIMESYNC_DATA {
+        tc1: our_ns,
+        ts1: their_ts1,
+    })
+}
+
+/// PARAM_REQUEST_READ of parameter `name` (at most 16 characters).
+pub fn param_request_read(to: Target, name: &str) -> MavMessage {
+    let mut id = [0u8; 16];
+    let n = name.len().min(16);
+    id[..n].copy_from_slice(&name.as_bytes()[..n]);
+    MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: to.system,
+        target_component: to.component,
+        param_id: CharArray::new(id),
     })
 }
 
@@ -104,10 +182,15 @@ pub fn encode_into(
 /// Calls `f` with every MAVLink 2 message of `bytes` (a datagram may hold several), skipping
 /// what does not parse; no allocation.
 pub fn for_each(bytes: &[u8], mut f: impl FnMut(&MavMessage)) {
+    for_each_with_header(bytes, |_, m| f(m));
+}
+
+/// [`for_each`] with each message's header (who sent it).
+pub fn for_each_with_header(bytes: &[u8], mut f: impl FnMut(&MavHeader, &MavMessage)) {
     let mut r = PeekReader::new(bytes);
     loop {
         match mavlink::read_v2_msg::<MavMessage, _>(&mut r) {
-            Ok((_, m)) => f(&m),
+            Ok((h, m)) => f(&h, &m),
             Err(mavlink::error::MessageReadError::Io(_)) => return,
             // a bad frame: the reader has moved past its start byte, try the next one
             Err(_) => {}
@@ -121,29 +204,97 @@ pub fn decode(bytes: &[u8]) -> Result<(MavHeader, MavMessage), String> {
     mavlink::read_v2_msg(&mut r).map_err(|e| format!("not a MAVLink 2 frame: {e}"))
 }
 
+/// What one vehicle message told us, beyond the pose (which [`Vehicle`] keeps).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Heard {
+    /// The vehicle's HEARTBEAT.
+    Status(VehicleStatus),
+    /// An answer to our TIMESYNC request: the vehicle's clock `tc1` (ns) at our stamp `ts1`.
+    TimesyncReply {
+        /// The vehicle's clock, ns.
+        tc1: i64,
+        /// Our stamp, echoed, ns.
+        ts1: i64,
+    },
+    /// The vehicle asks us for a TIMESYNC answer to its stamp (ns).
+    TimesyncRequest {
+        /// Its stamp, ns.
+        ts1: i64,
+    },
+    /// A parameter's value: its name (NUL-padded) and value.
+    Param {
+        /// Name.
+        id: [u8; 16],
+        /// Value.
+        value: f32,
+    },
+    /// A COMMAND_ACK: the command and whether it was accepted (duplicates arrive: PX4 may ACK
+    /// one DO_SET_MODE twice).
+    Ack {
+        /// MAV_CMD number.
+        command: u32,
+        /// MAV_RESULT number (0: accepted).
+        result: u32,
+    },
+    /// Something else: the pose (kept in [`Vehicle`]) or a message we do not use.
+    Other,
+}
+
+/// MAV_RESULT_ACCEPTED.
+pub const RESULT_ACCEPTED: u32 = MavResult::MAV_RESULT_ACCEPTED as u32;
+
 /// The vehicle's state, assembled from its messages.
 #[derive(Clone, Debug, Default)]
 pub struct Vehicle {
     attitude: Option<ATTITUDE_QUATERNION_DATA>,
     position: Option<LOCAL_POSITION_NED_DATA>,
+    /// The newest ATTITUDE_TARGET: the attitude setpoint PX4 actually flies.
+    pub attitude_target: Option<ATTITUDE_TARGET_DATA>,
+    /// How many of each pose message arrived: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+    /// ATTITUDE_TARGET.
+    pub counts: [u64; 3],
 }
 
 impl Vehicle {
-    /// Takes one message; returns the status if it was the vehicle's HEARTBEAT.
-    pub fn take(&mut self, msg: &MavMessage) -> Option<VehicleStatus> {
+    /// Takes one message.
+    pub fn take(&mut self, msg: &MavMessage) -> Heard {
         match msg {
             MavMessage::HEARTBEAT(h) if h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID => {
-                Some(VehicleStatus::from_px4(h.base_mode.bits(), h.custom_mode))
+                Heard::Status(VehicleStatus::from_px4(h.base_mode.bits(), h.custom_mode))
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 self.attitude = Some(a.clone());
-                None
+                self.counts[0] += 1;
+                Heard::Other
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 self.position = Some(p.clone());
-                None
+                self.counts[1] += 1;
+                Heard::Other
             }
-            _ => None,
+            MavMessage::ATTITUDE_TARGET(t) => {
+                self.attitude_target = Some(t.clone());
+                self.counts[2] += 1;
+                Heard::Other
+            }
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 => Heard::TimesyncRequest { ts1: t.ts1 },
+            MavMessage::TIMESYNC(t) => Heard::TimesyncReply {
+                tc1: t.tc1,
+                ts1: t.ts1,
+            },
+            MavMessage::PARAM_VALUE(p) => {
+                let mut id = [0u8; 16];
+                id.copy_from_slice(&p.param_id[..]);
+                Heard::Param {
+                    id,
+                    value: p.param_value,
+                }
+            }
+            MavMessage::COMMAND_ACK(a) => Heard::Ack {
+                command: a.command as u32,
+                result: a.result as u32,
+            },
+            _ => Heard::Other,
         }
     }
 
@@ -156,8 +307,16 @@ impl Vehicle {
             velocity: [f(p.vx), f(p.vy), f(p.vz)],
             q: [f(a.q1), f(a.q2), f(a.q3), f(a.q4)],
             body_rates: [f(a.rollspeed), f(a.pitchspeed), f(a.yawspeed)],
+            attitude_time_boot_ms: a.time_boot_ms,
+            position_time_boot_ms: p.time_boot_ms,
         })
     }
+}
+
+/// True when a NUL-padded parameter id is `name`.
+pub fn param_is(id: &[u8; 16], name: &str) -> bool {
+    let n = id.iter().position(|&b| b == 0).unwrap_or(16);
+    &id[..n] == name.as_bytes()
 }
 
 #[cfg(test)]
@@ -178,7 +337,6 @@ mod tests {
     fn an_attitude_target_survives_the_wire_exactly() {
         let t = AttitudeTarget {
             q: [0.9, 0.1, -0.3, 0.2],
-            body_rates: [0.01, -0.02, 0.5],
             thrust: 0.61,
         };
         let bytes = encode(US, &set_attitude_target(&t, PX4, 1234));
@@ -189,15 +347,9 @@ mod tests {
             panic!("{m:?}")
         };
         assert_eq!(d.q, t.q);
-        assert_eq!(
-            [d.body_roll_rate, d.body_pitch_rate, d.body_yaw_rate],
-            t.body_rates
-        );
         assert_eq!((d.thrust, d.time_boot_ms, d.target_system), (0.61, 1234, 1));
-        assert!(
-            d.type_mask.is_empty(),
-            "attitude, rates and thrust all used"
-        );
+        // attitude and thrust used, every body rate ignored (bits 1, 2, 3 of the mask)
+        assert_eq!(d.type_mask.bits(), 0b111);
         // a corrupted frame fails its checksum
         let mut bad = bytes.clone();
         bad[12] ^= 0xff;
@@ -233,16 +385,22 @@ mod tests {
             system_status: MavState::MAV_STATE_ACTIVE,
             mavlink_version: 3,
         });
-        assert_eq!(v.take(&decode(&encode(vehicle, &att)).unwrap().1), None);
+        assert_eq!(
+            v.take(&decode(&encode(vehicle, &att)).unwrap().1),
+            Heard::Other
+        );
         assert!(v.pose().is_none(), "no position yet");
         v.take(&decode(&encode(vehicle, &pos)).unwrap().1);
-        let status = v.take(&decode(&encode(vehicle, &hb)).unwrap().1).unwrap();
+        let Heard::Status(status) = v.take(&decode(&encode(vehicle, &hb)).unwrap().1) else {
+            panic!("a heartbeat is a status")
+        };
         assert!(status.offboard && status.armed);
         let p = v.pose().unwrap();
         assert_eq!(p.position, [1.0, 2.0, -3.0]);
         assert_eq!((p.velocity[2], p.q[0], p.body_rates[0]), (-0.5, 1.0, 0.25));
         // our own heartbeat is not the vehicle's
-        assert_eq!(v.take(&heartbeat()), None);
+        assert_eq!(v.take(&heartbeat()), Heard::Other);
+        assert_eq!(v.counts, [1, 1, 0]);
     }
 
     #[test]
@@ -258,6 +416,62 @@ mod tests {
         let mut names = Vec::new();
         for_each(&datagram, |m| names.push(mavlink::Message::message_name(m)));
         assert_eq!(names, ["HEARTBEAT", "HEARTBEAT"]);
+    }
+
+    #[test]
+    fn timesync_parameters_and_acks_are_told_apart() {
+        let mut v = Vehicle::default();
+        let round = |m: &MavMessage| decode(&encode(US, m)).unwrap().1;
+        assert_eq!(
+            v.take(&round(&timesync_request(77))),
+            Heard::TimesyncRequest { ts1: 77 }
+        );
+        assert_eq!(
+            v.take(&round(&timesync_reply(5, 77))),
+            Heard::TimesyncReply { tc1: 5, ts1: 77 }
+        );
+        let MavMessage::PARAM_REQUEST_READ(r) = round(&param_request_read(PX4, "MPC_THR_HOVER"))
+        else {
+            panic!()
+        };
+        assert_eq!((r.param_index, r.target_system), (-1, 1));
+        let mut id = [0u8; 16];
+        id.copy_from_slice(&r.param_id[..]);
+        assert!(param_is(&id, "MPC_THR_HOVER") && !param_is(&id, "MPC_THR_HOV"));
+        let MavMessage::COMMAND_LONG(c) = round(&set_message_interval(PX4, 31, 4000.0)) else {
+            panic!()
+        };
+        assert_eq!(
+            (c.command, c.param1, c.param2),
+            (MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 31.0, 4000.0)
+        );
+    }
+
+    #[test]
+    fn a_position_target_carries_position_velocity_acceleration_and_yaw() {
+        let t = PositionTarget {
+            position: [1.0, 2.0, -3.0],
+            velocity: [0.5, 0.0, -0.25],
+            acceleration: [0.0, 1.0, 0.0],
+            yaw: 0.3,
+        };
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) =
+            decode(&encode(US, &set_position_target(&t, PX4, 9)))
+                .unwrap()
+                .1
+        else {
+            panic!()
+        };
+        assert_eq!(
+            (d.x, d.y, d.z, d.vx, d.vz, d.afy, d.yaw),
+            (1.0, 2.0, -3.0, 0.5, -0.25, 1.0, 0.3)
+        );
+        assert_eq!(d.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        // everything used but the yaw rate (and no force setpoint)
+        assert_eq!(
+            d.type_mask,
+            PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        );
     }
 
     #[test]

@@ -94,6 +94,9 @@ impl Default for Timing {
 pub struct Offboard {
     /// Where it is.
     pub phase: Phase,
+    /// Whether the bridge may start streaming once the vehicle is heard (true by default; the
+    /// bridge holds it false until it has read the vehicle's parameters it needs).
+    pub ready: bool,
     timing: Timing,
     last_vehicle_ms: Option<u64>,
     last_heartbeat_ms: Option<u64>,
@@ -105,6 +108,7 @@ impl Offboard {
     pub fn new(timing: Timing) -> Self {
         Self {
             phase: Phase::WaitVehicle,
+            ready: true,
             timing,
             last_vehicle_ms: None,
             last_heartbeat_ms: None,
@@ -134,7 +138,7 @@ impl Offboard {
         self.phase = match self.phase {
             Phase::Lost => Phase::Lost,
             _ if silent => Phase::Lost,
-            Phase::WaitVehicle if self.last_vehicle_ms.is_some() => {
+            Phase::WaitVehicle if self.ready && self.last_vehicle_ms.is_some() => {
                 Phase::Streaming { since_ms: now_ms }
             }
             Phase::Streaming { since_ms } if now_ms >= since_ms + t.stream_before_ms => {
@@ -230,6 +234,18 @@ mod tests {
         );
         assert_eq!(h.phase, Phase::Flying);
         assert!(h.tick(2210, None).setpoint);
+    }
+
+    #[test]
+    fn nothing_streams_until_the_bridge_is_ready() {
+        let mut h = Offboard::new(Timing::default());
+        h.ready = false;
+        h.tick(100, Some(OFF));
+        assert!(!h.tick(200, Some(OFF)).setpoint);
+        assert_eq!(h.phase, Phase::WaitVehicle);
+        h.ready = true;
+        assert!(h.tick(300, None).setpoint);
+        assert_eq!(h.phase, Phase::Streaming { since_ms: 300 });
     }
 
     #[test]

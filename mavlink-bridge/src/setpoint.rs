@@ -26,30 +26,95 @@ impl ThrustMap {
     }
 }
 
-/// An attitude target in MAVLink's frames.
+/// An attitude target in MAVLink's frames. No body rates: PX4 would fly them as a competing
+/// rate setpoint, not as feed-forward (see `messages::IGNORE_BODY_RATES`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AttitudeTarget {
     /// Attitude body FRD → world NED (w, x, y, z).
     pub q: [f32; 4],
-    /// Body rates about FRD (roll, pitch, yaw), rad/s: the feed-forward of ξ̇_d.
-    pub body_rates: [f32; 3],
     /// Normalised collective thrust, [0, 1].
     pub thrust: f32,
 }
 
 /// The attitude target of setpoint `sp`.
 pub fn attitude_target(sp: &AttitudeSetpoint, thrust: &ThrustMap) -> AttitudeTarget {
+    attitude_target_led(sp, thrust, &AttitudeLead::default())
+}
+
+/// How far ahead of ξ_d the attitude target is put, per body axis, s: the inverse of the
+/// autopilot's attitude gains. PX4's multicopter attitude controller is a proportional law,
+/// ω_sp = K ⊙ e(q_sp, q) (MC_ROLL_P, MC_PITCH_P, MC_YAW_P), followed by a fast rate loop. A
+/// target ahead of the desired attitude by δ = K⁻¹ ⊙ ω_d (body frame) makes it command
+/// ω_sp = ω_d exactly while the vehicle is on the desired attitude: the body-rate feed-forward
+/// ω_d = W_n ξ̇_d of our exact law, in the one form PX4 applies. Without it, the attitude
+/// trails ξ_d by about 1/K (0.15 s at PX4's default 6.5), which the position loop then sees.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AttitudeLead {
+    /// 1/K per FRD body axis (roll, pitch, yaw), s; zero: no lead.
+    pub seconds: [f64; 3],
+}
+
+impl AttitudeLead {
+    /// The lead for PX4's attitude gains (MC_ROLL_P, MC_PITCH_P, MC_YAW_P), 1/s.
+    pub fn from_gains(roll: f64, pitch: f64, yaw: f64) -> Self {
+        let inv = |k: f64| if k > 0.0 { 1.0 / k } else { 0.0 };
+        Self {
+            seconds: [inv(roll), inv(pitch), inv(yaw)],
+        }
+    }
+}
+
+/// The attitude target of setpoint `sp`, put ahead of ξ_d by `lead` (see [`AttitudeLead`]).
+pub fn attitude_target_led(
+    sp: &AttitudeSetpoint,
+    thrust: &ThrustMap,
+    lead: &AttitudeLead,
+) -> AttitudeTarget {
     let [psi, theta, phi] = sp.xi_d;
     let q_enu = UnitQuaternion::from_euler_angles(phi, theta, psi);
-    let q = attitude_enu_flu_to_ned_frd(&q_enu);
-    let xi = Vector3::from(sp.xi_d);
-    let omega_flu = euler_rate_matrix(&xi) * Vector3::from(sp.xi_d_dot);
-    let w = frd_flu(&omega_flu);
+    let mut q = attitude_enu_flu_to_ned_frd(&q_enu);
+    if lead.seconds.iter().any(|&s| s != 0.0) {
+        let xi = Vector3::from(sp.xi_d);
+        let omega = frd_flu(&(euler_rate_matrix(&xi) * Vector3::from(sp.xi_d_dot)));
+        let delta = omega.component_mul(&Vector3::from(lead.seconds));
+        // a body-frame rotation composes on the right
+        q *= UnitQuaternion::from_scaled_axis(delta);
+    }
     AttitudeTarget {
         q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-        body_rates: [w.x as f32, w.y as f32, w.z as f32],
         thrust: thrust.normalise(sp.thrust) as f32,
     }
+}
+
+/// A position target for the autopilot's own position controller, local NED.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionTarget {
+    /// Position, m.
+    pub position: [f64; 3],
+    /// Velocity feed-forward, m/s.
+    pub velocity: [f64; 3],
+    /// Acceleration feed-forward, m/s².
+    pub acceleration: [f64; 3],
+    /// Yaw, rad (from north, clockwise).
+    pub yaw: f64,
+}
+
+/// The position target of our reference: η_d, η̇_d, η̈_d (world ENU) and ψ_d (from east,
+/// counter-clockwise) in MAVLink's local NED.
+pub fn position_target(pos: &[Vector3<f64>; 3], psi: f64) -> PositionTarget {
+    PositionTarget {
+        position: ned_enu(&pos[0]).into(),
+        velocity: ned_enu(&pos[1]).into(),
+        acceleration: ned_enu(&pos[2]).into(),
+        yaw: yaw_enu_ned(psi),
+    }
+}
+
+/// A heading from east counter-clockwise (ENU ψ) as one from north clockwise (NED yaw), and
+/// back (the map is its own inverse), wrapped to (−π, π].
+pub fn yaw_enu_ned(psi: f64) -> f64 {
+    let y = std::f64::consts::FRAC_PI_2 - psi;
+    y.sin().atan2(y.cos())
 }
 
 /// The autopilot's pose, as MAVLink reports it.
@@ -63,6 +128,27 @@ pub struct PoseNed {
     pub q: [f64; 4],
     /// ATTITUDE_QUATERNION rollspeed, pitchspeed, yawspeed, rad/s (FRD).
     pub body_rates: [f64; 3],
+    /// The vehicle's clock when the attitude was measured, ms since its boot.
+    pub attitude_time_boot_ms: u32,
+    /// The vehicle's clock when the position was estimated, ms since its boot.
+    pub position_time_boot_ms: u32,
+}
+
+impl PoseNed {
+    /// The pose brought forward at constant velocity and body rates, the position by
+    /// `dt_position` and the attitude by `dt_attitude` seconds: how a pose that old is brought
+    /// to now.
+    pub fn predicted(&self, dt_position: f64, dt_attitude: f64) -> Self {
+        let mut p = *self;
+        for i in 0..3 {
+            p.position[i] += self.velocity[i] * dt_position;
+        }
+        let q = vehicle::kinematics::quaternion(&self.q);
+        let dq = UnitQuaternion::from_scaled_axis(Vector3::from(self.body_rates) * dt_attitude);
+        // body rates: the rotation composes on the body side
+        p.q = vehicle::kinematics::quaternion_array(&(q * dq));
+        p
+    }
 }
 
 /// Our estimate of cycle `cycle` at flight time `t` from the autopilot's pose; `near` is the
@@ -110,11 +196,16 @@ mod tests {
             ..Default::default()
         };
         let target = attitude_target(&sp, &MAP);
+        // the body rates ξ̇_d means, as the autopilot would report them flying it
+        let xi = Vector3::from(sp.xi_d);
+        let w = frd_flu(&(euler_rate_matrix(&xi) * Vector3::from(sp.xi_d_dot)));
         let pose = PoseNed {
             position: [1.0, 2.0, -3.0],
             velocity: [0.1, 0.2, -0.3],
             q: target.q.map(f64::from),
-            body_rates: target.body_rates.map(f64::from),
+            body_rates: w.into(),
+            attitude_time_boot_ms: 0,
+            position_time_boot_ms: 0,
         };
         let e = state_estimate(&pose, 7, 0.007, &Vector3::zeros());
         for i in 0..3 {
@@ -128,6 +219,70 @@ mod tests {
         assert_eq!(e.position, [2.0, 1.0, 3.0]);
         assert_eq!(e.velocity, [0.2, 0.1, 0.3]);
         assert!((target.thrust - 0.6).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_position_target_is_our_reference_in_ned() {
+        let pos = [
+            Vector3::new(1.0, 2.0, 3.0),
+            Vector3::new(0.1, 0.2, 0.3),
+            Vector3::new(-1.0, 0.5, 2.0),
+        ];
+        // facing north (ψ = π/2) is NED yaw 0; facing east (ψ = 0) is NED yaw π/2
+        let t = position_target(&pos, std::f64::consts::FRAC_PI_2);
+        assert_eq!(t.position, [2.0, 1.0, -3.0]);
+        assert_eq!(t.velocity, [0.2, 0.1, -0.3]);
+        assert_eq!(t.acceleration, [0.5, -1.0, -2.0]);
+        assert!(t.yaw.abs() < 1e-15);
+        assert!((yaw_enu_ned(0.0) - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+        assert!((yaw_enu_ned(yaw_enu_ned(2.5)) - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_pose_predicted_forward_moves_with_its_velocity_and_rates() {
+        let pose = PoseNed {
+            position: [1.0, 0.0, -2.0],
+            velocity: [2.0, -1.0, 0.5],
+            q: [1.0, 0.0, 0.0, 0.0],
+            body_rates: [0.0, 0.0, 1.0],
+            attitude_time_boot_ms: 0,
+            position_time_boot_ms: 0,
+        };
+        let p = pose.predicted(0.1, 0.1);
+        assert!((p.position[0] - 1.2).abs() < 1e-12 && (p.position[2] + 1.95).abs() < 1e-12);
+        // 0.1 rad of yaw about body z
+        let q = vehicle::kinematics::quaternion(&p.q);
+        assert!((q.angle() - 0.1).abs() < 1e-12 && (q.axis().unwrap().z - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_lead_makes_a_proportional_attitude_law_command_the_desired_rate() {
+        // PX4's law ω_sp = K ⊙ rotation vector of q⁻¹ q_sp, evaluated on the desired attitude
+        let sp = AttitudeSetpoint {
+            xi_d: [1.2, 0.15, -0.1],
+            xi_d_dot: [0.3, -0.4, 0.8],
+            thrust: MAP.hover_n,
+            ..Default::default()
+        };
+        let k = [6.5, 6.5, 2.8];
+        let lead = AttitudeLead::from_gains(k[0], k[1], k[2]);
+        let q = |t: &AttitudeTarget| vehicle::kinematics::quaternion(&t.q.map(f64::from));
+        let on = q(&attitude_target(&sp, &MAP));
+        let led = q(&attitude_target_led(&sp, &MAP, &lead));
+        let e = (on.inverse() * led).scaled_axis();
+        let omega_sp = Vector3::new(k[0] * e.x, k[1] * e.y, k[2] * e.z);
+        let xi = Vector3::from(sp.xi_d);
+        let omega_d = frd_flu(&(euler_rate_matrix(&xi) * Vector3::from(sp.xi_d_dot)));
+        // f32 on the wire
+        assert!(
+            (omega_sp - omega_d).norm() < 1e-5 * (1.0 + omega_d.norm()),
+            "{omega_sp} vs {omega_d}"
+        );
+        // no lead: the plain target
+        assert_eq!(
+            attitude_target_led(&sp, &MAP, &AttitudeLead::default()),
+            attitude_target(&sp, &MAP)
+        );
     }
 
     #[test]

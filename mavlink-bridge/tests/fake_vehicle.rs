@@ -1,14 +1,17 @@
 //! The bridge process against a MAVLink endpoint that speaks the protocol: a fake PX4 in this
 //! test (UDP, MAVLink 2, heartbeats with mode and arming, pose at 50 Hz, DO_SET_MODE and
-//! ARM_DISARM honoured) and the rest of the pipeline played by this test over iceoryx2.
-//! Limits, honestly: the fake vehicle does not fly — its pose is constant, it does not check
-//! PX4's setpoint-rate rule beyond counting, and nothing here is PX4's own code; it proves the
-//! handshake, the message contents, the frames and the link-loss failsafe, not a flight.
+//! ARM_DISARM honoured and each ACKed twice, PARAM_VALUE answers, TIMESYNC answers) and the
+//! rest of the pipeline played by this test over iceoryx2. It is kept for what the real PX4
+//! (cascade/tests/px4_sitl.rs) cannot be made to do on demand: stop its heartbeats mid-flight,
+//! report a hover throttle or a mass that contradicts the config. Nothing here is PX4's own
+//! code and the fake does not fly; it proves the handshake, the message contents, the frames,
+//! the parameter checks and the link-loss failsafe, not a flight.
 
 use mavlink::MavHeader;
 use mavlink::common::{
-    ATTITUDE_QUATERNION_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd,
-    MavMessage, MavModeFlag, MavState, MavType,
+    ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavResult, MavState, MavType,
+    PARAM_VALUE_DATA, TIMESYNC_DATA,
 };
 use mavlink_bridge::messages;
 use protocol::services::Channel;
@@ -26,11 +29,80 @@ struct Seen {
     targets: Vec<(f64, [f32; 4], f32)>,
 }
 
-#[test]
-fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
+/// The fake vehicle's parameters: MPC_THR_HOVER and SIH_MASS.
+#[derive(Clone, Copy)]
+struct FakeParams {
+    hover: f32,
+    mass: f32,
+}
+
+fn param_value(name: &str, value: f32) -> MavMessage {
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+        param_value: value,
+        param_count: 1,
+        param_index: 0,
+        param_id: id.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
+}
+
+fn ack(command: MavCmd) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result: MavResult::MAV_RESULT_ACCEPTED,
+    })
+}
+
+/// The fake vehicle's answers to one of the bridge's messages at time `t` (its clock: ms
+/// since t0, as PX4 counts from its boot).
+fn answers(m: &MavMessage, t: f64, params: FakeParams) -> Vec<MavMessage> {
+    match m {
+        MavMessage::PARAM_REQUEST_READ(r) => {
+            let mut id = [0u8; 16];
+            id.copy_from_slice(&r.param_id[..]);
+            if messages::param_is(&id, "MPC_THR_HOVER") {
+                vec![param_value("MPC_THR_HOVER", params.hover)]
+            } else if messages::param_is(&id, "SIH_MASS") {
+                vec![param_value("SIH_MASS", params.mass)]
+            } else if let Some((n, v)) =
+                [("MC_ROLL_P", 6.5), ("MC_PITCH_P", 6.5), ("MC_YAW_P", 2.8)]
+                    .into_iter()
+                    .find(|(n, _)| messages::param_is(&id, n))
+            {
+                vec![param_value(n, v)]
+            } else {
+                vec![]
+            }
+        }
+        MavMessage::TIMESYNC(s) if s.tc1 == 0 => vec![MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: (t * 1e9) as i64 + 1,
+            ts1: s.ts1,
+        })],
+        // PX4 may ACK a DO_SET_MODE twice
+        MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+            vec![ack(c.command), ack(c.command)]
+        }
+        MavMessage::COMMAND_LONG(c) => vec![ack(c.command)],
+        _ => vec![],
+    }
+}
+
+/// Runs the bridge (with `extra` arguments) against a fake vehicle that answers with `params`
+/// and sends heartbeats for `heartbeats_s`; returns its exit status, its stderr, what the
+/// fake saw and the truth samples.
+fn run(
+    params: FakeParams,
+    heartbeats_s: f64,
+    extra: &[&str],
+) -> (std::process::ExitStatus, String, Seen, Vec<PlantSample>) {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
     let config = format!("{root}/configs/lmi-designed.toml");
-    let domain = format!("mavtest{}", std::process::id());
+    // one domain per run: the tests of this file run side by side
+    static RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let domain = format!("mavtest{}x{run}", std::process::id());
     let vehicle = UdpSocket::bind("127.0.0.1:0").unwrap();
     vehicle
         .set_read_timeout(Some(Duration::from_millis(5)))
@@ -52,12 +124,13 @@ fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
     let mut bridge = std::process::Command::new(env!("CARGO_BIN_EXE_mavlink-bridge"))
         .args(["--config", &config, "--domain", &domain, "--duration", "3"])
         .args(["--listen", &bridge_addr, "--link-timeout-ms", "300"])
+        .args(extra)
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     let seen = Arc::new(Mutex::new(Seen::default()));
     let t0 = Instant::now();
-    let cut_heartbeats_at = 2.0;
+    let cut_heartbeats_at = heartbeats_s;
     // the fake PX4
     let fake = {
         let seen = seen.clone();
@@ -106,6 +179,11 @@ fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
                 }
                 if let Ok((n, _)) = vehicle.recv_from(&mut buf) {
                     let mut s = seen.lock().unwrap();
+                    messages::for_each(&buf[..n], |m| {
+                        for a in answers(m, t, params) {
+                            let _ = vehicle.send_to(&messages::encode(h, &a), &bridge_addr);
+                        }
+                    });
                     messages::for_each(&buf[..n], |m| match m {
                         MavMessage::COMMAND_LONG(c)
                             // PX4 takes offboard only while setpoints stream
@@ -167,8 +245,20 @@ fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
         .unwrap()
         .read_to_string(&mut err)
         .unwrap();
+    let s = std::mem::take(&mut *seen.lock().unwrap());
+    (status, err, s, samples)
+}
+
+const AGREEING: FakeParams = FakeParams {
+    hover: 0.4,
+    mass: 2.335,
+};
+
+#[test]
+fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
+    let (status, err, s, samples) = run(AGREEING, 2.0, &[]);
+    let cut_heartbeats_at = 2.0;
     assert!(status.success(), "{err}");
-    let s = seen.lock().unwrap();
     // the handshake: setpoints first, offboard after them, armed after offboard, flying
     let (first, off, arm) = (
         s.first_target_at.expect("setpoints streamed"),
@@ -183,12 +273,14 @@ fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
     assert!(off >= first + 0.9 && arm > off, "{s:?}");
     assert!(err.contains("Flying") && err.contains("Lost"), "{err}");
     // our hover setpoint as the vehicle reads it: level, facing north, the hover throttle
+    // the vehicle reported (0.4, not the 0.5 of PX4's default)
     let (_, q, thrust) = s.targets[s.targets.len() / 2];
     assert!(
         (q[0] - 1.0).abs() < 1e-6 && q[1..].iter().all(|v| v.abs() < 1e-6),
         "{q:?}"
     );
-    assert!((thrust - 0.5).abs() < 1e-6, "{thrust}");
+    assert!((thrust - 0.4).abs() < 1e-6, "{thrust}");
+    assert!(err.contains("MPC_THR_HOVER is 0.400"), "{err}");
     // no setpoint after the link was lost (heartbeats cut at 2 s, timeout 0.3 s)
     let last_target = s.targets.last().unwrap().0;
     assert!(
@@ -201,4 +293,26 @@ fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
     assert!((p.euler[0] - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
     assert!(p.header.has(flags::FAILSAFE));
     assert!(!samples[samples.len() / 4].header.has(flags::FAILSAFE));
+}
+
+#[test]
+fn a_hover_throttle_or_a_mass_that_contradicts_the_vehicle_is_refused() {
+    let (status, err, s, _) = run(AGREEING, 3.0, &["--hover-throttle", "0.6"]);
+    assert!(!status.success());
+    assert!(
+        err.contains("--hover-throttle 0.6 contradicts the vehicle's MPC_THR_HOVER 0.400"),
+        "{err}"
+    );
+    assert!(s.targets.is_empty(), "nothing flew");
+    let heavy = FakeParams {
+        hover: 0.4,
+        mass: 1.0,
+    };
+    let (status, err, s, _) = run(heavy, 3.0, &[]);
+    assert!(!status.success());
+    assert!(
+        err.contains("vehicle.mass_kg = 2.335") && err.contains("SIH_MASS is 1.000 kg"),
+        "{err}"
+    );
+    assert!(s.targets.is_empty(), "nothing flew");
 }

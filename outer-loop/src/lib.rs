@@ -9,6 +9,7 @@
 //!
 //! [`OuterLoop`] is the stage: a pure step from [`StateEstimate`] to [`AttitudeSetpoint`].
 
+pub mod limits;
 pub mod octo_0level;
 pub mod octo_1level;
 pub mod quad_1level;
@@ -20,6 +21,7 @@ use std::f64::consts::TAU;
 use trajectory::{Reference, Trajectory};
 use vehicle::jet::Jet;
 
+pub use limits::CommandLimits;
 pub use octo_0level::Octo0Level;
 pub use octo_1level::Octo1Level;
 pub use quad_1level::Quad1Level;
@@ -100,12 +102,12 @@ pub enum OuterLaw {
 }
 
 impl OuterLaw {
-    /// Evaluates the law.
-    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+    /// Evaluates the law within `limits` (the exact law while its demand is within them).
+    pub fn evaluate(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput {
         match self {
-            OuterLaw::Quad1Level(l) => l.evaluate(k, r),
-            OuterLaw::Octo0Level(l) => l.evaluate(k, r),
-            OuterLaw::Octo1Level(l) => l.evaluate(k, r),
+            OuterLaw::Quad1Level(l) => l.evaluate_limited(k, r, limits),
+            OuterLaw::Octo0Level(l) => l.evaluate_limited(k, r, limits),
+            OuterLaw::Octo1Level(l) => l.evaluate_limited(k, r, limits),
         }
     }
 
@@ -114,54 +116,6 @@ impl OuterLaw {
             OuterLaw::Quad1Level(l) => (l.mass, l.g),
             OuterLaw::Octo0Level(l) => (l.mass, l.g),
             OuterLaw::Octo1Level(l) => (l.mass, l.g),
-        }
-    }
-}
-
-/// What the vehicle can do: the outer loop never asks for more (`None`: no limit, the exact
-/// law as the paper flies it).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct CommandLimits {
-    /// Largest tilt of the body z axis from the vertical, acos(cos θ cos φ), rad.
-    pub max_tilt_rad: Option<f64>,
-    /// Largest ‖U‖ (the quadrotor's thrust u), N.
-    pub max_thrust_n: Option<f64>,
-}
-
-/// Bisection steps of the tilt scaling: 2⁻⁴⁰ of the angle, far below any sensor.
-const TILT_BISECTION_STEPS: usize = 40;
-
-impl CommandLimits {
-    /// Scales θ_d, φ_d back to the tilt limit and U to the thrust limit, flagging each; an
-    /// output within both is returned untouched (bit for bit the exact law).
-    pub fn saturate(&self, out: &mut LawOutput) {
-        if let Some(max) = self.max_tilt_rad {
-            let (th, ph) = (out.xi_d[1].v, out.xi_d[2].v);
-            let tilt = |s: f64| ((s * th).cos() * (s * ph).cos()).clamp(-1.0, 1.0).acos();
-            if tilt(1.0) > max {
-                // tilt(0) = 0 <= max: the bisection keeps tilt(lo) <= max < tilt(hi)
-                let (mut lo, mut hi) = (0.0, 1.0);
-                for _ in 0..TILT_BISECTION_STEPS {
-                    let mid = 0.5 * (lo + hi);
-                    if tilt(mid) > max {
-                        hi = mid;
-                    } else {
-                        lo = mid;
-                    }
-                }
-                out.xi_d[1] = Jet::constant(lo * th);
-                out.xi_d[2] = Jet::constant(lo * ph);
-                out.flags |= flags::TILT_SATURATED;
-            }
-        }
-        if let Some(max) = self.max_thrust_n {
-            let n = out.force_body.norm();
-            if n > max {
-                let s = max / n;
-                out.force_body *= s;
-                out.thrust *= s;
-                out.flags |= flags::THRUST_SATURATED;
-            }
         }
     }
 }
@@ -188,6 +142,11 @@ impl OuterLoop {
         }
     }
 
+    /// The law, to change (tests compare a law with a changed model).
+    pub fn law_mut(&mut self) -> &mut OuterLaw {
+        &mut self.law
+    }
+
     /// The same stage, never commanding beyond `limits`.
     pub fn with_limits(mut self, limits: CommandLimits) -> Self {
         self.limits = limits;
@@ -206,7 +165,7 @@ impl OuterLoop {
         let r = self.reference(t);
         let k = Kinematic::from(state);
         let (mut out, invalid) = if k.is_finite() && t.is_finite() {
-            (self.law.evaluate(&k, &r), false)
+            (self.law.evaluate(&k, &r, &self.limits), false)
         } else {
             (self.fallback(&r), true)
         };
@@ -215,7 +174,6 @@ impl OuterLoop {
             out = self.fallback(&r);
             out.flags |= f | flags::INVALID_INPUT;
         }
-        self.limits.saturate(&mut out);
         let e = r.pos[0] - k.eta;
         AttitudeSetpoint {
             header: Header {
@@ -284,6 +242,7 @@ mod tests {
             mass: 2.335,
             g: 9.81,
             gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
+            drag: 0.0,
         });
         let stage = OuterLoop::new(
             law,
@@ -312,6 +271,7 @@ mod tests {
             mass: 2.335,
             g: 9.81,
             gains: PdGains::diagonal([4.0, 4.0, 6.0], [4.0, 4.0, 5.0]),
+            drag: 0.0,
         });
         let hover = Trajectory::Hover {
             position: Vector3::new(0.0, 0.0, 1.0),
@@ -328,34 +288,55 @@ mod tests {
     }
 
     #[test]
-    fn limits_leave_a_feasible_setpoint_untouched_and_scale_an_infeasible_one_to_the_limit() {
+    fn limits_leave_a_feasible_setpoint_untouched_and_cut_an_infeasible_one_altitude_first() {
+        let (m, g) = (2.335, 9.81);
         let limits = CommandLimits {
             max_tilt_rad: Some(30f64.to_radians()),
-            max_thrust_n: Some(1.5 * 2.335 * 9.81),
+            max_thrust_n: Some(1.5 * m * g),
         };
         let (free, held) = (hover_stage(CommandLimits::default()), hover_stage(limits));
         // 1 cm off: well inside both limits, the exact law bit for bit
         let near = at([0.01, -0.01, 1.0]);
         assert_eq!(free.evaluate(&near), held.evaluate(&near));
-        // 40 m off in x and y, 5 m low: the exact law asks for a steep tilt and a large thrust
-        let far = at([40.0, -30.0, -4.0]);
-        let (a, b) = (free.evaluate(&far), held.evaluate(&far));
         let tilt = |sp: &AttitudeSetpoint| (sp.xi_d[1].cos() * sp.xi_d[2].cos()).acos();
-        assert!(tilt(&a) > 30f64.to_radians() && a.thrust > 1.5 * 2.335 * 9.81);
-        assert!(
-            b.header
-                .has(flags::TILT_SATURATED | flags::THRUST_SATURATED)
-        );
+        let vertical = |sp: &AttitudeSetpoint| sp.thrust * sp.xi_d[1].cos() * sp.xi_d[2].cos();
+        // 40 m off sideways at the right height: the exact law tilts steeply with a large
+        // thrust; the limited one tilts to the limit, and while the vehicle is still level its
+        // thrust is just the vertical force asked (m g), not m‖w‖ along a tilted axis
+        let far = at([40.0, -30.0, 1.0]);
+        let (a, b) = (free.evaluate(&far), held.evaluate(&far));
+        assert!(tilt(&a) > 30f64.to_radians() && a.thrust > 1.5 * m * g);
+        assert!(b.header.has(flags::TILT_SATURATED));
         assert!((tilt(&b) - 30f64.to_radians()).abs() < 1e-9, "{}", tilt(&b));
-        // the same direction of tilt, held still while saturated
-        assert!((b.xi_d[1] / b.xi_d[2] - a.xi_d[1] / a.xi_d[2]).abs() < 1e-12);
-        assert_eq!(
-            [b.xi_d_dot[1], b.xi_d_dot[2], b.xi_d_ddot[1], b.xi_d_ddot[2]],
-            [0.0; 4]
+        assert!((b.thrust - m * g).abs() < 1e-9, "{}", b.thrust);
+        // once the vehicle has the commanded attitude, the thrust along it gives m g upward
+        let mut tilted = far;
+        tilted.euler = [b.xi_d[0], b.xi_d[1], b.xi_d[2]];
+        let b = held.evaluate(&tilted);
+        assert!((vertical(&b) - m * g).abs() < 1e-9, "{}", vertical(&b));
+        // the thrust axis leans the same way
+        let lean = |sp: &AttitudeSetpoint| {
+            let b3 = vehicle::kinematics::thrust_axis(sp.xi_d);
+            b3[1].atan2(b3[0])
+        };
+        assert!(
+            (lean(&a) - lean(&b)).abs() < 1e-9,
+            "{} {}",
+            lean(&a),
+            lean(&b)
         );
-        assert!((b.thrust - 1.5 * 2.335 * 9.81).abs() < 1e-9);
-        let n = Vector3::from(b.force_body).norm();
-        assert!((n - b.thrust).abs() < 1e-9);
+        // 5 m low as well: the climb takes the whole thrust, nothing is left to tilt
+        let low = at([40.0, -30.0, -4.0]);
+        let c = held.evaluate(&low);
+        assert!(c.header.has(flags::THRUST_SATURATED));
+        assert!((c.thrust - 1.5 * m * g).abs() < 1e-9 && tilt(&c) < 1e-9);
+        // 30 m high and far off: no climb — the vertical force is the floor, not m‖w‖
+        let high = at([40.0, -30.0, 31.0]);
+        let d = held.evaluate(&high);
+        assert!(vertical(&d) <= limits::MIN_VERTICAL_FRACTION_OF_G * m * g + 1e-9);
+        assert!(tilt(&d) <= 30f64.to_radians() + 1e-9);
+        let n = Vector3::from(d.force_body).norm();
+        assert!((n - d.thrust).abs() < 1e-9);
     }
 
     #[test]

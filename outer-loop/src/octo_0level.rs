@@ -4,6 +4,7 @@
 //! U = m R(ξ)ᵀ (v + g e₃) (the printed (41) is not; see NOTES.md). The attitude is held at
 //! zero by the PD (42) — the inner loop (21) with ξ_d ≡ 0.
 
+use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
 use crate::{Kinematic, LawOutput};
 use nalgebra::Vector3;
@@ -24,18 +25,35 @@ pub struct Octo0Level {
 }
 
 impl Octo0Level {
-    /// Evaluates the law at state `k` and reference `r`.
+    /// Evaluates the law at state `k` and reference `r`: the exact law, no limits.
     pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+        self.evaluate_limited(k, r, &CommandLimits::default())
+    }
+
+    /// Evaluates the law within `limits`. The attitude is held level, so only the thrust
+    /// limit acts: ‖U‖ = m‖w‖ (R is a rotation) and w is cut back altitude first
+    /// ([`crate::limits`]); inside the limit, bit for bit the exact law.
+    pub fn evaluate_limited(
+        &self,
+        k: &Kinematic,
+        r: &Reference,
+        limits: &CommandLimits,
+    ) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let v = r.pos[2] + kp * (r.pos[0] - k.eta) + kv * (r.pos[1] - k.eta_dot);
-        let u = self.mass * rotation(&k.xi).transpose() * (v + Vector3::z() * self.g);
+        let w = v + Vector3::z() * self.g;
+        let limits = limits.thrust_only();
+        let cut = limits.allocate(self.mass, self.g, w.map(Jet::constant).into());
+        let (w, limit_flags) = cut.map_or((w, 0), |a| (a.w.map(|j| j.v).into(), a.flags));
+        let u = self.mass * rotation(&k.xi).transpose() * w;
         // Rotors push along +body z only; the reduced model (39) has no such limit, so the
         // exact U is kept and the condition flagged.
-        let flags = if u.z <= 0.0 {
-            flags::NEGATIVE_THRUST
-        } else {
-            0
-        };
+        let flags = limit_flags
+            | if u.z <= 0.0 {
+                flags::NEGATIVE_THRUST
+            } else {
+                0
+            };
         LawOutput {
             xi_d: [Jet::constant(0.0); 3],
             thrust: u.z,

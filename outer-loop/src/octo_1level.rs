@@ -7,6 +7,7 @@
 //! m R(ψ, θ_d, φ)ᵀ (v + g e₃). ψ_d = φ_d = 0; θ̇_d = v̇_z and θ̈_d = v̈_z, with ë and e⃛ from
 //! the plant model (39) at the current state and input.
 
+use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
 use crate::{Kinematic, LawOutput};
 use nalgebra::Vector3;
@@ -50,13 +51,51 @@ pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3])
 }
 
 impl Octo1Level {
-    /// Evaluates the law at state `k` and reference `r`.
+    /// Evaluates the law at state `k` and reference `r`: the exact law, no limits.
     pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
-        let (m, g) = (self.mass, self.g);
+        self.evaluate_limited(k, r, &CommandLimits::default())
+    }
+
+    /// Evaluates the law within `limits`. Here the tilt is θ_d = v_z itself (44c), so a tilt
+    /// limit clamps the vertical channel's fictitious input (held while clamped); a thrust
+    /// limit cuts U back with u_z first ([`cut_body_force`]). Inside both, bit for bit the
+    /// exact law.
+    pub fn evaluate_limited(
+        &self,
+        k: &Kinematic,
+        r: &Reference,
+        limits: &CommandLimits,
+    ) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let e = r.pos[0] - k.eta;
         let e_dot = r.pos[1] - k.eta_dot;
-        let v0 = r.pos[2] + kp * e + kv * e_dot;
+        let mut v0 = r.pos[2] + kp * e + kv * e_dot;
+        let tilt_cut = limits.max_tilt_rad.filter(|a| v0.z.abs() > *a);
+        if let Some(a) = tilt_cut {
+            v0.z = a.copysign(v0.z);
+        }
+        let out = self.solve(k, r, v0, tilt_cut.is_some());
+        let mut out = LawOutput {
+            flags: out.flags | tilt_cut.map_or(0, |_| flags::TILT_SATURATED),
+            ..out
+        };
+        if let Some(u) = limits
+            .max_thrust_n
+            .and_then(|max| cut_body_force(out.force_body, max))
+        {
+            out.force_body = u;
+            out.thrust = u.z;
+            out.flags |= flags::THRUST_SATURATED;
+        }
+        out
+    }
+
+    /// (43)–(44) for the outer input v0 (θ_d = v0_z); `held`: θ_d is clamped, its
+    /// derivatives are zero.
+    fn solve(&self, k: &Kinematic, r: &Reference, v0: Vector3<f64>, held: bool) -> LawOutput {
+        let (m, g) = (self.mass, self.g);
+        let PdGains { kp, kv } = self.gains;
+        let e_dot = r.pos[1] - k.eta_dot;
         let w0 = v0 + Vector3::z() * g;
         let theta_d = v0.z; // (44c)
         let xi = [k.xi[0], k.xi[1], k.xi[2]];
@@ -78,7 +117,10 @@ impl Octo1Level {
         };
         let eta_ddot = Vector3::from(octorotor_accel(m, g, xi, u0));
         let e_ddot = r.pos[2] - eta_ddot;
-        let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
+        let mut v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
+        if held {
+            v1.z = 0.0;
+        }
         // U̇ from the same formula on first-order jets (ψ, θ, φ measured; θ_d, w designed)
         let xi_j = jet3(xi, k.xi_dot.into(), [0.0; 3]);
         let w_j = jet3(w0.into(), v1.into(), [0.0; 3]);
@@ -86,7 +128,10 @@ impl Octo1Level {
             .unwrap_or([Jet::default(); 3]);
         let jerk = octorotor_accel(m, g, xi_j, u_j).map(|a| a.d);
         let e_dddot = r.pos[3] - Vector3::from(jerk);
-        let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
+        let mut v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
+        if held {
+            v2.z = 0.0;
+        }
         let u = Vector3::from(u0);
         LawOutput {
             xi_d: [
@@ -103,6 +148,19 @@ impl Octo1Level {
             },
         }
     }
+}
+
+/// U cut back to ‖U‖ ≤ `max` (N) with u_z first: u_z clamped to `max`, (u_x, u_y) shortened
+/// to what is left in their direction; `None` when ‖U‖ ≤ `max`.
+pub fn cut_body_force(u: Vector3<f64>, max: f64) -> Option<Vector3<f64>> {
+    if u.norm() <= max {
+        return None;
+    }
+    let uz = u.z.min(max);
+    let left = (max * max - uz * uz).max(0.0).sqrt();
+    let h = u.xy().norm();
+    let s = if h > left { left / h } else { 1.0 };
+    Some(Vector3::new(u.x * s, u.y * s, uz))
 }
 
 #[cfg(test)]

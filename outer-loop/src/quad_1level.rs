@@ -7,6 +7,7 @@
 //! reference's yaw). Evaluated on [`Jet`]s, this gives ξ̇_d and ξ̈_d exactly from ẇ, ẅ, which
 //! need ë and e⃛ from the plant model (28) at the current state and thrust.
 
+use crate::limits::{CommandLimits, flown_thrust};
 use crate::trajectory::Reference;
 use crate::{Kinematic, LawOutput, nearest_copy};
 use nalgebra::Vector3;
@@ -29,6 +30,9 @@ pub struct Quad1Level {
     pub g: f64,
     /// K_pη, K_vη of (20).
     pub gains: PdGains,
+    /// Linear drag over mass c/m, 1/s: the model is m η̈ = u b₃ − m g e₃ − c η̇, and the law
+    /// asks (u/m) b₃ = v + g e₃ + (c/m) η̇, still exact (0: the paper's model).
+    pub drag: f64,
 }
 
 /// Thrust u and desired attitude angles (with derivatives) for specific force `w` (jets) and
@@ -51,37 +55,74 @@ pub fn solve_attitude(mass: f64, w: [Jet; 3], psi: Jet) -> Option<(Jet, Jet, Jet
 }
 
 impl Quad1Level {
-    /// Evaluates the law at state `k` and reference `r`.
+    /// Evaluates the law at state `k` and reference `r`: the exact law, no limits.
     pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+        self.evaluate_limited(k, r, &CommandLimits::default())
+    }
+
+    /// Evaluates the law at state `k` and reference `r` within `limits`: bit for bit the
+    /// exact law while w is within them, else the attitude and thrust of the specific force
+    /// cut back altitude first ([`crate::limits`]), with the exact derivatives of that.
+    pub fn evaluate_limited(
+        &self,
+        k: &Kinematic,
+        r: &Reference,
+        limits: &CommandLimits,
+    ) -> LawOutput {
         let (m, g) = (self.mass, self.g);
         let PdGains { kp, kv } = self.gains;
         let e = r.pos[0] - k.eta;
         let e_dot = r.pos[1] - k.eta_dot;
         let v0 = r.pos[2] + kp * e + kv * e_dot;
-        let w0 = v0 + Vector3::z() * g;
+        let d = self.drag;
+        // the drag's share of w and of its derivatives (no arithmetic without drag: the
+        // paper's law bit for bit)
+        let with_drag = |v: Vector3<f64>, eta_derivative: Vector3<f64>| {
+            if d == 0.0 { v } else { v + eta_derivative * d }
+        };
+        let w0 = with_drag(v0, k.eta_dot) + Vector3::z() * g;
+        let cut = |w: [Jet; 3]| limits.allocate(m, g, w);
         let norm = w0.norm();
-        let u0 = m * norm;
-        // order of NOTES.md: v → u → ë → v̇ → u̇ → e⃛ → v̈
         let xi = [k.xi[0], k.xi[1], k.xi[2]];
-        let eta_ddot = Vector3::from(quadrotor_accel(m, g, xi, u0));
+        let xi_jet = jet3(xi, k.xi_dot.into(), [0.0; 3]);
+        // the thrust flown: m‖w‖ of the exact law, or for the cut-back w at the attitude flown
+        let b3z = xi_jet[1].cos() * xi_jet[2].cos();
+        let limited = cut(jet3(w0.into(), [0.0; 3], [0.0; 3]));
+        let u0 = limited.map_or(m * norm, |a| m * flown_thrust(&a.w, b3z).v);
+        // order of NOTES.md: v → u → ë → v̇ → u̇ → e⃛ → v̈
+        let eta_ddot = with_drag(Vector3::from(quadrotor_accel(m, g, xi, u0)), -k.eta_dot);
         let e_ddot = r.pos[2] - eta_ddot;
         let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
-        let u1 = m * w0.dot(&v1) / norm;
-        let xi_jet = jet3(xi, k.xi_dot.into(), [0.0; 3]);
+        let w1 = with_drag(v1, eta_ddot);
+        let u1 = match limited {
+            None => m * w0.dot(&w1) / norm,
+            Some(_) => {
+                let first = jet3(w0.into(), w1.into(), [0.0; 3]);
+                cut(first).map_or(m * w0.dot(&w1) / norm, |a| m * flown_thrust(&a.w, b3z).d)
+            }
+        };
         let jerk = quadrotor_accel(m, g, xi_jet, Jet::new(u0, u1, 0.0)).map(|a| a.d);
-        let e_dddot = r.pos[3] - Vector3::from(jerk);
+        let jerk = with_drag(Vector3::from(jerk), -eta_ddot);
+        let e_dddot = r.pos[3] - jerk;
         let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
-        let w = jet3(w0.into(), v1.into(), v2.into());
+        let w2 = with_drag(v2, jerk);
+        let w = jet3(w0.into(), w1.into(), w2.into());
+        let (w, limit_flags) = match cut(w) {
+            Some(a) => (a.w, a.flags),
+            None => (w, 0),
+        };
         let psi = Jet::new(r.yaw[0], r.yaw[1], r.yaw[2]);
         match solve_attitude(m, w, psi) {
             Some((u, theta, phi)) if u.is_finite() && theta.is_finite() && phi.is_finite() => {
                 let theta = nearest_copy(theta, k.xi[1]);
                 let phi = nearest_copy(phi, k.xi[2]);
+                // limited: the thrust for the attitude flown (u0), else the exact m‖w‖
+                let u = if limit_flags == 0 { u.v } else { u0 };
                 LawOutput {
                     xi_d: [psi, theta, phi],
-                    thrust: u.v,
-                    force_body: Vector3::new(0.0, 0.0, u.v),
-                    flags: 0,
+                    thrust: u,
+                    force_body: Vector3::new(0.0, 0.0, u),
+                    flags: limit_flags,
                 }
             }
             // Free fall or horizontal thrust: hold level at the commanded thrust, flagged.
@@ -95,7 +136,7 @@ impl Quad1Level {
                     ],
                     thrust: u,
                     force_body: Vector3::new(0.0, 0.0, u),
-                    flags: flags::SINGULAR,
+                    flags: flags::SINGULAR | limit_flags,
                 }
             }
         }
@@ -154,6 +195,7 @@ mod tests {
             mass: 2.335,
             g: 9.81,
             gains: PdGains::diagonal([0.0; 3], [0.0; 3]),
+            drag: 0.0,
         };
         let k = Kinematic::default();
         // reference acceleration −g e₃: free fall, w = 0

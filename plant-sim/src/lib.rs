@@ -145,7 +145,7 @@ impl Schedule {
 #[derive(Clone, Debug)]
 pub enum Plant {
     /// The paper's reduced model (12) or (39): ξ̈ = τ̃, no limits.
-    Reduced(ReducedPlant),
+    Reduced(Box<ReducedPlant>),
     /// Rigid body with rotors.
     RigidBody(Box<RigidBodyPlant>),
 }

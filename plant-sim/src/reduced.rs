@@ -24,6 +24,8 @@ pub struct ReducedPlant {
     kind: ReducedKind,
     mass: f64,
     g: f64,
+    /// Linear drag c, N·s/m (world-frame force −c η̇).
+    drag: f64,
     t: f64,
     x: State,
     /// Body force of the last step's command (the IMU's specific force).
@@ -45,11 +47,18 @@ impl ReducedPlant {
             kind,
             mass,
             g,
+            drag: 0.0,
             t: 0.0,
             x,
             last_force: Vector3::zeros(),
             imu: ImuMean::default(),
         }
+    }
+
+    /// The same plant with a linear drag c (N·s/m): a world-frame force −c η̇.
+    pub fn with_drag(mut self, c: f64) -> Self {
+        self.drag = c;
+        self
     }
 
     /// The body force U of command `u` ((0, 0, u) on the quadrotor).
@@ -88,7 +97,11 @@ impl ReducedPlant {
         let mut dx = State::zeros();
         for i in 0..3 {
             dx[i] = x[3 + i];
-            dx[3 + i] = acc[i];
+            dx[3 + i] = if self.drag == 0.0 {
+                acc[i]
+            } else {
+                acc[i] - self.drag / self.mass * x[3 + i]
+            };
             dx[6 + i] = x[9 + i];
             dx[9 + i] = u.tau_tilde[i]; // ξ̈ = τ̃
         }

@@ -66,10 +66,15 @@ impl RigidBodyPlant {
         }
     }
 
-    /// Body rate ω and specific force F_b/m of state `x` under `cmd` (rotor thrust only: no
-    /// drag is modelled, so this is what an accelerometer reads).
+    /// Body rate ω and specific force of state `x` under `cmd`: what an accelerometer reads,
+    /// the rotors' force and the drag (when configured) over the mass, in the body frame.
     fn imu_of(&self, x: &State, cmd: &ActuatorCommand) -> (Vector3<f64>, Vector3<f64>) {
-        let (f, _) = self.mixer.wrench(&self.rotor_speeds(x, cmd));
+        let (mut f, _) = self.mixer.wrench(&self.rotor_speeds(x, cmd));
+        let c = self.params.linear_drag;
+        if c != 0.0 {
+            let v: Vector3<f64> = x.fixed_rows::<3>(V).into();
+            f -= Self::quaternion(x).inverse() * v * c;
+        }
         (x.fixed_rows::<3>(W).into(), f / self.params.mass)
     }
 
@@ -107,7 +112,10 @@ impl RigidBodyPlant {
         let v: Vector3<f64> = x.fixed_rows::<3>(V).into();
         let w: Vector3<f64> = x.fixed_rows::<3>(W).into();
         let inertia = Vector3::from(p.inertia);
-        let acc = q * force_b / p.mass - Vector3::z() * p.g;
+        let mut acc = q * force_b / p.mass - Vector3::z() * p.g;
+        if p.linear_drag != 0.0 {
+            acc -= v * (p.linear_drag / p.mass);
+        }
         let iw = inertia.component_mul(&w);
         let w_dot = (torque_b - w.cross(&iw)).component_div(&inertia);
         let qd = Quaternion::new(x[Q], x[Q + 1], x[Q + 2], x[Q + 3])

@@ -159,10 +159,12 @@ pub mod flags {
     /// flights of `controller.continuous` configs): stages answer with `Stage::evaluate`,
     /// which changes no state, and the logger ignores it.
     pub const EVALUATION: u32 = 1 << 8;
-    /// The law's attitude exceeded the configured tilt limit: θ_d, φ_d were scaled back to it
-    /// (held constant while saturated), so the position error no longer obeys (20).
+    /// The law's demand exceeded the configured tilt limit: its specific force was cut back
+    /// altitude first (the horizontal part shortened), so the position error no longer obeys
+    /// (20).
     pub const TILT_SATURATED: u32 = 1 << 9;
-    /// The law's thrust exceeded the configured limit: U was scaled back to it.
+    /// The law's thrust exceeded the configured limit: the vertical part served first, the
+    /// horizontal part gets what is left.
     pub const THRUST_SATURATED: u32 = 1 << 10;
 }
 

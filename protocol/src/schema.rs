@@ -227,7 +227,7 @@ pub const FLAGS: [Bit; 11] = [
     Bit {
         name: "ROTOR_SATURATED",
         value: flags::ROTOR_SATURATED,
-        doc: "inner loop: a rotor speed command was clamped",
+        doc: "inner loop: the wrench did not fit the rotors; yaw torque given up first, then roll/pitch, then thrust",
     },
     Bit {
         name: "DEAD_RECKONING",
@@ -257,12 +257,12 @@ pub const FLAGS: [Bit; 11] = [
     Bit {
         name: "TILT_SATURATED",
         value: flags::TILT_SATURATED,
-        doc: "outer loop: θ_d, φ_d scaled back to `controller.max_tilt_deg`",
+        doc: "outer loop: the demand cut back altitude first to `controller.max_tilt_deg` (horizontal shortened; vertical never above what is asked)",
     },
     Bit {
         name: "THRUST_SATURATED",
         value: flags::THRUST_SATURATED,
-        doc: "outer loop: U scaled back to `controller.max_thrust_n`",
+        doc: "outer loop: the demand cut back altitude first to `controller.max_thrust_n` (vertical first, horizontal gets what is left)",
     },
 ];
 
@@ -333,8 +333,10 @@ angles radians, vectors world-frame (z up) unless the field says `body` (x forwa
 
 A stage is a process that opens its services under `cascade/<domain>/`, takes its inputs and
 publishes its output as the `#[repr(C)]` types below over iceoryx2 shared memory (the
-supervisor passes `--config F --domain D` and, in lock-step, `--lockstep`). Any stage can be
-another executable: `[stages.<name>] executable = \"…\"`, `args = [...]`.
+supervisor passes `--config F --domain D --out DIR`, and `--lockstep`, `--duration S` and
+`--inject FAULT` when they apply; DIR is the flight's output folder, where a stage may write
+its own report). Any stage can be another executable: `[stages.<name>] executable = \"…\"`,
+`args = [...]` (appended).
 ";
 
 const PROSE_TIMING: &str = "## Timing

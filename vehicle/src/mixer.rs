@@ -123,15 +123,44 @@ impl Mixer {
         (out.fixed_rows::<3>(0).into(), out.fixed_rows::<3>(3).into())
     }
 
-    /// Rotor speeds realising body force `force` and body torque `torque` (least squares),
-    /// clamped to the speed limits.
+    /// Rotor speeds realising body force `force` and body torque `torque` (least squares)
+    /// within the speed limits. When the wrench does not fit, it is given up in order of
+    /// importance, as PX4's control allocation does: the yaw torque first (scaled down until
+    /// the rotors fit), then the roll and pitch torque, and the force last (what still does not
+    /// fit is clamped per rotor). Clamping every rotor on its own instead would change the
+    /// collective thrust: a large yaw demand on a quadrotor drives two rotors to the top and two
+    /// to the bottom, and the vehicle climbs.
     pub fn allocate(&self, force: &Vector3<f64>, torque: &Vector3<f64>) -> Allocation {
         let mut wrench = SVector::<f64, 6>::zeros();
         wrench.fixed_rows_mut::<3>(0).copy_from(force);
         wrench.fixed_rows_mut::<3>(3).copy_from(torque);
-        let f = self.pinv * wrench;
+        let mut f = self.pinv * wrench;
+        let (lo, hi) = (
+            self.k * self.w_min * self.w_min,
+            self.k * self.w_max * self.w_max,
+        );
+        let fits = |f: &SVector<f64, MAX_ROTORS>| (0..self.n).all(|i| f[i] >= lo && f[i] <= hi);
+        let mut desaturated = false;
+        if !fits(&f) && f.iter().all(|x| x.is_finite()) {
+            desaturated = true;
+            let part = |rows: std::ops::Range<usize>| {
+                let mut w = SVector::<f64, 6>::zeros();
+                w.rows_mut(rows.start, rows.len())
+                    .copy_from(&wrench.rows(rows.start, rows.len()));
+                self.pinv * w
+            };
+            let (f_force, f_roll_pitch, f_yaw) = (part(0..3), part(3..5), part(5..6));
+            f = if fits(&(f_force + f_roll_pitch)) {
+                let s = self.largest_fitting_scale(&(f_force + f_roll_pitch), &f_yaw, lo, hi);
+                f_force + f_roll_pitch + f_yaw * s
+            } else if fits(&f_force) {
+                f_force + f_roll_pitch * self.largest_fitting_scale(&f_force, &f_roll_pitch, lo, hi)
+            } else {
+                f_force
+            };
+        }
         let mut speeds = [0.0; MAX_ROTORS];
-        let mut saturated = false;
+        let mut saturated = desaturated;
         for i in 0..self.n {
             let w = (f[i].max(0.0) / self.k).sqrt();
             // NaN fails both comparisons and lands on the lower limit
@@ -144,6 +173,29 @@ impl Mixer {
             speeds[i] = clamped;
         }
         Allocation { speeds, saturated }
+    }
+
+    /// The largest s in [0, 1] with lo ≤ base + s·dir ≤ hi on every rotor, for a `base` that
+    /// fits (s = 0 does).
+    fn largest_fitting_scale(
+        &self,
+        base: &SVector<f64, MAX_ROTORS>,
+        dir: &SVector<f64, MAX_ROTORS>,
+        lo: f64,
+        hi: f64,
+    ) -> f64 {
+        (0..self.n)
+            .fold(1.0, |s: f64, i| {
+                let d = dir[i];
+                if d > 0.0 {
+                    s.min((hi - base[i]) / d)
+                } else if d < 0.0 {
+                    s.min((lo - base[i]) / d)
+                } else {
+                    s
+                }
+            })
+            .max(0.0)
     }
 }
 
@@ -236,5 +288,38 @@ mod tests {
         assert!(a.speeds[..4].iter().all(|w| *w == p.rotors.speed_max_rad_s));
         let a = mixer.allocate(&Vector3::new(0.0, 0.0, f64::NAN), &Vector3::zeros());
         assert!(a.saturated && a.speeds[..4].iter().all(|w| w.is_finite()));
+    }
+
+    #[test]
+    fn a_yaw_demand_beyond_the_rotors_is_given_up_before_thrust_and_roll_pitch() {
+        let p = VehicleParams::m100(RotorLayout::QuadX);
+        let mixer = Mixer::new(&p);
+        let thrust = Vector3::new(0.0, 0.0, p.mass * p.g);
+        // a yaw error of a quarter turn under the attitude gains asks ~6 N m: far beyond
+        let torque = Vector3::new(0.2, -0.1, 6.0);
+        let a = mixer.allocate(&thrust, &torque);
+        assert!(a.saturated);
+        let (f, t) = mixer.wrench(&a.speeds);
+        assert!(
+            (f.z - thrust.z).abs() < 1e-9 * thrust.z,
+            "thrust kept: {}",
+            f.z
+        );
+        assert!(
+            (t.x - 0.2).abs() < 1e-9 && (t.y + 0.1).abs() < 1e-9,
+            "roll/pitch kept: {t}"
+        );
+        assert!(t.z > 0.0 && t.z < 6.0, "yaw as much as fits: {}", t.z);
+        // and that is as much as fits: one rotor is at a limit
+        let at_limit = a.speeds[..4].iter().any(|w| {
+            (w - p.rotors.speed_max_rad_s).abs() < 1e-6
+                || (w - p.rotors.speed_min_rad_s).abs() < 1e-6
+        });
+        assert!(at_limit, "{:?}", a.speeds);
+        // within the limits the least-squares allocation is exact
+        let small = Vector3::new(0.01, 0.02, 0.005);
+        let a = mixer.allocate(&thrust, &small);
+        let (f, t) = mixer.wrench(&a.speeds);
+        assert!(!a.saturated && (f - thrust).norm() < 1e-9 && (t - small).norm() < 1e-12);
     }
 }

@@ -90,6 +90,8 @@ pub struct VehicleParams {
     pub arm_lc: f64,
     /// Rotors.
     pub rotors: RotorParams,
+    /// Linear drag c (world-frame force −c η̇), N·s/m.
+    pub linear_drag: f64,
 }
 
 impl VehicleParams {
@@ -104,6 +106,7 @@ impl VehicleParams {
                 layout,
                 ..RotorParams::default()
             },
+            linear_drag: 0.0,
         }
     }
 

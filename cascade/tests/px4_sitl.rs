@@ -1,0 +1,311 @@
+//! Against the real PX4: the SITL autopilot of ../shared/px4-sitl (SIH quadrotor: commander,
+//! EKF2, PX4's attitude and rate controllers, failsafes), started fresh for each flight with
+//! `run-sih` on its own instance (ports shifted by the instance number), the pipeline flying
+//! it through the MAVLink bridge with configs/px4-sitl.toml: take-off, a square, a circle,
+//! landing. Skipped, saying so, only where the shared folder is absent.
+//!
+//! What is asserted: PX4 reaches OFFBOARD and armed; the attitude setpoint PX4 flies
+//! (its ATTITUDE_TARGET) is ours; the vehicle follows it; the pose streams come at the rate
+//! asked for; the tracking error over the path is below a bound and below that of PX4's own
+//! position controller flying the same path (the baseline, same session); the tilt stays
+//! within the configured limit; and when our pipeline stops, PX4 leaves OFFBOARD within its
+//! COM_OF_LOSS_T plus a heartbeat period.
+
+mod common;
+
+use common::{cascade, root, summary, tmp};
+use mavlink::common::{MavAutopilot, MavMessage};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// One flight at a time: each is a real-time pipeline next to a real-time autopilot.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// PX4's offboard-loss timeout (COM_OF_LOSS_T, SITL default) and its heartbeat period.
+const COM_OF_LOSS_T_S: f64 = 1.0;
+const PX4_HEARTBEAT_PERIOD_S: f64 = 1.0;
+/// The port PX4 instance N sends its offboard link to.
+const OFFBOARD_PORT: u16 = 14540;
+/// PX4's custom main mode OFFBOARD (bits 16–23 of HEARTBEAT.custom_mode).
+const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
+
+/// Every MAVLink 2 message of a datagram.
+fn messages(bytes: &[u8]) -> Vec<MavMessage> {
+    let mut r = mavlink::peek_reader::PeekReader::new(bytes);
+    let mut out = Vec::new();
+    loop {
+        match mavlink::read_v2_msg::<MavMessage, _>(&mut r) {
+            Ok((_, m)) => out.push(m),
+            Err(mavlink::error::MessageReadError::Io(_)) => return out,
+            Err(_) => {}
+        }
+    }
+}
+
+fn run_sih() -> Option<PathBuf> {
+    let p = root().join("../shared/px4-sitl/run-sih");
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!(
+            "SKIPPED: {} is absent, so there is no PX4 SITL to fly against",
+            p.display()
+        );
+        None
+    }
+}
+
+/// A running PX4 SITL instance, stopped when dropped.
+struct Px4 {
+    pid: u32,
+    run_dir: PathBuf,
+}
+
+impl Px4 {
+    fn start(run_sih: &Path, instance: u16) -> Self {
+        let work = root().join("target/px4-test");
+        let pid_file = work.join(format!("px4-{instance}.pid"));
+        // an instance left by an aborted run would hold the ports
+        if let Ok(pid) = std::fs::read_to_string(&pid_file) {
+            let _ = Command::new("kill").arg(pid.trim()).status();
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        let ok = Command::new(run_sih)
+            .arg(&work)
+            .arg(instance.to_string())
+            .status()
+            .unwrap();
+        let log =
+            std::fs::read_to_string(work.join(format!("px4-{instance}.log"))).unwrap_or_default();
+        assert!(
+            ok.success(),
+            "PX4 SITL instance {instance} did not start:\n{log}"
+        );
+        let pid = std::fs::read_to_string(&pid_file)
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        Self {
+            pid,
+            run_dir: work.join(format!("run-{instance}")),
+        }
+    }
+}
+
+impl Drop for Px4 {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").arg(self.pid.to_string()).status();
+        let _ = &self.run_dir;
+    }
+}
+
+/// configs/px4-sitl.toml for PX4 instance `instance`, the bridge built next to the `cascade`
+/// binary, with `extra` bridge arguments and the flight cut to `duration` s if given.
+fn px4_config(dir: &Path, instance: u16, extra: &[&str], duration: Option<f64>) -> PathBuf {
+    let bridge = Path::new(env!("CARGO_BIN_EXE_cascade")).with_file_name("mavlink-bridge");
+    assert!(
+        bridge.exists(),
+        "{} is not built: `cargo test --workspace` builds it (or `cargo build -p mavlink-bridge`)",
+        bridge.display()
+    );
+    let text = std::fs::read_to_string(root().join("configs/px4-sitl.toml")).unwrap();
+    let port = OFFBOARD_PORT + instance;
+    let args: String = extra.iter().map(|a| format!(", \"{a}\"")).collect();
+    let mut text = text
+        .replace(
+            "executable = \"target/release/mavlink-bridge\"",
+            &format!("executable = \"{}\"", bridge.display()),
+        )
+        .replace(
+            "args = [\"--listen\", \"127.0.0.1:14540\"]",
+            &format!("args = [\"--listen\", \"127.0.0.1:{port}\"{args}]"),
+        );
+    if let Some(d) = duration {
+        text = text
+            .replace("duration_s = 42.0", &format!("duration_s = {d}"))
+            .replace("window_s = [9.0, 35.0]", &format!("window_s = [9.0, {d}]"));
+    }
+    assert!(text.contains(&format!("127.0.0.1:{port}")));
+    let path = dir.join("px4.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Flies `config` on the pipeline into `out`; returns when the flight is over.
+fn fly(config: &Path, out: &Path) -> std::process::Output {
+    let child: Child = cascade()
+        .args(["fly", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(
+        o.status.success(),
+        "the flight failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn bridge_report(out: &Path) -> serde_json::Value {
+    let p = out.join("mavlink-bridge.json");
+    serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| {
+        panic!("{}: {e}", p.display());
+    }))
+    .unwrap()
+}
+
+fn phases(r: &serde_json::Value) -> Vec<String> {
+    r["phases_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["phase"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// The whole path flown with `extra` bridge arguments on PX4 instance `instance`: the
+/// summary, the bridge's report and the flight's stderr.
+fn fly_path(
+    instance: u16,
+    name: &str,
+    extra: &[&str],
+) -> (serde_json::Value, serde_json::Value, String) {
+    let run_sih = run_sih().expect("checked by the caller");
+    let dir = tmp("px4", name);
+    let _px4 = Px4::start(&run_sih, instance);
+    let cfg = px4_config(&dir, instance, extra, None);
+    let out = dir.join("out");
+    let o = fly(&cfg, &out);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let (s, r) = (summary(&out), bridge_report(&out));
+    eprintln!(
+        "{name}: tracking RMS {:.3} m, max {:.3} m, max tilt {:.1}° (bridge: {:.1}°); pose rates {}; attitude vs PX4's setpoint {}; PX4's setpoint vs ours {}",
+        s["rms_position_error_m"].as_f64().unwrap(),
+        s["max_position_error_m"].as_f64().unwrap(),
+        s["max_tilt_deg"].as_f64().unwrap(),
+        r["tilt_deg"]["max"].as_f64().unwrap(),
+        r["pose_rate_hz_achieved"],
+        r["attitude_vs_px4_target_deg"],
+        r["px4_target_vs_ours_deg"],
+    );
+    (s, r, err)
+}
+
+#[test]
+fn our_cascade_flies_px4_along_the_path_better_than_px4s_own_position_controller() {
+    if run_sih().is_none() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (ours, r, err) = fly_path(0, "attitude", &[]);
+    // the handshake: streaming, OFFBOARD, armed, flying — and never lost while flying
+    assert_eq!(
+        phases(&r),
+        ["streaming", "request_offboard", "offboard", "flying"],
+        "{err}"
+    );
+    assert!(
+        err.contains("MPC_THR_HOVER is 0.500"),
+        "read from the vehicle: {err}"
+    );
+    // the attitude PX4 flies is ours: its ATTITUDE_TARGET against the newest we sent
+    let target = &r["px4_target_vs_ours_deg"];
+    assert!(target["n"].as_u64().unwrap() > 1000, "{target}");
+    assert!(target["rms"].as_f64().unwrap() < 1.0, "{target}");
+    // and the vehicle follows it (within PX4's own attitude lag)
+    let follow = &r["attitude_vs_px4_target_deg"];
+    assert!(follow["rms"].as_f64().unwrap() < 8.0, "{follow}");
+    // the pose streams at the rate asked for (250 Hz), not PX4's default tens of Hz
+    let rates = &r["pose_rate_hz_achieved"];
+    for m in ["attitude_quaternion", "local_position_ned"] {
+        assert!(rates[m].as_f64().unwrap() > 100.0, "{m}: {rates}");
+    }
+    assert!(
+        r["timesync"]["samples"].as_u64().unwrap() > 10,
+        "{}",
+        r["timesync"]
+    );
+    // never beyond the tilt limit of the config (30°), as PX4 reports its attitude
+    assert!(
+        r["tilt_deg"]["max"].as_f64().unwrap() < 30.0,
+        "{}",
+        r["tilt_deg"]
+    );
+    let rms = ours["rms_position_error_m"].as_f64().unwrap();
+    assert!(rms < 0.6, "tracking RMS {rms} m");
+
+    // the baseline: PX4's position controller on the same path, from the same bridge
+    let (base, r, err) = fly_path(1, "position", &["--setpoint", "position"]);
+    assert!(phases(&r).contains(&"flying".to_string()), "{err}");
+    let base_rms = base["rms_position_error_m"].as_f64().unwrap();
+    eprintln!("ours {rms:.3} m RMS vs PX4's position controller {base_rms:.3} m");
+    assert!(
+        rms < base_rms,
+        "our cascade {rms:.3} m RMS, PX4's own position controller {base_rms:.3} m"
+    );
+}
+
+#[test]
+fn when_our_pipeline_stops_px4_leaves_offboard_within_its_loss_timeout() {
+    let Some(run_sih) = run_sih() else {
+        return;
+    };
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let instance = 2;
+    let dir = tmp("px4", "loss");
+    let _px4 = Px4::start(&run_sih, instance);
+    // take off and stop while hovering at 2 m
+    let cfg = px4_config(&dir, instance, &[], Some(11.0));
+    let out = dir.join("out");
+    let o = fly(&cfg, &out);
+    let r = bridge_report(&out);
+    assert!(
+        phases(&r).contains(&"flying".to_string()),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let last_setpoint_ns = r["last_setpoint_monotonic_ns"].as_u64().unwrap();
+    // PX4 still sends its heartbeats to our port; read its mode from them
+    let sock = UdpSocket::bind(("127.0.0.1", OFFBOARD_PORT + instance)).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let give_up = Instant::now() + Duration::from_secs(10);
+    let mut left_at = None;
+    let mut mode = 0;
+    while left_at.is_none() && Instant::now() < give_up {
+        let Ok((n, _)) = sock.recv_from(&mut buf) else {
+            continue;
+        };
+        let now = runtime::clock::monotonic_ns();
+        for m in messages(&buf[..n]) {
+            if let MavMessage::HEARTBEAT(h) = m
+                && h.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4
+            {
+                mode = (h.custom_mode >> 16) & 0xff;
+                if mode != PX4_MAIN_MODE_OFFBOARD {
+                    left_at.get_or_insert(now);
+                }
+            }
+        }
+    }
+    let left_at = left_at.expect("PX4 stayed in OFFBOARD for 10 s after our last setpoint");
+    let after = (left_at - last_setpoint_ns) as f64 * 1e-9;
+    eprintln!(
+        "PX4 left OFFBOARD (main mode {PX4_MAIN_MODE_OFFBOARD} -> {mode}) seen {after:.2} s after our last setpoint"
+    );
+    assert!(
+        after <= COM_OF_LOSS_T_S + PX4_HEARTBEAT_PERIOD_S + 0.5,
+        "PX4 left OFFBOARD only {after:.2} s after our last setpoint"
+    );
+}
