@@ -246,7 +246,12 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
             0.0..*t.last().unwrap_or(&1.0),
             (emin * 0.5..emax * 2.0).log_scale(),
         )?;
-    chart.configure_mesh().x_desc("t [s]").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        // plotters' default label of a log axis prints 1e-5 as 9.99…e-6
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .draw()?;
     chart.draw_series(LineSeries::new(
         t.iter().copied().zip(e.iter().copied()),
         ACTUAL.stroke_width(2),

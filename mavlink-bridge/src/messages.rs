@@ -9,9 +9,10 @@ use crate::setpoint::{AttitudeTarget, PoseNed, PositionTarget};
 use mavlink::MavHeader;
 use mavlink::common::{
     ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage,
-    MavModeFlag, MavResult, MavState, MavType, PARAM_REQUEST_READ_DATA, PositionTargetTypemask,
-    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
+    HEARTBEAT_DATA, HIL_STATE_QUATERNION_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd,
+    MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType, PARAM_REQUEST_READ_DATA,
+    PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    TIMESYNC_DATA,
 };
 use mavlink::peek_reader::PeekReader;
 use mavlink::types::CharArray;
@@ -250,9 +251,12 @@ pub struct Vehicle {
     position: Option<LOCAL_POSITION_NED_DATA>,
     /// The newest ATTITUDE_TARGET: the attitude setpoint PX4 actually flies.
     pub attitude_target: Option<ATTITUDE_TARGET_DATA>,
+    /// The newest HIL_STATE_QUATERNION: a simulator's ground truth (PX4 SITL streams it on
+    /// request; a real vehicle has none).
+    pub ground_truth: Option<HIL_STATE_QUATERNION_DATA>,
     /// How many of each pose message arrived: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
-    /// ATTITUDE_TARGET.
-    pub counts: [u64; 3],
+    /// ATTITUDE_TARGET, HIL_STATE_QUATERNION.
+    pub counts: [u64; 4],
 }
 
 impl Vehicle {
@@ -275,6 +279,11 @@ impl Vehicle {
             MavMessage::ATTITUDE_TARGET(t) => {
                 self.attitude_target = Some(t.clone());
                 self.counts[2] += 1;
+                Heard::Other
+            }
+            MavMessage::HIL_STATE_QUATERNION(h) => {
+                self.ground_truth = Some(h.clone());
+                self.counts[3] += 1;
                 Heard::Other
             }
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => Heard::TimesyncRequest { ts1: t.ts1 },
@@ -400,7 +409,7 @@ mod tests {
         assert_eq!((p.velocity[2], p.q[0], p.body_rates[0]), (-0.5, 1.0, 0.25));
         // our own heartbeat is not the vehicle's
         assert_eq!(v.take(&heartbeat()), Heard::Other);
-        assert_eq!(v.counts, [1, 1, 0]);
+        assert_eq!(v.counts, [1, 1, 0, 0]);
     }
 
     #[test]

@@ -110,6 +110,22 @@ pub fn position_target(pos: &[Vector3<f64>; 3], psi: f64) -> PositionTarget {
     }
 }
 
+/// WGS-84 equatorial radius, m (the local tangent plane's scale; over a flight's few hundred
+/// metres the flat-earth error is far below a centimetre).
+pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
+
+/// A geodetic point (lat, lon in degrees, altitude in m) in the local NED tangent plane at
+/// `origin`, m.
+pub fn ned_of_geodetic(origin: [f64; 3], point: [f64; 3]) -> [f64; 3] {
+    let (lat0, lon0) = (origin[0].to_radians(), origin[1].to_radians());
+    let (lat, lon) = (point[0].to_radians(), point[1].to_radians());
+    [
+        (lat - lat0) * EARTH_RADIUS_M,
+        (lon - lon0) * EARTH_RADIUS_M * lat0.cos(),
+        origin[2] - point[2],
+    ]
+}
+
 /// A heading from east counter-clockwise (ENU ψ) as one from north clockwise (NED yaw), and
 /// back (the map is its own inverse), wrapped to (−π, π].
 pub fn yaw_enu_ned(psi: f64) -> f64 {
@@ -283,6 +299,16 @@ mod tests {
             attitude_target_led(&sp, &MAP, &AttitudeLead::default()),
             attitude_target(&sp, &MAP)
         );
+    }
+
+    #[test]
+    fn a_geodetic_offset_is_its_ned_distance() {
+        // 1e-5 degrees of latitude is 1.113 m north anywhere; of longitude, cos(lat) of that
+        let o = [47.3977, 8.5456, 489.4];
+        let p = ned_of_geodetic(o, [47.3977 + 1e-5, 8.5456 + 1e-5, 491.4]);
+        let m = 1e-5f64.to_radians() * EARTH_RADIUS_M;
+        assert!((p[0] - m).abs() < 1e-9 && (p[1] - m * 47.3977f64.to_radians().cos()).abs() < 1e-9);
+        assert_eq!(p[2], -2.0, "2 m up is 2 m less down");
     }
 
     #[test]

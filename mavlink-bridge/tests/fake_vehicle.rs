@@ -256,7 +256,8 @@ const AGREEING: FakeParams = FakeParams {
 
 #[test]
 fn the_bridge_hands_shakes_streams_our_setpoints_and_flags_a_lost_link() {
-    let (status, err, s, samples) = run(AGREEING, 2.0, &[]);
+    // PX4's own local frame (no path origin), so the frames of the pose are checked as sent
+    let (status, err, s, samples) = run(AGREEING, 2.0, &["--vehicle-origin"]);
     let cut_heartbeats_at = 2.0;
     assert!(status.success(), "{err}");
     // the handshake: setpoints first, offboard after them, armed after offboard, flying

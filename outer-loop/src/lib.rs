@@ -81,6 +81,19 @@ impl LawOutput {
     }
 }
 
+/// An Assumption-1 solution: ξ_d and the translational input for a state and a reference.
+pub trait Law {
+    /// Evaluates the law at state `k` and reference `r` within `limits`: bit for bit the
+    /// exact law while its demand is within them, else cut back altitude first
+    /// ([`limits`]).
+    fn evaluate_limited(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput;
+
+    /// The exact law, no limits (the paper's).
+    fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
+        self.evaluate_limited(k, r, &CommandLimits::default())
+    }
+}
+
 /// The copy a + 2πk nearest to `near` (keeps θ_d continuous: NOTES.md).
 pub fn nearest_copy(a: Jet, near: f64) -> Jet {
     if !near.is_finite() {

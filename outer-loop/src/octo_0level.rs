@@ -6,7 +6,7 @@
 
 use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
-use crate::{Kinematic, LawOutput};
+use crate::{Kinematic, Law, LawOutput};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
@@ -24,21 +24,11 @@ pub struct Octo0Level {
     pub gains: PdGains,
 }
 
-impl Octo0Level {
-    /// Evaluates the law at state `k` and reference `r`: the exact law, no limits.
-    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
-        self.evaluate_limited(k, r, &CommandLimits::default())
-    }
-
+impl Law for Octo0Level {
     /// Evaluates the law within `limits`. The attitude is held level, so only the thrust
     /// limit acts: ‖U‖ = m‖w‖ (R is a rotation) and w is cut back altitude first
     /// ([`crate::limits`]); inside the limit, bit for bit the exact law.
-    pub fn evaluate_limited(
-        &self,
-        k: &Kinematic,
-        r: &Reference,
-        limits: &CommandLimits,
-    ) -> LawOutput {
+    fn evaluate_limited(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let v = r.pos[2] + kp * (r.pos[0] - k.eta) + kv * (r.pos[1] - k.eta_dot);
         let w = v + Vector3::z() * self.g;

@@ -9,7 +9,7 @@
 
 use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
-use crate::{Kinematic, LawOutput};
+use crate::{Kinematic, Law, LawOutput};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
@@ -50,22 +50,12 @@ pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3])
     Some([ux, uy, uz])
 }
 
-impl Octo1Level {
-    /// Evaluates the law at state `k` and reference `r`: the exact law, no limits.
-    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
-        self.evaluate_limited(k, r, &CommandLimits::default())
-    }
-
+impl Law for Octo1Level {
     /// Evaluates the law within `limits`. Here the tilt is θ_d = v_z itself (44c), so a tilt
     /// limit clamps the vertical channel's fictitious input (held while clamped); a thrust
     /// limit cuts U back with u_z first ([`cut_body_force`]). Inside both, bit for bit the
     /// exact law.
-    pub fn evaluate_limited(
-        &self,
-        k: &Kinematic,
-        r: &Reference,
-        limits: &CommandLimits,
-    ) -> LawOutput {
+    fn evaluate_limited(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let e = r.pos[0] - k.eta;
         let e_dot = r.pos[1] - k.eta_dot;
@@ -89,7 +79,9 @@ impl Octo1Level {
         }
         out
     }
+}
 
+impl Octo1Level {
     /// (43)–(44) for the outer input v0 (θ_d = v0_z); `held`: θ_d is clamped, its
     /// derivatives are zero.
     fn solve(&self, k: &Kinematic, r: &Reference, v0: Vector3<f64>, held: bool) -> LawOutput {

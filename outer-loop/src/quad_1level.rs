@@ -9,7 +9,7 @@
 
 use crate::limits::{CommandLimits, flown_thrust};
 use crate::trajectory::Reference;
-use crate::{Kinematic, LawOutput, nearest_copy};
+use crate::{Kinematic, Law, LawOutput, nearest_copy};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
@@ -54,21 +54,11 @@ pub fn solve_attitude(mass: f64, w: [Jet; 3], psi: Jet) -> Option<(Jet, Jet, Jet
     Some((mass * norm, p.atan2(r), q.atan2(pr)))
 }
 
-impl Quad1Level {
-    /// Evaluates the law at state `k` and reference `r`: the exact law, no limits.
-    pub fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
-        self.evaluate_limited(k, r, &CommandLimits::default())
-    }
-
+impl Law for Quad1Level {
     /// Evaluates the law at state `k` and reference `r` within `limits`: bit for bit the
     /// exact law while w is within them, else the attitude and thrust of the specific force
     /// cut back altitude first ([`crate::limits`]), with the exact derivatives of that.
-    pub fn evaluate_limited(
-        &self,
-        k: &Kinematic,
-        r: &Reference,
-        limits: &CommandLimits,
-    ) -> LawOutput {
+    fn evaluate_limited(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput {
         let (m, g) = (self.mass, self.g);
         let PdGains { kp, kv } = self.gains;
         let e = r.pos[0] - k.eta;

@@ -26,10 +26,12 @@ use cascade::pipeline::{StageArgs, load_config};
 use clap::{Parser, ValueEnum};
 use mavlink::MavHeader;
 use mavlink::common::MavCmd;
+use mavlink_bridge::frames::ned_enu;
 use mavlink_bridge::messages::{self, Heard, RESULT_ACCEPTED, Target, Vehicle, param_is};
 use mavlink_bridge::offboard::{Offboard, Phase, Timing};
 use mavlink_bridge::setpoint::{
-    AttitudeLead, PoseNed, ThrustMap, attitude_target_led, position_target, state_estimate,
+    AttitudeLead, PoseNed, ThrustMap, attitude_target_led, ned_of_geodetic, position_target,
+    state_estimate,
 };
 use mavlink_bridge::timesync::TimeSync;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -116,6 +118,8 @@ const MAX_COMPENSATED_AGE_S: f64 = 0.1;
 const ATTITUDE_QUATERNION: u32 = 31;
 const LOCAL_POSITION_NED: u32 = 32;
 const ATTITUDE_TARGET: u32 = 83;
+/// A simulator's ground truth (PX4 SITL: SIH's), for the report only.
+const HIL_STATE_QUATERNION: u32 = 115;
 
 /// The vehicle's parameters the bridge reads: the hover throttle (required), the simulated
 /// mass (PX4's SIH only), the attitude gains (required for the attitude lead).
@@ -167,11 +171,18 @@ struct Report {
     attitude_vs_target_deg: Stat,
     /// The vehicle's tilt, deg.
     tilt_deg: Stat,
+    /// Against a simulator's ground truth (HIL_STATE_QUATERNION), over the config's summary
+    /// window: the distance from the reference, m, and the tilt, deg.
+    truth_error_m: Stat,
+    truth_tilt_deg: Stat,
+    truth_origin: Option<[f64; 3]>,
+    /// The last ground-truth sample taken (PX4 repeats it at the stream rate).
+    last_truth: Option<([i32; 3], [f32; 4])>,
     flying_from_ms: Option<u64>,
     /// CLOCK_MONOTONIC of the last setpoint sent, ns.
     last_setpoint_ns: Option<u64>,
     flying_until_ms: u64,
-    counts_at_flying: [u64; 3],
+    counts_at_flying: [u64; 4],
 }
 
 fn angle_deg(a: &[f32; 4], b: &[f32; 4]) -> f64 {
@@ -446,7 +457,12 @@ fn main() -> Result<()> {
                 if interval_requests < INTERVAL_REQUESTS {
                     interval_requests += 1;
                     let us = (1e6 / args.pose_rate_hz) as f32;
-                    for id in [ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET] {
+                    for id in [
+                        ATTITUDE_QUATERNION,
+                        LOCAL_POSITION_NED,
+                        ATTITUDE_TARGET,
+                        HIL_STATE_QUATERNION,
+                    ] {
                         send(&messages::set_message_interval(to, id, us));
                     }
                 }
@@ -492,6 +508,30 @@ fn main() -> Result<()> {
             report.attitude_vs_target_deg.add(angle_deg(&q, &target.q));
             report.tilt_deg.add(tilt_deg(&pose.q));
             report.flying_until_ms = now_ms;
+        }
+        // a simulator's ground truth: where the vehicle really is against the reference
+        // PX4 stamps this stream with time_usec = 0 and repeats SIH's 50-Hz truth at the stream
+        // rate: a new sample is one that changed, timed at its arrival on our clock (its age,
+        // a few ms, is not known; at this path's 0.8 m/s that is a bias of about a centimetre)
+        if let Some(h) = &vehicle.ground_truth
+            && report.last_truth != Some(([h.lat, h.lon, h.alt], h.attitude_quaternion))
+        {
+            report.last_truth = Some(([h.lat, h.lon, h.alt], h.attitude_quaternion));
+            let geo = [
+                f64::from(h.lat) * 1e-7,
+                f64::from(h.lon) * 1e-7,
+                f64::from(h.alt) * 1e-3,
+            ];
+            let origin = *report.truth_origin.get_or_insert(geo);
+            let t = (now_ns - start) as f64 * 1e-9;
+            let [w0, w1] = cfg.summary.window_s;
+            if (w0..=w1).contains(&t) {
+                let truth = ned_enu(&Vector3::from(ned_of_geodetic(origin, geo)));
+                let r = trajectory.sample(t, yaw);
+                report.truth_error_m.add((r.pos[0] - truth).norm());
+                let q = h.attitude_quaternion.map(f64::from);
+                report.truth_tilt_deg.add(tilt_deg(&q));
+            }
         }
         // the pose as this cycle's sample, brought to now by its age
         if let Some(mut measured) = vehicle.pose() {
@@ -619,6 +659,11 @@ fn write_report(
         "px4_target_vs_ours_deg": r.target_vs_ours_deg.json(),
         "attitude_vs_px4_target_deg": r.attitude_vs_target_deg.json(),
         "tilt_deg": r.tilt_deg.json(),
+        "ground_truth": {
+            "messages": vehicle.counts[3],
+            "error_m": r.truth_error_m.json(),
+            "tilt_deg": r.truth_tilt_deg.json(),
+        },
     });
     let path = out.join("mavlink-bridge.json");
     std::fs::create_dir_all(out)?;
