@@ -49,6 +49,13 @@ pub struct Allocated {
     pub flags: u32,
 }
 
+impl Allocated {
+    /// The specific force's value, without its derivatives.
+    pub fn value(&self) -> Vector3<f64> {
+        Vector3::new(self.w[0].v, self.w[1].v, self.w[2].v)
+    }
+}
+
 impl CommandLimits {
     /// The same limits without the tilt (laws that do not tilt to push sideways).
     pub fn thrust_only(self) -> Self {
@@ -119,9 +126,8 @@ impl CommandLimits {
 
     /// [`Self::allocate`] on values only.
     pub fn allocate_value(&self, mass: f64, g: f64, w: Vector3<f64>) -> Option<Vector3<f64>> {
-        let c = |x: f64| Jet::constant(x);
-        self.allocate(mass, g, [c(w.x), c(w.y), c(w.z)])
-            .map(|a| Vector3::new(a.w[0].v, a.w[1].v, a.w[2].v))
+        self.allocate(mass, g, w.map(Jet::constant).into())
+            .map(|a| a.value())
     }
 }
 

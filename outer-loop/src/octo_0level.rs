@@ -34,7 +34,7 @@ impl Law for Octo0Level {
         let w = v + Vector3::z() * self.g;
         let limits = limits.thrust_only();
         let cut = limits.allocate(self.mass, self.g, w.map(Jet::constant).into());
-        let (w, limit_flags) = cut.map_or((w, 0), |a| (a.w.map(|j| j.v).into(), a.flags));
+        let (w, limit_flags) = cut.map_or((w, 0), |a| (a.value(), a.flags));
         let u = self.mass * rotation(&k.xi).transpose() * w;
         // Rotors push along +body z only; the reduced model (39) has no such limit, so the
         // exact U is kept and the condition flagged.

@@ -84,12 +84,10 @@ impl Law for Quad1Level {
         let e_ddot = r.pos[2] - eta_ddot;
         let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
         let w1 = with_drag(v1, eta_ddot);
-        let u1 = match limited {
+        // the same regime as u0 (it is chosen on the values, which are w0's)
+        let u1 = match limited.and_then(|_| cut(jet3(w0.into(), w1.into(), [0.0; 3]))) {
             None => m * w0.dot(&w1) / norm,
-            Some(_) => {
-                let first = jet3(w0.into(), w1.into(), [0.0; 3]);
-                cut(first).map_or(m * w0.dot(&w1) / norm, |a| m * flown_thrust(&a.w, b3z).d)
-            }
+            Some(a) => m * flown_thrust(&a.w, b3z).d,
         };
         let jerk = quadrotor_accel(m, g, xi_jet, Jet::new(u0, u1, 0.0)).map(|a| a.d);
         let jerk = with_drag(Vector3::from(jerk), -eta_ddot);

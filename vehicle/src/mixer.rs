@@ -150,9 +150,9 @@ impl Mixer {
                 self.pinv * w
             };
             let (f_force, f_roll_pitch, f_yaw) = (part(0..3), part(3..5), part(5..6));
-            f = if fits(&(f_force + f_roll_pitch)) {
-                let s = self.largest_fitting_scale(&(f_force + f_roll_pitch), &f_yaw, lo, hi);
-                f_force + f_roll_pitch + f_yaw * s
+            let without_yaw = f_force + f_roll_pitch;
+            f = if fits(&without_yaw) {
+                without_yaw + f_yaw * self.largest_fitting_scale(&without_yaw, &f_yaw, lo, hi)
             } else if fits(&f_force) {
                 f_force + f_roll_pitch * self.largest_fitting_scale(&f_force, &f_roll_pitch, lo, hi)
             } else {

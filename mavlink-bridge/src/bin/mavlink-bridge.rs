@@ -34,7 +34,7 @@ use mavlink_bridge::setpoint::{
     state_estimate,
 };
 use mavlink_bridge::timesync::TimeSync;
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use protocol::services::Channel;
 use protocol::validate::Gate;
 use protocol::{AttitudeSetpoint, PlantSample, SensorSample, StageId, flags, lifecycle};
@@ -121,14 +121,23 @@ const ATTITUDE_TARGET: u32 = 83;
 /// A simulator's ground truth (PX4 SITL: SIH's), for the report only.
 const HIL_STATE_QUATERNION: u32 = 115;
 
-/// The vehicle's parameters the bridge reads: the hover throttle (required), the simulated
-/// mass (PX4's SIH only), the attitude gains (required for the attitude lead).
-const HOVER_PARAM: &str = "MPC_THR_HOVER";
-const MASS_PARAM: &str = "SIH_MASS";
-const DRAG_PARAM: &str = "SIH_KDV";
+/// The vehicle's parameters the bridge reads, in this order (indices below): the hover
+/// throttle (required), the simulated mass and drag (PX4's SIH only), the attitude gains
+/// (required for the attitude lead).
+const PARAMS: [&str; 6] = [
+    "MPC_THR_HOVER",
+    "SIH_MASS",
+    "SIH_KDV",
+    "MC_ROLL_P",
+    "MC_PITCH_P",
+    "MC_YAW_P",
+];
+const HOVER: usize = 0;
+const MASS: usize = 1;
+const DRAG: usize = 2;
+const GAINS: std::ops::Range<usize> = 3..6;
 /// The config's linear drag and the simulated vehicle's (SIH_KDV) may differ by this, N·s/m.
 const DRAG_TOLERANCE: f64 = 0.05;
-const GAIN_PARAMS: [&str; 3] = ["MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P"];
 
 /// Running statistics of one quantity, allocation-free.
 #[derive(Clone, Copy, Debug, Default)]
@@ -156,10 +165,8 @@ impl Stat {
 #[derive(Default)]
 struct Report {
     phase_s: Vec<(String, f64)>,
-    hover_throttle: Option<f64>,
-    vehicle_mass: Option<f64>,
-    vehicle_drag: Option<f64>,
-    attitude_gains: [Option<f64>; 3],
+    /// The values of [`PARAMS`] as the vehicle answered them.
+    params: [Option<f64>; PARAMS.len()],
     origin_ned: Option<[f64; 3]>,
     acks: Vec<(u32, u32, f64)>,
     duplicate_acks: u64,
@@ -191,13 +198,8 @@ fn angle_deg(a: &[f32; 4], b: &[f32; 4]) -> f64 {
 }
 
 fn tilt_deg(q_ned_frd: &[f64; 4]) -> f64 {
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        q_ned_frd[0],
-        q_ned_frd[1],
-        q_ned_frd[2],
-        q_ned_frd[3],
-    ));
     // body z (down) against world z (down)
+    let q = vehicle::kinematics::quaternion(q_ned_frd);
     (q * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees()
 }
 
@@ -295,18 +297,9 @@ fn main() -> Result<()> {
                     sync.take(tc1, ts1, monotonic_ns() as i64, MAX_TIMESYNC_RTT_NS);
                 }
                 Heard::TimesyncRequest { ts1 } => timesync_reply = Some(ts1),
-                Heard::Param { id, value } if param_is(&id, HOVER_PARAM) => {
-                    report.hover_throttle = Some(f64::from(value))
-                }
-                Heard::Param { id, value } if param_is(&id, MASS_PARAM) => {
-                    report.vehicle_mass = Some(f64::from(value))
-                }
-                Heard::Param { id, value } if param_is(&id, DRAG_PARAM) => {
-                    report.vehicle_drag = Some(f64::from(value))
-                }
                 Heard::Param { id, value } => {
-                    if let Some(i) = GAIN_PARAMS.iter().position(|n| param_is(&id, n)) {
-                        report.attitude_gains[i] = Some(f64::from(value));
+                    if let Some(i) = PARAMS.iter().position(|n| param_is(&id, n)) {
+                        report.params[i] = Some(f64::from(value));
                     }
                 }
                 Heard::Ack { command, result } => {
@@ -338,40 +331,45 @@ fn main() -> Result<()> {
             }
         }
         // the vehicle's parameters, checked against the config before anything streams
-        let gains_known = !args.attitude_lead || report.attitude_gains.iter().all(Option::is_some);
+        let needed = |i: usize| i == HOVER || (args.attitude_lead && GAINS.contains(&i));
+        let known = (0..PARAMS.len()).all(|i| !needed(i) || report.params[i].is_some());
         if thrust.is_none()
-            && gains_known
-            && let Some(h) = report.hover_throttle
+            && known
+            && let Some(h) = report.params[HOVER]
         {
             if let Some(given) = args.hover_throttle
                 && (given - h).abs() > HOVER_TOLERANCE
             {
                 bail!(
-                    "--hover-throttle {given} contradicts the vehicle's {HOVER_PARAM} {h:.3} (allowed difference {HOVER_TOLERANCE}): drop the flag to use the vehicle's value, or set the parameter"
+                    "--hover-throttle {given} contradicts the vehicle's {} {h:.3} (allowed difference {HOVER_TOLERANCE}): drop the flag to use the vehicle's value, or set the parameter",
+                    PARAMS[HOVER]
                 );
             }
-            if let Some(m) = report.vehicle_mass
+            if let Some(m) = report.params[MASS]
                 && (m - params.mass).abs() > MASS_TOLERANCE * m
             {
                 bail!(
-                    "vehicle.mass_kg = {} in {}, but the vehicle's {MASS_PARAM} is {m:.3} kg (allowed difference {:.0} %): the outer loop's thrust in newtons would be mapped wrongly",
+                    "vehicle.mass_kg = {} in {}, but the vehicle's {} is {m:.3} kg (allowed difference {:.0} %): the outer loop's thrust in newtons would be mapped wrongly",
                     params.mass,
                     a.config.display(),
+                    PARAMS[MASS],
                     MASS_TOLERANCE * 100.0
                 );
             }
-            if let Some(c) = report.vehicle_drag
+            if let Some(c) = report.params[DRAG]
                 && (c - params.linear_drag).abs() > DRAG_TOLERANCE
             {
                 bail!(
-                    "vehicle.linear_drag_n_s_m = {} in {}, but the vehicle's {DRAG_PARAM} is {c:.3} N s/m (allowed difference {DRAG_TOLERANCE}): the law would not model the drag the vehicle flies with",
+                    "vehicle.linear_drag_n_s_m = {} in {}, but the vehicle's {} is {c:.3} N s/m (allowed difference {DRAG_TOLERANCE}): the law would not model the drag the vehicle flies with",
                     params.linear_drag,
-                    a.config.display()
+                    a.config.display(),
+                    PARAMS[DRAG]
                 );
             }
-            eprintln!("mavlink-bridge: the vehicle's {HOVER_PARAM} is {h:.3}");
+            eprintln!("mavlink-bridge: the vehicle's {} is {h:.3}", PARAMS[HOVER]);
             if args.attitude_lead {
-                let [r, p, y] = report.attitude_gains.map(|g| g.unwrap_or(0.0));
+                let [r, p, y] = [GAINS.start, GAINS.start + 1, GAINS.start + 2]
+                    .map(|i| report.params[i].unwrap_or(0.0));
                 lead = AttitudeLead::from_gains(r, p, y);
                 eprintln!(
                     "mavlink-bridge: attitude lead {:.3}/{:.3}/{:.3} s (1 / MC_ROLL_P, MC_PITCH_P, MC_YAW_P)",
@@ -388,16 +386,9 @@ fn main() -> Result<()> {
             && let Some(t0) = first_heard_ms
             && now_ms > t0 + args.param_timeout_ms
         {
-            let missing: Vec<&str> = [(HOVER_PARAM, report.hover_throttle)]
-                .into_iter()
-                .chain(
-                    GAIN_PARAMS
-                        .into_iter()
-                        .zip(report.attitude_gains)
-                        .filter(|_| args.attitude_lead),
-                )
-                .filter(|(_, v)| v.is_none())
-                .map(|(n, _)| n)
+            let missing: Vec<&str> = (0..PARAMS.len())
+                .filter(|&i| needed(i) && report.params[i].is_none())
+                .map(|i| PARAMS[i])
                 .collect();
             bail!(
                 "the vehicle did not answer the read of {} within {} ms (--param-timeout-ms)",
@@ -447,10 +438,7 @@ fn main() -> Result<()> {
                 last_request_ms = Some(now_ms);
                 send(&messages::timesync_request(monotonic_ns() as i64));
                 if thrust.is_none() {
-                    for name in [HOVER_PARAM, MASS_PARAM, DRAG_PARAM]
-                        .into_iter()
-                        .chain(GAIN_PARAMS)
-                    {
+                    for name in PARAMS {
                         send(&messages::param_request_read(to, name));
                     }
                 }
@@ -467,15 +455,13 @@ fn main() -> Result<()> {
                     }
                 }
             }
-            if actions.setpoint && thrust.is_some() {
-                report.last_setpoint_ns = Some(now_ns);
-            }
             if actions.setpoint {
                 match (args.setpoint, newest, thrust) {
                     (SetpointKind::Attitude, Some(sp), Some(map)) => {
                         let target = attitude_target_led(&sp, &map, &lead);
                         last_sent_q = Some(target.q);
                         send(&messages::set_attitude_target(&target, to, now_ms as u32));
+                        report.last_setpoint_ns = Some(now_ns);
                     }
                     (SetpointKind::Position, _, Some(_)) => {
                         let r = trajectory.sample(k as f64 / rate, yaw);
@@ -484,6 +470,7 @@ fn main() -> Result<()> {
                             *p += o;
                         }
                         send(&messages::set_position_target(&target, to, now_ms as u32));
+                        report.last_setpoint_ns = Some(now_ns);
                     }
                     _ => {}
                 }
@@ -510,8 +497,8 @@ fn main() -> Result<()> {
             report.flying_until_ms = now_ms;
         }
         // a simulator's ground truth: where the vehicle really is against the reference
-        // PX4 stamps this stream with time_usec = 0 and repeats SIH's 50-Hz truth at the stream
-        // rate: a new sample is one that changed, timed at its arrival on our clock (its age,
+        // PX4 stamps this stream with time_usec = 0 and may send a sample again (a vehicle at
+        // rest): a new sample is one that changed, timed at its arrival on our clock (its age,
         // a few ms, is not known; at this path's 0.8 m/s that is a bias of about a centimetre)
         if let Some(h) = &vehicle.ground_truth
             && report.last_truth != Some(([h.lat, h.lon, h.alt], h.attitude_quaternion))
@@ -631,10 +618,10 @@ fn write_report(
         "setpoint": format!("{:?}", args.setpoint).to_lowercase(),
         "phases_s": r.phase_s.iter().map(|(n, t)| json!({ "phase": n, "t": t })).collect::<Vec<_>>(),
         "vehicle": {
-            "hover_throttle": r.hover_throttle,
-            "mass_kg": r.vehicle_mass,
-            "linear_drag_n_s_m": r.vehicle_drag,
-            "attitude_gains": { "MC_ROLL_P": r.attitude_gains[0], "MC_PITCH_P": r.attitude_gains[1], "MC_YAW_P": r.attitude_gains[2] },
+            "hover_throttle": r.params[HOVER],
+            "mass_kg": r.params[MASS],
+            "linear_drag_n_s_m": r.params[DRAG],
+            "parameters": PARAMS.iter().zip(r.params).map(|(n, v)| (n.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
         },
         "attitude_lead": args.attitude_lead,
         "origin_ned_m": r.origin_ned,
