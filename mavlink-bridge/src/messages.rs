@@ -307,6 +307,25 @@ impl Vehicle {
         }
     }
 
+    /// The simulator's ground truth as a pose: position (NED, m) from the geodetic fix
+    /// relative to `origin` (latitude, longitude in degrees, altitude in m), velocity, attitude
+    /// and body rates. PX4 SITL stamps HIL_STATE_QUATERNION with time_usec = 0, so both times
+    /// are 0: its age is not known (a few ms, it arrives as soon as SIH computes it).
+    pub fn ground_truth_pose(&self, origin: [f64; 3]) -> Option<PoseNed> {
+        let h = self.ground_truth.as_ref()?;
+        let geo = ground_truth_geodetic(h);
+        let f = f64::from;
+        let q = h.attitude_quaternion.map(f);
+        Some(PoseNed {
+            position: crate::setpoint::ned_of_geodetic(origin, geo),
+            velocity: [h.vx, h.vy, h.vz].map(|v| f64::from(v) * 1e-2),
+            q,
+            body_rates: [f(h.rollspeed), f(h.pitchspeed), f(h.yawspeed)],
+            attitude_time_boot_ms: 0,
+            position_time_boot_ms: 0,
+        })
+    }
+
     /// The pose, once both attitude and position arrived.
     pub fn pose(&self) -> Option<PoseNed> {
         let (a, p) = (self.attitude.as_ref()?, self.position.as_ref()?);
@@ -320,6 +339,16 @@ impl Vehicle {
             position_time_boot_ms: p.time_boot_ms,
         })
     }
+}
+
+/// A HIL_STATE_QUATERNION's position: latitude and longitude in degrees (from degE7), altitude
+/// in m (from mm).
+pub fn ground_truth_geodetic(h: &HIL_STATE_QUATERNION_DATA) -> [f64; 3] {
+    [
+        f64::from(h.lat) * 1e-7,
+        f64::from(h.lon) * 1e-7,
+        f64::from(h.alt) * 1e-3,
+    ]
 }
 
 /// True when a NUL-padded parameter id is `name`.
@@ -497,5 +526,38 @@ mod tests {
             (c.command, c.param1),
             (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         );
+    }
+
+    #[test]
+    fn the_ground_truth_is_a_pose_relative_to_its_first_fix() {
+        let origin = [47.397742, 8.545594, 488.0];
+        let h = HIL_STATE_QUATERNION_DATA {
+            // 1e-5 degrees of latitude north, 2e-5 of longitude east, 0.5 m above
+            lat: 473_977_520,
+            lon: 85_456_140,
+            alt: 488_500,
+            vx: 123,
+            vy: -45,
+            vz: 6,
+            attitude_quaternion: [0.9, 0.1, -0.3, 0.2],
+            rollspeed: 0.5,
+            pitchspeed: -0.25,
+            yawspeed: 0.125,
+            ..Default::default()
+        };
+        let mut v = Vehicle::default();
+        assert_eq!(v.ground_truth_pose(origin), None, "nothing heard yet");
+        v.take(&MavMessage::HIL_STATE_QUATERNION(h));
+        let p = v.ground_truth_pose(origin).unwrap();
+        let r = crate::setpoint::EARTH_RADIUS_M;
+        let north = 1e-5_f64.to_radians() * r;
+        let east = 2e-5_f64.to_radians() * r * origin[0].to_radians().cos();
+        for (got, want) in p.position.iter().zip([north, east, -0.5]) {
+            // degE7 and mm on the wire: a centimetre at most
+            assert!((got - want).abs() < 0.01, "{:?}", p.position);
+        }
+        assert_eq!(p.velocity, [1.23, -0.45, 0.06]);
+        assert_eq!(p.q, [0.9, 0.1, -0.3, 0.2].map(|x: f32| f64::from(x)));
+        assert_eq!(p.body_rates, [0.5, -0.25, 0.125]);
     }
 }

@@ -317,3 +317,20 @@ fn a_hover_throttle_or_a_mass_that_contradicts_the_vehicle_is_refused() {
     );
     assert!(s.targets.is_empty(), "nothing flew");
 }
+
+#[test]
+fn flying_on_a_simulators_truth_is_refused_where_the_vehicle_sends_none() {
+    // a real vehicle (like this fake) sends no HIL_STATE_QUATERNION
+    let (status, err, s, samples) = run(
+        AGREEING,
+        3.0,
+        &["--pose", "sim-truth", "--param-timeout-ms", "1000"],
+    );
+    assert!(!status.success());
+    assert!(
+        err.contains("--pose sim-truth: the vehicle sent no HIL_STATE_QUATERNION within 1000 ms"),
+        "{err}"
+    );
+    assert!(s.targets.is_empty(), "nothing flew");
+    assert!(samples.is_empty(), "no pose was published");
+}

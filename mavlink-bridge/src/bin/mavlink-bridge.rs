@@ -1,7 +1,8 @@
 //! The MAVLink bridge stage: takes plant-sim's place for a PX4 vehicle on a UDP link. Every
-//! control period it publishes the autopilot's pose as the truth sample (run the estimator in
-//! ground-truth mode: the autopilot's EKF is the estimate), brought to now by its measured age,
-//! and sends either the outer loop's newest setpoint as SET_ATTITUDE_TARGET (`--setpoint
+//! control period it publishes the vehicle's pose as the truth sample (run the estimator in
+//! ground-truth mode: the pose is the estimate) — the autopilot's EKF estimate brought to now by
+//! its measured age (`--pose estimate`), or in PX4 SITL the simulator's ground truth, the
+//! stand-in for motion capture (`--pose sim-truth`) — and sends either the outer loop's newest setpoint as SET_ATTITUDE_TARGET (`--setpoint
 //! attitude`: our cascade flies, PX4's attitude loop replaces our inner loop) or our reference
 //! as SET_POSITION_TARGET_LOCAL_NED (`--setpoint position`: PX4's own position controller flies
 //! the same path, the baseline). On link loss its samples are flagged FAILSAFE and it stops
@@ -54,6 +55,18 @@ enum SetpointKind {
     Position,
 }
 
+/// What the bridge publishes as the vehicle's pose.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum PoseSource {
+    /// The autopilot's estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED): what a real
+    /// vehicle gives.
+    Estimate,
+    /// A simulator's ground truth (HIL_STATE_QUATERNION, PX4 SITL only): the stand-in for a
+    /// motion-capture system, which gives a companion computer the pose without the
+    /// autopilot's GPS-grade estimate in between. PX4 still flies its own attitude estimate.
+    SimTruth,
+}
+
 #[derive(Parser)]
 #[command(about = "MAVLink bridge stage: a PX4 vehicle in plant-sim's place")]
 struct Args {
@@ -70,6 +83,9 @@ struct Args {
     /// What to fly the vehicle with.
     #[arg(long, value_enum, default_value_t = SetpointKind::Attitude)]
     setpoint: SetpointKind,
+    /// Where the pose comes from.
+    #[arg(long, value_enum, default_value_t = PoseSource::Estimate)]
+    pose: PoseSource,
     /// Normalised thrust that hovers. Read from the vehicle (MPC_THR_HOVER); given here, it
     /// must agree with the vehicle's, or the bridge refuses to fly.
     #[arg(long)]
@@ -380,7 +396,18 @@ fn main() -> Result<()> {
                 hover_n: params.mass * params.g,
                 hover_normalised: h,
             });
-            link.ready = true;
+        }
+        // nothing streams before the pose flown on is heard
+        let posed = args.pose == PoseSource::Estimate || vehicle.ground_truth.is_some();
+        link.ready = thrust.is_some() && posed;
+        if !posed
+            && let Some(t0) = first_heard_ms
+            && now_ms > t0 + args.param_timeout_ms
+        {
+            bail!(
+                "--pose sim-truth: the vehicle sent no HIL_STATE_QUATERNION within {} ms (--param-timeout-ms): only a simulator (PX4 SITL) sends its ground truth; fly a real vehicle with --pose estimate",
+                args.param_timeout_ms
+            );
         }
         if thrust.is_none()
             && let Some(t0) = first_heard_ms
@@ -504,11 +531,7 @@ fn main() -> Result<()> {
             && report.last_truth != Some(([h.lat, h.lon, h.alt], h.attitude_quaternion))
         {
             report.last_truth = Some(([h.lat, h.lon, h.alt], h.attitude_quaternion));
-            let geo = [
-                f64::from(h.lat) * 1e-7,
-                f64::from(h.lon) * 1e-7,
-                f64::from(h.alt) * 1e-3,
-            ];
+            let geo = messages::ground_truth_geodetic(h);
             let origin = *report.truth_origin.get_or_insert(geo);
             let t = (now_ns - start) as f64 * 1e-9;
             let [w0, w1] = cfg.summary.window_s;
@@ -521,7 +544,13 @@ fn main() -> Result<()> {
             }
         }
         // the pose as this cycle's sample, brought to now by its age
-        if let Some(mut measured) = vehicle.pose() {
+        let pose = match args.pose {
+            PoseSource::Estimate => vehicle.pose(),
+            PoseSource::SimTruth => report
+                .truth_origin
+                .and_then(|o| vehicle.ground_truth_pose(o)),
+        };
+        if let Some(mut measured) = pose {
             // the path's origin: where the vehicle stood when first heard
             if !args.vehicle_origin && report.origin_ned.is_none() {
                 report.origin_ned = Some(measured.position);
@@ -530,8 +559,11 @@ fn main() -> Result<()> {
             for (p, o) in measured.position.iter_mut().zip(origin) {
                 *p -= o;
             }
+            // the ground truth carries no time: its age is not known
+            let timed = args.pose == PoseSource::Estimate;
             let age = |time_boot_ms: u32| {
                 sync.to_ours(i64::from(time_boot_ms) * 1_000_000)
+                    .filter(|_| timed)
                     .map(|t| (now_ns as i64 - t) as f64 * 1e-9)
             };
             let (pos_age, att_age) = (
