@@ -3,69 +3,11 @@
 //! plot (HdrHistogram style: latency against 1/(1 − q) on log axes).
 
 use crate::run::{Counters, Outcome, RateResult};
+use crate::{Percentiles, QUANTILES};
 use hdrhistogram::Histogram;
 use plotters::prelude::*;
 use serde::Serialize;
 use std::path::Path;
-
-/// Quantiles of every row.
-pub const QUANTILES: [(&str, f64); 6] = [
-    ("p50", 0.5),
-    ("p90", 0.9),
-    ("p99", 0.99),
-    ("p99.9", 0.999),
-    ("p99.99", 0.9999),
-    ("max", 1.0),
-];
-
-/// Percentiles of a histogram of ns, in µs.
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct Percentiles {
-    /// Values recorded.
-    pub count: u64,
-    /// µs.
-    pub p50: f64,
-    /// µs.
-    pub p90: f64,
-    /// µs.
-    pub p99: f64,
-    /// µs.
-    pub p999: f64,
-    /// µs.
-    pub p9999: f64,
-    /// µs.
-    pub max: f64,
-}
-
-impl Percentiles {
-    /// From a histogram of ns.
-    pub fn of(h: &Histogram<u64>) -> Self {
-        let q = |q: f64| {
-            if h.is_empty() {
-                f64::NAN
-            } else if q >= 1.0 {
-                h.max() as f64 / 1e3
-            } else {
-                h.value_at_quantile(q) as f64 / 1e3
-            }
-        };
-        Self {
-            count: h.len(),
-            p50: q(0.5),
-            p90: q(0.9),
-            p99: q(0.99),
-            p999: q(0.999),
-            p9999: q(0.9999),
-            max: q(1.0),
-        }
-    }
-
-    fn values(&self) -> [f64; 6] {
-        [
-            self.p50, self.p90, self.p99, self.p999, self.p9999, self.max,
-        ]
-    }
-}
 
 /// What this machine is, for the JSON (numbers from one machine are read with it).
 #[derive(Clone, Debug, Serialize)]

@@ -393,7 +393,7 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
                 pcfg.pipeline.placement = v.placement;
                 pcfg.pipeline.fifo = v.fifo;
             }
-            let opts = runtime::process::options_for(&pcfg, protocol::StageId::Plant, false);
+            let opts = pcfg.process_options(protocol::StageId::Plant, false);
             let r = timed(&pb, format!("{rate} Hz timer floor"), duration_s, || {
                 floor::timer_floor(period_ns, cycles, opts)
             });

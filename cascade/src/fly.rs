@@ -17,6 +17,8 @@ use std::time::{Duration, Instant};
 
 pub use runtime::inject::{Fault, FaultKind};
 
+/// The resolved config the stages load, in the flight's output folder.
+pub const RESOLVED_CONFIG: &str = "config.resolved.toml";
 /// How long a stage may take to report ready.
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long the other stages may take to finish after the plant's last cycle.
@@ -197,6 +199,12 @@ pub fn fly(
         }
     }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // the stages load the resolved config: the gains as numbers (no stage needs the LMI
+    // solver), and the flight's exact config kept with its record
+    let resolved = out.join(RESOLVED_CONFIG);
+    std::fs::write(&resolved, cfg.resolved_toml())
+        .with_context(|| format!("cannot write {}", resolved.display()))?;
+    let config = resolved.as_path();
     let domain = format!(
         "fly{}x{}",
         std::process::id(),
@@ -216,7 +224,7 @@ pub fn fly(
         seen: HashMap::new(),
     };
     // the supervisor keeps off the control core like the logger
-    if let Some(mask) = runtime::process::options_for(&cfg, StageId::Logger, lockstep).cores {
+    if let Some(mask) = cfg.process_options(StageId::Logger, lockstep).cores {
         let _ = runtime::process::set_affinity(mask);
     }
     if cfg.pipeline.fifo == config::FifoChoice::Auto && !runtime::process::fifo_permitted() {
@@ -516,8 +524,8 @@ fn inject(
 
 fn print_pipeline(v: &serde_json::Value) {
     let p = &v["pipeline"];
-    let us = |x: &serde_json::Value| x.as_f64().unwrap_or(0.0) / 1e3;
-    let l = &p["latency_ns"];
+    let us = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+    let l = &p["latency_us"];
     println!(
         "flight ({}): {} of {} cycles logged; tracking RMS {:.3e} m over [{}, {}] s, final {:.3e} m",
         p["mode"].as_str().unwrap_or("?"),

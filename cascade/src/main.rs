@@ -9,7 +9,7 @@ use std::path::PathBuf;
 #[command(
     name = "cascade",
     version,
-    about = "Exact nonlinear cascade flight control: simulate, and soon fly, bench and tune"
+    about = "Exact nonlinear cascade flight control: simulate, fly the multi-process pipeline, benchmark it, design gains"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -50,7 +50,7 @@ enum Command {
         out: PathBuf,
         /// Inject a fault (repeatable), at flight time T s: kill:STAGE@T, stop:STAGE@T+W,
         /// delay:STAGE@T[+W],D, drop:STAGE@T,N, nan:STAGE@T[+W], garbage:STAGE@T[+W],
-        /// freeze:imu@T[+W], freeze:fix@T[+W] (README, "Faults and failsafes").
+        /// freeze:imu@T[+W], freeze:fix@T[+W] (docs/faults.md).
         #[arg(long = "inject", value_name = "FAULT")]
         inject: Vec<cascade::fly::Fault>,
         /// Replay the sensor and truth samples of a recorded flight (its samples.bin) in place
@@ -199,6 +199,13 @@ impl SpecArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    // `cascade … | head`: a closed pipe ends the process quietly, as for any Unix tool (Rust
+    // ignores SIGPIPE, so every println! would panic instead); a flight's stages then get
+    // SIGTERM from their parent's death and the logger still writes the record
+    // SAFETY: restoring a signal's default disposition has no preconditions.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // iceoryx2 warns that it found no config file on every start: only errors unless asked
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     match run(Cli::parse()) {

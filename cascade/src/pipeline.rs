@@ -26,50 +26,16 @@ use runtime::inject::{Fault, FaultKind, Outlet, Plain};
 use runtime::transport::{
     Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy, Wake,
 };
-use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats, process};
+use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
 use serde::Serialize;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
-/// Arguments every stage process takes (a replacement executable gets the same).
-#[derive(clap::Args, Clone, Debug)]
-pub struct StageArgs {
-    /// Flight configuration.
-    #[arg(long)]
-    pub config: PathBuf,
-    /// Service domain of this flight.
-    #[arg(long)]
-    pub domain: String,
-    /// Lock-step instead of real time.
-    #[arg(long)]
-    pub lockstep: bool,
-    /// Override the flight duration, s.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// The flight's output folder (the logger writes the flight there; a driver may add its
-    /// own report).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// A fault to inject into this stage (`runtime::inject` grammar); repeatable.
-    #[arg(long = "inject", value_name = "FAULT")]
-    pub inject: Vec<Fault>,
-    /// plant-sim: publish the sensor and truth samples of this recording (`samples.bin`)
-    /// instead of simulating.
-    #[arg(long, value_name = "FILE")]
-    pub replay: Option<PathBuf>,
-}
+pub use runtime::StageArgs;
 
 /// Loads the config with the duration override applied.
 pub fn load_config(path: &Path, duration: Option<f64>) -> Result<FlightConfig> {
-    let mut cfg = FlightConfig::load(path)?;
-    if let Some(d) = duration {
-        cfg.simulation.duration_s = d;
-        let [w0, w1] = cfg.summary.window_s;
-        cfg.summary.window_s = if w0 < d { [w0, w1.min(d)] } else { [0.0, d] };
-        cfg.summary.limits_after_s = cfg.summary.limits_after_s.min(d);
-        cfg.validate().context("--duration")?;
-    }
-    Ok(cfg)
+    Ok(FlightConfig::load_for_flight(path, duration)?)
 }
 
 /// Refuses configs the pipeline cannot fly as configured.
@@ -103,11 +69,7 @@ pub fn wait_policy(cfg: &FlightConfig, lockstep: bool) -> WaitPolicy {
 pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let cfg = load_config(&args.config, args.duration)?;
     check_flyable(&cfg, args.lockstep)?;
-    let mut p = StageProcess::new(
-        id,
-        &args.domain,
-        &process::options_for(&cfg, id, args.lockstep),
-    )?;
+    let mut p = StageProcess::new(id, &args.domain, &cfg.process_options(id, args.lockstep))?;
     let fanout = cfg.pipeline.fanout;
     let exit = match cfg.pipeline.transport {
         TransportChoice::Iceoryx2 => {
@@ -811,10 +773,10 @@ pub struct PipelineStats {
     /// Samples that failed the value check (NaN, out of range) per channel, recorded in the
     /// log when their cycle is one of the flight's.
     pub invalid: [u64; CHANNELS],
-    /// Sensor→actuator latency: command publish time − plant sample publish time, ns.
-    pub latency_ns: Percentiles,
-    /// Hops: plant→estimate, estimate→setpoint, setpoint→command publish times, ns.
-    pub hop_latency_ns: [Percentiles; 3],
+    /// Sensor→actuator latency: command publish time − plant sample publish time, µs.
+    pub latency_us: Percentiles,
+    /// Hops: plant→estimate, estimate→setpoint, setpoint→command publish times, µs.
+    pub hop_latency_us: [Percentiles; 3],
     /// Per-stage process statistics (filled by the supervisor).
     pub stages: Vec<serde_json::Value>,
 }
@@ -955,7 +917,7 @@ fn logger<X: Transport>(
     for (r, t) in kept.iter_mut().zip(&timing) {
         r.compute_ns = t.end_to_end_ns();
     }
-    let hop = |i| Percentiles::of(timing.iter().map(|t| t.hop_ns(i)).collect());
+    let hop = |i| Percentiles::of_ns(timing.iter().map(|t| t.hop_ns(i)));
     let stats = PipelineStats {
         mode: if args.lockstep {
             "lockstep"
@@ -971,8 +933,8 @@ fn logger<X: Transport>(
         cycles_expected: n,
         gaps: gap_counts,
         invalid,
-        latency_ns: Percentiles::of(kept.iter().map(|r| r.compute_ns).collect()),
-        hop_latency_ns: [hop(0), hop(1), hop(2)],
+        latency_us: Percentiles::of_ns(kept.iter().map(|r| r.compute_ns)),
+        hop_latency_us: [hop(0), hop(1), hop(2)],
         stages: Vec::new(),
     };
     let rotors = cfg.rotor_count();

@@ -8,35 +8,7 @@ use protocol::flags;
 use serde::Serialize;
 use vehicle::kinematics::quaternion;
 
-/// Percentiles of a set of durations, ns.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct Percentiles {
-    /// Median.
-    pub p50: u64,
-    /// 99th percentile.
-    pub p99: u64,
-    /// 99.9th percentile.
-    pub p999: u64,
-    /// Maximum.
-    pub max: u64,
-}
-
-impl Percentiles {
-    /// Percentiles of `v` (all zero when empty).
-    pub fn of(mut v: Vec<u64>) -> Self {
-        if v.is_empty() {
-            return Self::default();
-        }
-        v.sort_unstable();
-        let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
-        Self {
-            p50: at(0.5),
-            p99: at(0.99),
-            p999: at(0.999),
-            max: *v.last().unwrap(),
-        }
-    }
-}
+pub use bench::Percentiles;
 
 /// Rotor usage after `limits_after_s`.
 #[derive(Clone, Debug, Serialize)]
@@ -119,10 +91,10 @@ pub struct Summary {
     pub diverged_at_s: Option<f64>,
     /// Rotors (rigid-body plant only).
     pub rotors: Option<RotorSummary>,
-    /// Compute time of estimator + outer + inner loop per cycle, ns (this machine, this run);
+    /// Compute time of estimator + outer + inner loop per cycle, µs (this machine, this run);
     /// in a pipeline flight, the sensor→actuator latency.
-    pub compute_ns: Percentiles,
-    /// What `compute_ns` measures.
+    pub compute_us: Percentiles,
+    /// What `compute_us` measures.
     pub timing: &'static str,
     /// Estimation error.
     pub estimation: EstimationSummary,
@@ -316,7 +288,7 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
         ],
         diverged_at_s,
         rotors,
-        compute_ns: Percentiles::of(r.iter().map(|x| x.compute_ns).collect()),
+        compute_us: Percentiles::of_ns(r.iter().map(|x| x.compute_ns)),
         timing: "controller compute per cycle (in-process)",
         estimation: estimation(cfg, log, &in_win),
         failsafe: failsafe_summary(cfg, log),
@@ -427,10 +399,10 @@ impl std::fmt::Display for Summary {
             f,
             "  {}: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
             self.timing,
-            self.compute_ns.p50 as f64 / 1e3,
-            self.compute_ns.p99 as f64 / 1e3,
-            self.compute_ns.p999 as f64 / 1e3,
-            self.compute_ns.max as f64 / 1e3
+            self.compute_us.p50,
+            self.compute_us.p99,
+            self.compute_us.p999,
+            self.compute_us.max
         )
     }
 }

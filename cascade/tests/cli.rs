@@ -102,3 +102,33 @@ fn bad_config_exits_nonzero_with_the_field_named() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_closed_output_pipe_ends_the_command_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    // `cascade gains synthesize | head -0`: the reader is gone before anything is written
+    let mut child = cascade()
+        .args([
+            "gains",
+            "synthesize",
+            "--decay-rate",
+            "1.5",
+            "--max-input",
+            "8",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    // ended by SIGPIPE (the default disposition), as `yes | head` ends `yes`
+    assert_eq!(
+        o.status.signal(),
+        Some(libc::SIGPIPE),
+        "{:?}: {err}",
+        o.status
+    );
+}

@@ -16,6 +16,7 @@ use inner_loop::InnerLoop;
 use outer_loop::trajectory::{Harmonic, PhaseRamp, PolySegments, Trajectory};
 use outer_loop::{Octo0Level, Octo1Level, OuterLaw, OuterLoop, Quad1Level};
 use plant_sim::{InitialState, Plant, ReducedKind, ReducedPlant, RigidBodyPlant};
+use runtime::ProcessOptions;
 use std::path::Path;
 use vehicle::PdGains;
 use vehicle::mixer::Mixer;
@@ -104,6 +105,69 @@ impl FlightConfig {
             source,
         })?;
         Self::from_toml(&text, &origin)
+    }
+
+    /// Reads, parses and validates a file, with the flight cut to `duration` s if given (the
+    /// summary window and the limits' start cut with it).
+    pub fn load_for_flight(path: &Path, duration: Option<f64>) -> Result<Self, ConfigError> {
+        let mut cfg = Self::load(path)?;
+        if let Some(d) = duration {
+            cfg.simulation.duration_s = d;
+            let [w0, w1] = cfg.summary.window_s;
+            cfg.summary.window_s = if w0 < d { [w0, w1.min(d)] } else { [0.0, d] };
+            cfg.summary.limits_after_s = cfg.summary.limits_after_s.min(d);
+            cfg.validate()?;
+        }
+        Ok(cfg)
+    }
+
+    /// The config with every gain in force written as numbers (`synthesize` tables replaced
+    /// by the gains they were solved to), as TOML: what the supervisor hands its stages, so
+    /// that no stage needs the LMI solver and every stage flies the same numbers.
+    pub fn resolved_toml(&self) -> String {
+        let mut c = self.clone();
+        for g in [&mut c.gains.position, &mut c.gains.attitude] {
+            let pd = g.pd();
+            let rows = |m: &nalgebra::Matrix3<f64>| {
+                std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+            };
+            g.kp = Some(Gain::Full(rows(&pd.kp)));
+            g.kv = Some(Gain::Full(rows(&pd.kv)));
+            g.synthesize = None;
+        }
+        toml::to_string(&c).expect("a parsed config serializes")
+    }
+
+    /// Where stage `id` runs and at what priority, from `[pipeline]` (placement, fifo) and
+    /// `[stages.<name>]` (an explicit core or priority wins). Lock-step has no deadlines, so
+    /// its stages keep the normal scheduler: four busy SCHED_FIFO stages would starve a logger
+    /// that shares their core.
+    pub fn process_options(&self, id: protocol::StageId, lockstep: bool) -> ProcessOptions {
+        let pl = &self.pipeline;
+        let n = runtime::process::core_count().min(64);
+        let control = 1u64 << (n - 1);
+        let all = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+        let chain = id.chain_index();
+        let cores = match (pl.placement, chain) {
+            (Placement::OneCore, Some(_)) => Some(control),
+            // the logger (and the supervisor) keep off the control core
+            (Placement::OneCore, None) if n >= 2 => Some(all & !control),
+            (Placement::Spread, Some(i)) => Some(1u64 << (i % n)),
+            _ => None,
+        };
+        let fifo = match (pl.fifo, chain) {
+            _ if lockstep => None,
+            (FifoChoice::Off, _) | (_, None) => None,
+            // rising along the data flow: on one core a published sample preempts its producer
+            (_, Some(i)) => Some(pl.fifo_priority + i as i32),
+        };
+        let sc = self.stages.of(id);
+        ProcessOptions {
+            cores: sc.core.map(|c| 1u64 << c).or(cores),
+            fifo_priority: sc.fifo_priority.filter(|_| !lockstep).or(fifo),
+            fifo_optional: sc.fifo_priority.is_none() && pl.fifo == FifoChoice::Auto,
+            mlockall: sc.mlockall,
+        }
     }
 
     /// Vehicle parameters.

@@ -22,6 +22,36 @@ use transport::{Subscribe, WaitPolicy};
 
 pub use process::ProcessOptions;
 
+/// Arguments every stage process takes, from the supervisor (a replacement executable — a
+/// driver — gets the same, followed by its own `args` from the config).
+#[derive(clap::Args, Clone, Debug)]
+pub struct StageArgs {
+    /// Flight configuration (the supervisor passes the resolved one: synthesized gains as
+    /// numbers, so that no stage needs the LMI solver).
+    #[arg(long)]
+    pub config: std::path::PathBuf,
+    /// Service domain of this flight.
+    #[arg(long)]
+    pub domain: String,
+    /// Lock-step instead of real time.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Override the flight duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// The flight's output folder (the logger writes the flight there; a driver may add its
+    /// own report).
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
+    /// A fault to inject into this stage (`runtime::inject` grammar); repeatable.
+    #[arg(long = "inject", value_name = "FAULT")]
+    pub inject: Vec<inject::Fault>,
+    /// plant-sim: publish the sensor and truth samples of this recording (`samples.bin`)
+    /// instead of simulating.
+    #[arg(long, value_name = "FILE")]
+    pub replay: Option<std::path::PathBuf>,
+}
+
 /// Interval of the periodic heartbeat.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 
@@ -122,6 +152,9 @@ impl StageProcess {
     /// Creates the node `cascade-<stage>` (cleaning dead nodes of earlier crashes) and the
     /// heartbeat publisher, after applying the process options.
     pub fn new(id: StageId, domain: &str, opts: &ProcessOptions) -> Result<Self, RuntimeError> {
+        // iceoryx2 warns on every start that it found no config file: errors only, unless
+        // the environment asks for more (IOX2_LOG_LEVEL)
+        set_log_level_from_env_or(LogLevel::Error);
         process::stop_with_parent();
         process::owner_only();
         if let Some(w) = opts

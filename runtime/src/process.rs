@@ -55,8 +55,16 @@ pub fn fifo_permitted() -> bool {
 }
 
 /// Pins the calling thread to the cores of `mask`, and checks that it took. (A child inherits
-/// its parent's mask, so this must be able to widen it: `sched_setaffinity` directly, not a
-/// helper that only offers the cores of the current mask.)
+/// its parent's mask, so this must be able to widen it.)
+///
+/// Why `sched_setaffinity` and not the design card's `core_affinity` crate: its
+/// `set_for_current(CoreId { id })` can widen the mask (it sets any online core, whatever the
+/// caller's mask), but it pins to exactly one core, and the one-core placement keeps the logger
+/// and the supervisor on a set, every core but the control core; and it returns only a `bool`,
+/// where this names the kernel's reason (EINVAL for a core that is offline, EPERM in a cpuset)
+/// and checks the mask the kernel kept. Its `get_core_ids()` reads the caller's current mask,
+/// which is the trap a pinned supervisor's children fell into ([`core_count`] counts the cores
+/// online instead).
 pub fn set_affinity(mask: u64) -> Result<(), String> {
     let n = core_count();
     let refused = |why: String| {
@@ -137,42 +145,6 @@ impl ProcessOptions {
             }
         }
         Ok(warning)
-    }
-}
-
-/// Where stage `id` runs and at what priority, from `[pipeline]` (placement, fifo) and
-/// `[stages.<name>]` (an explicit core or priority wins). Lock-step has no deadlines, so its
-/// stages keep the normal scheduler: four busy SCHED_FIFO stages would starve a logger that
-/// shares their core.
-pub fn options_for(
-    cfg: &config::FlightConfig,
-    id: protocol::StageId,
-    lockstep: bool,
-) -> ProcessOptions {
-    let pl = &cfg.pipeline;
-    let n = core_count().min(64);
-    let control = 1u64 << (n - 1);
-    let all = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
-    let chain = id.chain_index();
-    let cores = match (pl.placement, chain) {
-        (config::Placement::OneCore, Some(_)) => Some(control),
-        // the logger (and the supervisor) keep off the control core
-        (config::Placement::OneCore, None) if n >= 2 => Some(all & !control),
-        (config::Placement::Spread, Some(i)) => Some(1u64 << (i % n)),
-        _ => None,
-    };
-    let fifo = match (pl.fifo, chain) {
-        _ if lockstep => None,
-        (config::FifoChoice::Off, _) | (_, None) => None,
-        // rising along the data flow: on one core a published sample preempts its producer
-        (_, Some(i)) => Some(pl.fifo_priority + i as i32),
-    };
-    let sc = cfg.stages.of(id);
-    ProcessOptions {
-        cores: sc.core.map(|c| 1u64 << c).or(cores),
-        fifo_priority: sc.fifo_priority.filter(|_| !lockstep).or(fifo),
-        fifo_optional: sc.fifo_priority.is_none() && pl.fifo == config::FifoChoice::Auto,
-        mlockall: sc.mlockall,
     }
 }
 

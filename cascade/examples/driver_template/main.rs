@@ -12,7 +12,7 @@
 //! ```
 //!
 //! The supervisor starts it with the arguments every stage gets (`--config F --domain D`,
-//! `--lockstep`, `--duration S`, `--inject FAULT`, see `cascade::pipeline::StageArgs`) followed
+//! `--lockstep`, `--duration S`, `--inject FAULT`, see `runtime::StageArgs`) followed
 //! by `args`. What the contract asks of it (docs/stages.md): open the services, beat READY then
 //! RUNNING every 200 ms (`StageProcess::run_on` does), validate every input (`Gate`), publish
 //! one output per input with the input's cycle and never a non-finite value (`Outlet`), end on
@@ -26,7 +26,7 @@ use protocol::validate::Gate;
 use protocol::{PlantSample, StageId, StateEstimate, flags};
 use runtime::inject::Outlet;
 use runtime::transport::{Iceoryx2, Publish, Transport, Wake};
-use runtime::{Exit, Flow, StageProcess, process};
+use runtime::{Exit, Flow, StageProcess};
 
 /// The stage's command line: the common part, then this driver's own options.
 #[derive(Parser)]
@@ -44,7 +44,7 @@ fn main() -> Result<()> {
     let a = &args.stage;
     let cfg = load_config(&a.config, a.duration)?;
     let id = StageId::Estimator;
-    let mut p = StageProcess::new(id, &a.domain, &process::options_for(&cfg, id, a.lockstep))?;
+    let mut p = StageProcess::new(id, &a.domain, &cfg.process_options(id, a.lockstep))?;
     let wake = match cfg.pipeline.wake {
         config::WakeChoice::Doorbell => Wake::Doorbell,
         config::WakeChoice::Event => Wake::Event,

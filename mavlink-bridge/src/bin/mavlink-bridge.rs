@@ -23,7 +23,6 @@
 //! ```
 
 use anyhow::{Context, Result, bail};
-use cascade::pipeline::{StageArgs, load_config};
 use clap::{Parser, ValueEnum};
 use mavlink::MavHeader;
 use mavlink::common::MavCmd;
@@ -41,7 +40,7 @@ use protocol::validate::Gate;
 use protocol::{AttitudeSetpoint, PlantSample, SensorSample, StageId, flags, lifecycle};
 use runtime::clock::{monotonic_ns, sleep_until_ns};
 use runtime::transport::{Iceoryx2, Publish, Subscribe, Transport, Wake};
-use runtime::{StageProcess, process};
+use runtime::{StageArgs, StageProcess};
 use serde_json::json;
 use std::net::{SocketAddr, UdpSocket};
 
@@ -236,9 +235,9 @@ fn main() -> Result<()> {
             args.pose_rate_hz
         );
     }
-    let cfg = load_config(&a.config, a.duration)?;
+    let cfg = config::FlightConfig::load_for_flight(&a.config, a.duration)?;
     let id = StageId::Plant;
-    let mut p = StageProcess::new(id, &a.domain, &process::options_for(&cfg, id, false))?;
+    let mut p = StageProcess::new(id, &a.domain, &cfg.process_options(id, false))?;
     let wake = match cfg.pipeline.wake {
         config::WakeChoice::Doorbell => Wake::Doorbell,
         config::WakeChoice::Event => Wake::Event,
