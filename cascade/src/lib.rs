@@ -11,3 +11,4 @@ pub mod pipeline;
 pub mod plot;
 pub mod sim;
 pub mod summary;
+pub mod watch;

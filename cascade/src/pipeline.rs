@@ -9,6 +9,7 @@
 
 use crate::sim::{FlightLog, Record};
 use crate::summary::{Percentiles, summarize};
+use crate::watch::InnerWatch;
 use anyhow::{Context, Result, bail};
 use bench::timing::{CycleTiming, StageTimes};
 use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice, WakeChoice};
@@ -217,77 +218,6 @@ where
     Ok(exit)
 }
 
-/// The inner loop's view of its two inputs, and what it flies when they go stale. Deadlines
-/// count plant cycles (the newest sample of the estimator's input, read polled), like the
-/// actuator side's watchdog: a plant that stalls (a simulator descheduled) trips nothing, a
-/// stage that stops while the plant runs does.
-struct InnerWatch {
-    /// Newest admitted estimate.
-    state: Option<StateEstimate>,
-    /// Newest plant cycle seen.
-    now: u64,
-    /// Cycle of the newest admitted, unflagged estimate.
-    fresh: u64,
-    /// Plant cycle at which the newest admitted setpoint arrived.
-    setpoint: u64,
-    /// Plant cycle at which the level hold began.
-    hold_since: Option<u64>,
-    /// Deadlines (setpoint, estimate), cycles; `None` in lock-step (nothing can be late).
-    timeouts: Option<(u64, u64)>,
-    rate_hz: f64,
-    gate: Gate,
-    clock_gate: Gate,
-    seq: Option<u64>,
-}
-
-impl InnerWatch {
-    /// Books an estimate taken at `now_ns`; false if rejected.
-    fn take(&mut self, stats: &mut Stats, s: &StateEstimate, lim: &Limits, now_ns: u64) -> bool {
-        if !stats.admit(&mut self.gate, s, lim, now_ns) {
-            return false;
-        }
-        if !is_evaluation(s) {
-            stats.track_sequence(&mut self.seq, s.header.sequence);
-            if !s.header.has(flags::STALE_INPUT) {
-                self.fresh = self.fresh.max(s.header.cycle);
-            }
-            self.now = self.now.max(s.header.cycle);
-        }
-        self.state = Some(*s);
-        true
-    }
-
-    /// Books a sample of the plant's clock.
-    fn tick<T: Checked>(&mut self, stats: &mut Stats, s: &T, lim: &Limits, now_ns: u64) {
-        if !is_evaluation(s) && stats.admit(&mut self.clock_gate, s, lim, now_ns) {
-            self.now = self.now.max(s.header().cycle);
-        }
-    }
-
-    /// The estimate is past its deadline at plant cycle `at`.
-    fn estimate_stale(&self, at: u64) -> bool {
-        self.timeouts
-            .is_some_and(|(_, e)| at.saturating_sub(self.fresh) > e)
-    }
-
-    /// The level hold of the newest estimate once setpoints are past their deadline (flagged
-    /// stale; and a failsafe request when the estimate is stale too).
-    fn hold(&mut self, law: &config::FailsafeLaw) -> Option<ActuatorCommand> {
-        let (sp_timeout, _) = self.timeouts?;
-        if self.now.saturating_sub(self.setpoint) <= sp_timeout {
-            return None;
-        }
-        let st = self.state?;
-        let since = *self.hold_since.get_or_insert(self.now);
-        let mut c = law.hold(&st, (self.now - since) as f64 / self.rate_hz);
-        c.header.flags |= flags::STALE_INPUT;
-        if self.estimate_stale(self.now) {
-            c.header.flags |= flags::FAILSAFE;
-        }
-        Some(c)
-    }
-}
-
 /// The inner loop: triggered by the setpoint of cycle k, paired with the estimate of cycle k
 /// (polled: the estimator does not wake the inner loop). Without a valid setpoint for
 /// `failsafe.setpoint_timeout_s` it holds level at hover thrust on its estimate; without a
@@ -316,21 +246,13 @@ fn inner<X: Transport, C: Payload + Checked>(
     let rate = cfg.controller.rate_hz;
     let ticks_of = |ns: u64| (ns as f64 * 1e-9 * rate).round() as u64;
     let (mut seq, mut gate) = (None, Gate::new());
-    let watch = std::cell::RefCell::new(InnerWatch {
-        state: None,
-        now: 0,
-        fresh: 0,
-        setpoint: 0,
-        hold_since: None,
-        timeouts: (!lockstep).then(|| {
+    let watch = std::cell::RefCell::new(InnerWatch::new(
+        (!lockstep).then(|| {
             let (sp, est) = cfg.inner_loop_timeouts_ns();
             (ticks_of(sp), ticks_of(est))
         }),
-        rate_hz: rate,
-        gate: Gate::new(),
-        clock_gate: Gate::new(),
-        seq: None,
-    });
+        rate,
+    ));
     let stage = std::cell::RefCell::new(&mut stage);
     let tx = std::cell::RefCell::new(&mut tx);
     let catch_up = |w: &mut InnerWatch, stats: &mut Stats, now: u64| -> Result<(), RuntimeError> {
@@ -376,8 +298,7 @@ fn inner<X: Transport, C: Payload + Checked>(
             return Ok(Flow::Continue);
         }
         stats.track_sequence(&mut seq, sp.header.sequence);
-        w.now = w.now.max(sp.header.cycle);
-        (w.setpoint, w.hold_since) = (w.now, None);
+        w.setpoint_at(sp.header.cycle);
         // the estimate of this cycle was published before the outer loop ran on it
         while w.state.is_none_or(|s| s.header.cycle < sp.header.cycle) {
             match states.try_next()? {

@@ -104,6 +104,16 @@ fn inconsistent_sections_are_refused() {
         e.contains("controller.outer") && e.contains("quad_1level"),
         "{e}"
     );
+    // a law that does not exist: named, with the ones that do
+    let e = error_of(&default_text().replace("outer = \"quad_1level\"", "outer = \"se3\""));
+    assert!(
+        e.contains("controller.outer")
+            && e.contains("se3")
+            && ["quad_1level", "octo_0level", "octo_1level"]
+                .iter()
+                .all(|n| e.contains(n)),
+        "{e}"
+    );
     let e = error_of(&default_text().replace("layout = \"quad_x\"", "layout = \"octo_flat\""));
     assert!(e.contains("vehicle.rotors.layout"), "{e}");
 }

@@ -169,9 +169,9 @@ fn with_linear_drag_the_quadrotor_position_error_is_still_the_linear_ode_solutio
     // and the law without the drag term, on the same dragged plant, is not exact: the test
     // sees the difference
     let mut stages = cfg.build();
-    if let outer_loop::OuterLaw::Quad1Level(l) = stages.outer.law_mut() {
-        l.drag = 0.0;
-    }
+    let mut blind = cfg.clone();
+    blind.vehicle.linear_drag_n_s_m = 0.0;
+    stages.outer = blind.build().outer;
     let log = cascade::sim::simulate_stages(&cfg, stages, |_, _| {});
     let dev = max_deviation(&cfg, &log, false);
     assert!(dev > 1e-3, "the unmodelled drag leaves only {dev:e} m");

@@ -14,7 +14,7 @@ pub use schema::*;
 use estimator::{Eskf, EskfInitialSigma, EskfNoise, EskfParams, Estimator, PassThrough};
 use inner_loop::InnerLoop;
 use outer_loop::trajectory::{Harmonic, PhaseRamp, PolySegments, Trajectory};
-use outer_loop::{Octo0Level, Octo1Level, OuterLaw, OuterLoop, Quad1Level};
+use outer_loop::{LawParams, OuterLoop};
 use plant_sim::{InitialState, Plant, ReducedKind, ReducedPlant, RigidBodyPlant};
 use runtime::ProcessOptions;
 use std::path::Path;
@@ -237,24 +237,13 @@ impl FlightConfig {
             ),
         };
         let pos = self.gains.position.pd();
-        let law = match self.controller.outer {
-            OuterLawKind::Quad1level => OuterLaw::Quad1Level(Quad1Level {
-                mass: p.mass,
-                g: p.g,
-                gains: pos,
-                drag: p.linear_drag / p.mass,
-            }),
-            OuterLawKind::Octo0level => OuterLaw::Octo0Level(Octo0Level {
-                mass: p.mass,
-                g: p.g,
-                gains: pos,
-            }),
-            OuterLawKind::Octo1level => OuterLaw::Octo1Level(Octo1Level {
-                mass: p.mass,
-                g: p.g,
-                gains: pos,
-            }),
-        };
+        let entry = self.outer_law().expect("a validated config names a law");
+        let law = (entry.build)(&LawParams {
+            mass: p.mass,
+            g: p.g,
+            gains: pos,
+            linear_drag: p.linear_drag,
+        });
         Stages {
             plant,
             sensors: plant_sim::Sensors::new(self.sensors.clone(), self.controller.rate_hz),

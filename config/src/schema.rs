@@ -621,27 +621,13 @@ pub struct InitialConfig {
     pub euler_rates_rad_s: [f64; 3],
 }
 
-/// Assumption-1 solution of the outer loop.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum OuterLawKind {
-    /// Quadrotor 1-level (34)–(35).
-    #[serde(rename = "quad_1level")]
-    Quad1level,
-    /// Octorotor 0-level (40)/(42).
-    #[serde(rename = "octo_0level")]
-    Octo0level,
-    /// Octorotor 1-level (43)–(44).
-    #[serde(rename = "octo_1level")]
-    Octo1level,
-}
-
 /// `[controller]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Outer-loop law.
-    pub outer: OuterLawKind,
+    /// Outer-loop law: the name of one of `outer_loop::LAWS` (`quad_1level`,
+    /// `octo_0level`, `octo_1level`).
+    pub outer: String,
     /// Control rate, Hz (zero-order hold between evaluations).
     #[serde(default = "default_rate")]
     pub rate_hz: f64,

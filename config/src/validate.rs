@@ -1,8 +1,7 @@
 //! Range and consistency checks: each failure names the field, the value and what is allowed.
 
-use crate::{
-    ConfigError, FlightConfig, GainPair, OuterLawKind, PlantModel, TrajectoryConfig, VehicleKind,
-};
+use crate::{ConfigError, FlightConfig, GainPair, PlantModel, TrajectoryConfig, VehicleKind};
+use outer_loop::{Airframe, LAWS, LawEntry, law_named};
 use vehicle::RotorLayout;
 
 type R = Result<(), ConfigError>;
@@ -69,11 +68,16 @@ impl FlightConfig {
             1000.0,
             true,
         )?;
-        if v.linear_drag_n_s_m != 0.0 && self.controller.outer != OuterLawKind::Quad1level {
+        let law = self.outer_law()?;
+        if v.linear_drag_n_s_m != 0.0 && !law.models_drag {
             return Err(ConfigError::invalid(
                 "vehicle.linear_drag_n_s_m",
                 v.linear_drag_n_s_m,
-                "allowed only with controller.outer = \"quad_1level\" (the octorotor laws do not model drag): 0",
+                format!(
+                    "controller.outer = \"{}\" does not model drag: 0 (the laws that do: {})",
+                    law.name,
+                    names(|l| l.models_drag)
+                ),
             ));
         }
         range("vehicle.gravity_m_s2", v.gravity_m_s2, 0.0, 100.0, false)?;
@@ -181,22 +185,18 @@ impl FlightConfig {
                 ),
             ));
         }
-        let law_ok = match c.outer {
-            OuterLawKind::Quad1level => v.kind == VehicleKind::Quadrotor,
-            OuterLawKind::Octo0level | OuterLawKind::Octo1level => v.kind == VehicleKind::Octorotor,
+        let airframe = match v.kind {
+            VehicleKind::Quadrotor => Airframe::Quadrotor,
+            VehicleKind::Octorotor => Airframe::Octorotor,
         };
-        if !law_ok {
+        if law.airframe != airframe {
             return Err(ConfigError::invalid(
                 "controller.outer",
-                format!("{:?}", c.outer),
+                &c.outer,
                 format!(
                     "vehicle.kind = {:?} takes {}",
                     v.kind,
-                    if v.kind == VehicleKind::Quadrotor {
-                        "quad_1level"
-                    } else {
-                        "octo_0level or octo_1level"
-                    }
+                    names(|l| l.airframe == airframe)
                 ),
             ));
         }
@@ -708,5 +708,29 @@ impl TrajectoryConfig {
                 Ok(())
             }
         }
+    }
+}
+
+/// The names of the laws for which `keep` holds, for messages.
+fn names(keep: impl Fn(&LawEntry) -> bool) -> String {
+    let v: Vec<&str> = LAWS.iter().filter(|l| keep(l)).map(|l| l.name).collect();
+    v.join(" or ")
+}
+
+impl FlightConfig {
+    /// The law `controller.outer` names.
+    pub fn outer_law(&self) -> Result<&'static LawEntry, ConfigError> {
+        let name = &self.controller.outer;
+        law_named(name).ok_or_else(|| {
+            let all: Vec<String> = LAWS
+                .iter()
+                .map(|l| format!("\"{}\" ({})", l.name, l.summary))
+                .collect();
+            ConfigError::invalid(
+                "controller.outer",
+                name,
+                format!("one of {}", all.join(", ")),
+            )
+        })
     }
 }

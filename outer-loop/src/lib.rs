@@ -82,7 +82,12 @@ impl LawOutput {
 }
 
 /// An Assumption-1 solution: ξ_d and the translational input for a state and a reference.
-pub trait Law {
+/// A new law is one file: a type implementing this, and a [`LawEntry`] for it in [`LAWS`]
+/// (the name a config's `controller.outer` gives).
+pub trait Law: std::fmt::Debug + Send + Sync {
+    /// The vehicle's mass, kg, and gravity, m/s² (the level-hover fallback's thrust).
+    fn mass_g(&self) -> (f64, f64);
+
     /// Evaluates the law at state `k` and reference `r` within `limits`: bit for bit the
     /// exact law while its demand is within them, else cut back altitude first
     /// ([`limits`]).
@@ -103,40 +108,56 @@ pub fn nearest_copy(a: Jet, near: f64) -> Jet {
     Jet::new(a.v + k * TAU, a.d, a.dd)
 }
 
-/// One of the Assumption-1 solutions.
-#[derive(Clone, Copy, Debug)]
-pub enum OuterLaw {
-    /// Quadrotor 1-level (34)–(35).
-    Quad1Level(Quad1Level),
-    /// Octorotor 0-level (40)/(42).
-    Octo0Level(Octo0Level),
-    /// Octorotor 1-level (43)–(44).
-    Octo1Level(Octo1Level),
+/// The airframe a law is written for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Airframe {
+    /// Thrust along body z only: the attitude steers the force.
+    Quadrotor,
+    /// A lateral body force as well (tilted rotors).
+    Octorotor,
 }
 
-impl OuterLaw {
-    /// Evaluates the law within `limits` (the exact law while its demand is within them).
-    pub fn evaluate(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput {
-        match self {
-            OuterLaw::Quad1Level(l) => l.evaluate_limited(k, r, limits),
-            OuterLaw::Octo0Level(l) => l.evaluate_limited(k, r, limits),
-            OuterLaw::Octo1Level(l) => l.evaluate_limited(k, r, limits),
-        }
-    }
+/// What every law is built from.
+#[derive(Clone, Copy, Debug)]
+pub struct LawParams {
+    /// Mass m, kg.
+    pub mass: f64,
+    /// Gravity g, m/s².
+    pub g: f64,
+    /// K_pη, K_vη.
+    pub gains: vehicle::PdGains,
+    /// Linear drag c, N·s/m (only a law with [`LawEntry::models_drag`] may be given one).
+    pub linear_drag: f64,
+}
 
-    fn mass_g(&self) -> (f64, f64) {
-        match self {
-            OuterLaw::Quad1Level(l) => (l.mass, l.g),
-            OuterLaw::Octo0Level(l) => (l.mass, l.g),
-            OuterLaw::Octo1Level(l) => (l.mass, l.g),
-        }
-    }
+/// A law a config can name.
+#[derive(Clone, Copy)]
+pub struct LawEntry {
+    /// `controller.outer` in a config.
+    pub name: &'static str,
+    /// One line for error messages and docs.
+    pub summary: &'static str,
+    /// The airframe it flies.
+    pub airframe: Airframe,
+    /// Whether it models a linear drag exactly (else a config with drag is refused).
+    pub models_drag: bool,
+    /// Builds it.
+    pub build: fn(&LawParams) -> Box<dyn Law>,
+}
+
+/// Every law, by the name a config gives.
+pub const LAWS: &[LawEntry] = &[quad_1level::ENTRY, octo_0level::ENTRY, octo_1level::ENTRY];
+
+/// The law called `name`.
+pub fn law_named(name: &str) -> Option<&'static LawEntry> {
+    LAWS.iter().find(|l| l.name == name)
 }
 
 /// The outer-loop stage: trajectory + law, a pure step on the wire types.
 #[derive(Clone, Debug)]
 pub struct OuterLoop {
-    law: OuterLaw,
+    /// Shared, not copied: a law is its parameters, never changed once built.
+    law: std::sync::Arc<dyn Law>,
     trajectory: Trajectory,
     yaw: f64,
     sequence: u64,
@@ -145,19 +166,14 @@ pub struct OuterLoop {
 
 impl OuterLoop {
     /// A stage flying `trajectory` at constant yaw `yaw` with `law`.
-    pub fn new(law: OuterLaw, trajectory: Trajectory, yaw: f64) -> Self {
+    pub fn new(law: Box<dyn Law>, trajectory: Trajectory, yaw: f64) -> Self {
         Self {
-            law,
+            law: law.into(),
             trajectory,
             yaw,
             sequence: 0,
             limits: CommandLimits::default(),
         }
-    }
-
-    /// The law, to change (tests compare a law with a changed model).
-    pub fn law_mut(&mut self) -> &mut OuterLaw {
-        &mut self.law
     }
 
     /// The same stage, never commanding beyond `limits`.
@@ -178,7 +194,7 @@ impl OuterLoop {
         let r = self.reference(t);
         let k = Kinematic::from(state);
         let (mut out, invalid) = if k.is_finite() && t.is_finite() {
-            (self.law.evaluate(&k, &r, &self.limits), false)
+            (self.law.evaluate_limited(&k, &r, &self.limits), false)
         } else {
             (self.fallback(&r), true)
         };
@@ -250,8 +266,41 @@ mod tests {
     use vehicle::PdGains;
 
     #[test]
+    fn every_law_is_found_by_its_name_once_and_builds_with_its_parameters() {
+        let p = LawParams {
+            mass: 1.5,
+            g: 9.7,
+            gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
+            linear_drag: 0.0,
+        };
+        for entry in LAWS {
+            assert_eq!(LAWS.iter().filter(|l| l.name == entry.name).count(), 1);
+            assert_eq!(law_named(entry.name).unwrap().name, entry.name);
+            assert_eq!((entry.build)(&p).mass_g(), (1.5, 9.7), "{}", entry.name);
+        }
+        assert!(law_named("se3").is_none());
+        // hovering on the reference, every law asks for its weight
+        let k = Kinematic {
+            eta: Vector3::new(0.0, 0.0, 1.0),
+            ..Default::default()
+        };
+        let r = Trajectory::Hover {
+            position: Vector3::new(0.0, 0.0, 1.0),
+        }
+        .sample(0.0, 0.0);
+        for entry in LAWS {
+            let out = (entry.build)(&p).evaluate(&k, &r);
+            assert!(
+                (out.force_body.norm() - 1.5 * 9.7).abs() < 1e-12,
+                "{}",
+                entry.name
+            );
+        }
+    }
+
+    #[test]
     fn nan_state_gives_flagged_finite_setpoint() {
-        let law = OuterLaw::Quad1Level(Quad1Level {
+        let law = Box::new(Quad1Level {
             mass: 2.335,
             g: 9.81,
             gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
@@ -280,7 +329,7 @@ mod tests {
     }
 
     fn hover_stage(limits: CommandLimits) -> OuterLoop {
-        let law = OuterLaw::Quad1Level(Quad1Level {
+        let law = Box::new(Quad1Level {
             mass: 2.335,
             g: 9.81,
             gains: PdGains::diagonal([4.0, 4.0, 6.0], [4.0, 4.0, 5.0]),

@@ -6,7 +6,7 @@
 
 use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
-use crate::{Kinematic, Law, LawOutput};
+use crate::{Airframe, Kinematic, Law, LawEntry, LawOutput};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
@@ -24,7 +24,26 @@ pub struct Octo0Level {
     pub gains: PdGains,
 }
 
+/// `controller.outer = "octo_0level"`.
+pub const ENTRY: LawEntry = LawEntry {
+    name: "octo_0level",
+    summary: "octorotor 0-level (40)/(42): level attitude, the whole force in the body frame",
+    airframe: Airframe::Octorotor,
+    models_drag: false,
+    build: |p| {
+        Box::new(Octo0Level {
+            mass: p.mass,
+            g: p.g,
+            gains: p.gains,
+        })
+    },
+};
+
 impl Law for Octo0Level {
+    fn mass_g(&self) -> (f64, f64) {
+        (self.mass, self.g)
+    }
+
     /// Evaluates the law within `limits`. The attitude is held level, so only the thrust
     /// limit acts: ‖U‖ = m‖w‖ (R is a rotation) and w is cut back altitude first
     /// ([`crate::limits`]); inside the limit, bit for bit the exact law.

@@ -9,7 +9,7 @@
 
 use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
-use crate::{Kinematic, Law, LawOutput};
+use crate::{Airframe, Kinematic, Law, LawEntry, LawOutput};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
@@ -50,7 +50,26 @@ pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3])
     Some([ux, uy, uz])
 }
 
+/// `controller.outer = "octo_1level"`.
+pub const ENTRY: LawEntry = LawEntry {
+    name: "octo_1level",
+    summary: "octorotor 1-level (43)-(44): the pitch angle as the input of the z channel",
+    airframe: Airframe::Octorotor,
+    models_drag: false,
+    build: |p| {
+        Box::new(Octo1Level {
+            mass: p.mass,
+            g: p.g,
+            gains: p.gains,
+        })
+    },
+};
+
 impl Law for Octo1Level {
+    fn mass_g(&self) -> (f64, f64) {
+        (self.mass, self.g)
+    }
+
     /// Evaluates the law within `limits`. Here the tilt is θ_d = v_z itself (44c), so a tilt
     /// limit clamps the vertical channel's fictitious input (held while clamped); a thrust
     /// limit cuts U back with u_z first ([`cut_body_force`]). Inside both, bit for bit the

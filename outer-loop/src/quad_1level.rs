@@ -9,7 +9,7 @@
 
 use crate::limits::{CommandLimits, flown_thrust};
 use crate::trajectory::Reference;
-use crate::{Kinematic, Law, LawOutput, nearest_copy};
+use crate::{Airframe, Kinematic, Law, LawEntry, LawOutput, nearest_copy};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
@@ -54,7 +54,27 @@ pub fn solve_attitude(mass: f64, w: [Jet; 3], psi: Jet) -> Option<(Jet, Jet, Jet
     Some((mass * norm, p.atan2(r), q.atan2(pr)))
 }
 
+/// `controller.outer = "quad_1level"`.
+pub const ENTRY: LawEntry = LawEntry {
+    name: "quad_1level",
+    summary: "quadrotor 1-level (34)-(35): thrust along body z, the attitude from the specific force",
+    airframe: Airframe::Quadrotor,
+    models_drag: true,
+    build: |p| {
+        Box::new(Quad1Level {
+            mass: p.mass,
+            g: p.g,
+            gains: p.gains,
+            drag: p.linear_drag / p.mass,
+        })
+    },
+};
+
 impl Law for Quad1Level {
+    fn mass_g(&self) -> (f64, f64) {
+        (self.mass, self.g)
+    }
+
     /// Evaluates the law at state `k` and reference `r` within `limits`: bit for bit the
     /// exact law while w is within them, else the attitude and thrust of the specific force
     /// cut back altitude first ([`crate::limits`]), with the exact derivatives of that.
