@@ -24,6 +24,7 @@ use protocol::{
 };
 use runtime::clock::{monotonic_ns, sleep_until_ns};
 use runtime::inject::{Fault, FaultKind, Outlet, Plain};
+use runtime::stage::{OneInput, is_evaluation, run_one_input, stamp, step_done};
 use runtime::transport::{
     Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy, Wake,
 };
@@ -47,10 +48,6 @@ pub fn check_flyable(cfg: &FlightConfig, lockstep: bool) -> Result<()> {
         );
     }
     Ok(())
-}
-
-fn is_evaluation<T: Sample>(s: &T) -> bool {
-    s.header().flags & flags::EVALUATION != 0
 }
 
 /// How event-driven stages wait (always blocking in lock-step, where inputs come at once).
@@ -144,30 +141,8 @@ fn run_with<X: Transport>(
     })
 }
 
-/// Stamps the timing fields of an output made from an input published at `input_ns` and taken
-/// at `wake_ns`.
-fn stamp<T: Sample>(mut s: T, input_ns: u64, wake_ns: u64) -> T {
-    let h = s.header_mut();
-    h.scheduled_time_ns = input_ns;
-    h.wake_time_ns = wake_ns;
-    h.publish_time_ns = monotonic_ns();
-    s
-}
-
-fn step_done(stats: &mut Stats, t0: u64, cycle: u64, last: u64) -> Flow {
-    stats.cycles += 1;
-    stats.max_step_ns = stats.max_step_ns.max(monotonic_ns().saturating_sub(t0));
-    if cycle >= last {
-        Flow::Done
-    } else {
-        Flow::Continue
-    }
-}
-
-/// A one-input stage: every admitted input sample gives one output sample; a rejected one gives
-/// none (downstream keeps its last good input until its own deadline). The output is flagged
-/// [`flags::STALE_INPUT`] when the input was, or when inputs were missing or rejected just
-/// before it: the stage does not extrapolate.
+/// A one-input stage on [`runtime::stage::run_one_input`], with the config's limits, last
+/// cycle and wait policy.
 #[allow(clippy::too_many_arguments)]
 fn pipe<S, X: Transport>(
     p: &mut StageProcess,
@@ -175,7 +150,7 @@ fn pipe<S, X: Transport>(
     wait: WaitPolicy,
     cfg: &FlightConfig,
     faults: &[Fault],
-    mut stage: S,
+    stage: S,
     input: Channel,
     output: Channel,
 ) -> Result<Exit>
@@ -184,38 +159,15 @@ where
     S::Input: Sample + Payload + Checked,
     S::Output: Payload + Plain + Checked,
 {
-    let rx: X::Rx<S::Input> = x.subscriber(input, p.id.name(), true)?;
-    let limits = cfg.limits();
-    let mut tx = Outlet::new(x.publisher::<S::Output>(output)?, p.id, faults, limits);
-    let last = cfg.cycles();
-    let mut seq = None;
-    let mut gate = Gate::new();
-    let mut last_cycle: Option<u64> = None;
-    stage.start();
-    let exit = p.run_on(&rx, wait, |stats, s, wake| {
-        let input_ns = s.header().publish_time_ns;
-        if !stats.admit(&mut gate, s, &limits, wake) {
-            return Ok(Flow::Continue);
-        }
-        if is_evaluation(s) {
-            let mut o = stage.evaluate(s);
-            o.header_mut().flags |= flags::EVALUATION;
-            tx.send(&stamp(o, input_ns, wake))?;
-            return Ok(Flow::Continue);
-        }
-        stats.track_sequence(&mut seq, s.header().sequence);
-        let k = s.header().cycle;
-        let gap = last_cycle.is_some_and(|c| k > c + 1);
-        last_cycle = Some(k);
-        let mut out = stage.step(s);
-        if gap || s.header().has(flags::STALE_INPUT) {
-            out.header_mut().flags |= flags::STALE_INPUT;
-        }
-        tx.send(&stamp(out, input_ns, wake))?;
-        Ok(step_done(stats, wake, k, last))
-    })?;
-    stage.stop();
-    Ok(exit)
+    let wiring = OneInput {
+        input,
+        output,
+        wait,
+        limits: cfg.limits(),
+        last_cycle: cfg.cycles(),
+        faults,
+    };
+    Ok(run_one_input(p, x, &wiring, stage)?)
 }
 
 /// The inner loop: triggered by the setpoint of cycle k, paired with the estimate of cycle k

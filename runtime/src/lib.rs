@@ -11,6 +11,7 @@
 pub mod clock;
 pub mod inject;
 pub mod process;
+pub mod stage;
 pub mod transport;
 
 use iceoryx2::prelude::*;

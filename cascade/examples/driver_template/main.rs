@@ -1,5 +1,5 @@
-//! The template of a replacement stage (a hardware driver): copy this folder, keep the
-//! skeleton, replace the marked part with your device's I/O.
+//! The template of a replacement stage (a hardware driver): copy this folder, keep `main`,
+//! replace the marked part with your device's I/O.
 //!
 //! This one takes the estimator's place the way a motion-capture system would: it reads the
 //! vehicle's pose (here the plant's truth channel stands in for the mocap stream) and publishes
@@ -12,21 +12,21 @@
 //! ```
 //!
 //! The supervisor starts it with the arguments every stage gets (`--config F --domain D`,
-//! `--lockstep`, `--duration S`, `--inject FAULT`, see `runtime::StageArgs`) followed
-//! by `args`. What the contract asks of it (docs/stages.md): open the services, beat READY then
-//! RUNNING every 200 ms (`StageProcess::run_on` does), validate every input (`Gate`), publish
-//! one output per input with the input's cycle and never a non-finite value (`Outlet`), end on
-//! the flight's last cycle or on SIGTERM.
+//! `--lockstep`, `--duration S`, `--out DIR`, `--inject FAULT`: `runtime::StageArgs`) followed
+//! by `args`. The stage is the [`Stage`] below: its math, and nothing else. The runtime's
+//! `run_one_input` owns the loop and does what the contract (docs/stages.md) asks: beats READY
+//! then RUNNING, validates every input, answers lock-step evaluations, counts sequence gaps and
+//! flags the output STALE_INPUT after one, stamps the timing fields, never publishes a
+//! non-finite value, applies `--inject` faults, ends on the flight's last cycle or on SIGTERM.
 
 use anyhow::Result;
 use cascade::pipeline::{StageArgs, load_config, wait_policy};
 use clap::Parser;
 use protocol::services::Channel;
-use protocol::validate::Gate;
-use protocol::{PlantSample, StageId, StateEstimate, flags};
-use runtime::inject::Outlet;
-use runtime::transport::{Iceoryx2, Publish, Transport, Wake};
-use runtime::{Exit, Flow, StageProcess};
+use protocol::{PlantSample, Stage, StageId, StateEstimate};
+use runtime::stage::{OneInput, run_one_input};
+use runtime::transport::{Iceoryx2, Wake};
+use runtime::{Exit, StageProcess};
 
 /// The stage's command line: the common part, then this driver's own options.
 #[derive(Parser)]
@@ -50,64 +50,59 @@ fn main() -> Result<()> {
         config::WakeChoice::Event => Wake::Event,
     };
     let x = Iceoryx2::new(p.node.clone(), &a.domain, wake)?;
-    // the input that wakes this stage, and the output it owns
-    let rx = x.subscriber::<PlantSample>(Channel::Truth, id.name(), true)?;
-    let limits = cfg.limits();
-    let mut tx = Outlet::new(x.publisher(Channel::State)?, id, &a.inject, limits);
-    let mut gate = Gate::new();
-    let last = cfg.cycles();
     eprintln!("driver_template: estimator from {}", args.source);
-
-    let mut sequence = 0u64;
-
-    let exit = p.run_on(&rx, wait_policy(&cfg, a.lockstep), |stats, s, wake| {
-        if !stats.admit(&mut gate, s, &limits, wake) {
-            return Ok(Flow::Continue); // rejected: publish nothing, it is counted
-        }
-        let mut e = from_device(s, sequence);
-        let evaluation = s.header.has(flags::EVALUATION);
-        if evaluation {
-            e.header.flags |= flags::EVALUATION; // an RK4 stage of lock-step: answer, no step
-        } else {
-            sequence += 1;
-            stats.cycles += 1;
-        }
-        e.header.scheduled_time_ns = s.header.publish_time_ns;
-        e.header.wake_time_ns = wake;
-        e.header.publish_time_ns = runtime::clock::monotonic_ns();
-        tx.send(&e)?;
-        Ok(if !evaluation && s.header.cycle >= last {
-            Flow::Done
-        } else {
-            Flow::Continue
-        })
-    })?;
-    if exit == Exit::Signal {
+    // the input that wakes this stage, the output it owns
+    let wiring = OneInput {
+        input: Channel::Truth,
+        output: Channel::State,
+        wait: wait_policy(&cfg, a.lockstep),
+        limits: cfg.limits(),
+        last_cycle: cfg.cycles(),
+        faults: &a.inject,
+    };
+    if run_one_input(&mut p, &x, &wiring, Mocap::default())? == Exit::Signal {
         eprintln!("driver_template: stopped by signal");
     }
     Ok(())
 }
 
 // ---- your device: replace from here ----
-/// The estimate of cycle `s.header.cycle`: a real driver reads its device here (without
-/// blocking past the cycle) and converts to our frames — world z up, body x forward z up,
-/// quaternion body→world (w, x, y, z), ZYX Euler angles (ψ, θ, φ) and their rates.
-fn from_device(s: &PlantSample, sequence: u64) -> StateEstimate {
-    StateEstimate {
-        header: protocol::Header {
-            sequence,
-            cycle: s.header.cycle,
-            t: s.header.t,
-            source_time_ns: s.header.publish_time_ns,
-            stage: StageId::Estimator.wire(),
+/// The stage: one estimate per pose.
+#[derive(Default)]
+struct Mocap {
+    sequence: u64,
+}
+
+impl Stage for Mocap {
+    type Input = PlantSample;
+    type Output = StateEstimate;
+
+    fn step(&mut self, s: &PlantSample) -> StateEstimate {
+        let e = self.evaluate(s);
+        self.sequence += 1;
+        e
+    }
+
+    /// The estimate of cycle `s.header.cycle`: a real driver reads its device here (without
+    /// blocking past the cycle) and converts to our frames — world z up, body x forward z
+    /// up, quaternion body→world (w, x, y, z), ZYX Euler angles (ψ, θ, φ) and their rates.
+    fn evaluate(&self, s: &PlantSample) -> StateEstimate {
+        StateEstimate {
+            header: protocol::Header {
+                sequence: self.sequence,
+                cycle: s.header.cycle,
+                t: s.header.t,
+                source_time_ns: s.header.publish_time_ns,
+                stage: StageId::Estimator.wire(),
+                ..Default::default()
+            },
+            position: s.position,
+            velocity: s.velocity,
+            euler: s.euler,
+            euler_rates: s.euler_rates,
+            quaternion: s.quaternion,
             ..Default::default()
-        },
-        position: s.position,
-        velocity: s.velocity,
-        euler: s.euler,
-        euler_rates: s.euler_rates,
-        quaternion: s.quaternion,
-        ..Default::default()
+        }
     }
 }
 // ---- to here ----
