@@ -4,7 +4,7 @@
 //! until its own deadline), answers lock-step evaluations without stepping, tracks sequence
 //! numbers (gaps are counted), flags the output [`flags::STALE_INPUT`] when the input was or
 //! when cycles were missing just before it (the stage does not extrapolate), stamps the timing
-//! fields, publishes through the [`Outlet`] (never a non-finite value; fault injection), beats,
+//! fields and the stage's id, publishes through the [`Outlet`] (never a non-finite value; fault injection), beats,
 //! and ends on the flight's last cycle or a signal. The built-in estimator and outer loop run
 //! on it, and so does the driver template.
 
@@ -80,6 +80,7 @@ where
     let mut seq = None;
     let mut gate = Gate::new();
     let mut last_cycle: Option<u64> = None;
+    let id = p.id.wire();
     stage.start();
     let exit = p.run_on(&rx, w.wait, |stats, s, wake| {
         let input_ns = s.header().publish_time_ns;
@@ -89,6 +90,7 @@ where
         if is_evaluation(s) {
             let mut o = stage.evaluate(s);
             o.header_mut().flags |= flags::EVALUATION;
+            o.header_mut().stage = id;
             tx.send(&stamp(o, input_ns, wake))?;
             return Ok(Flow::Continue);
         }
@@ -97,6 +99,7 @@ where
         let gap = last_cycle.is_some_and(|c| k > c + 1);
         last_cycle = Some(k);
         let mut out = stage.step(s);
+        out.header_mut().stage = id;
         if gap || s.header().has(flags::STALE_INPUT) {
             out.header_mut().flags |= flags::STALE_INPUT;
         }

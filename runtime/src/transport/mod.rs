@@ -11,6 +11,7 @@
 
 pub mod bell;
 pub mod iceoryx2;
+pub mod memory;
 pub mod socket;
 
 use crate::RuntimeError;
@@ -18,6 +19,7 @@ use protocol::services::{Channel, Payload};
 use std::time::Duration;
 
 pub use self::iceoryx2::{Iceoryx2, Wake};
+pub use memory::Memory;
 pub use socket::{SocketKind, Sockets};
 
 /// Creates the publishers and subscribers of one stage process.
