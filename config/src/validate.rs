@@ -59,6 +59,18 @@ fn gains(field: &str, g: &GainPair) -> R {
 impl FlightConfig {
     /// Checks every value against its allowed range and the sections against each other.
     pub fn validate(&self) -> R {
+        self.validate_vehicle()?;
+        self.validate_plant_and_controller()?;
+        self.validate_run_and_stages()?;
+        self.validate_pipeline_and_failsafe()?;
+        self.validate_value_limits()?;
+        self.validate_sensors()?;
+        self.validate_estimator()?;
+        self.trajectory.validate()
+    }
+
+    /// `[vehicle]`: mass, drag, inertia, rotors and their layout, against the law.
+    fn validate_vehicle(&self) -> R {
         let v = &self.vehicle;
         range("vehicle.mass_kg", v.mass_kg, 0.0, 1000.0, false)?;
         range(
@@ -148,6 +160,14 @@ impl FlightConfig {
             ));
         }
 
+        Ok(())
+    }
+
+    /// `[plant]`, `[controller]` and `[gains]`: step, rate, the law for the airframe, limits, gains.
+    fn validate_plant_and_controller(&self) -> R {
+        let v = &self.vehicle;
+        let law = self.outer_law()?;
+        let rotors = self.vehicle_params().rotors;
         let p = &self.plant;
         range("plant.step_s", p.step_s, 1e-6, 1e-2, true)?;
         finite("plant.initial.position_m", &p.initial.position_m)?;
@@ -224,6 +244,11 @@ impl FlightConfig {
         gains("gains.position", &self.gains.position)?;
         gains("gains.attitude", &self.gains.attitude)?;
 
+        Ok(())
+    }
+
+    /// `[simulation]`, `[summary]` and `[stages]`.
+    fn validate_run_and_stages(&self) -> R {
         range(
             "simulation.duration_s",
             self.simulation.duration_s,
@@ -294,6 +319,11 @@ impl FlightConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// `[pipeline]` and `[failsafe]`.
+    fn validate_pipeline_and_failsafe(&self) -> R {
         let pl = &self.pipeline;
         if !(1..=96).contains(&pl.fifo_priority) {
             return Err(ConfigError::invalid(
@@ -372,6 +402,11 @@ impl FlightConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// `[validation]`: the value ranges of the stages' input gates.
+    fn validate_value_limits(&self) -> R {
         let v = &self.validation;
         for (name, x) in [
             ("validation.max_position_m", v.max_position_m),
@@ -397,9 +432,7 @@ impl FlightConfig {
             1.0,
             true,
         )?;
-        self.validate_sensors()?;
-        self.validate_estimator()?;
-        self.trajectory.validate()
+        Ok(())
     }
 
     fn validate_sensors(&self) -> R {
