@@ -12,7 +12,7 @@ use crate::summary::{Percentiles, summarize};
 use crate::watch::InnerWatch;
 use anyhow::{Context, Result, bail};
 use bench::timing::{CycleTiming, StageTimes};
-use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice, WakeChoice};
+use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice};
 use estimator::Estimator;
 use protocol::flags;
 use protocol::record::Cycle;
@@ -26,7 +26,7 @@ use runtime::clock::{monotonic_ns, sleep_until_ns};
 use runtime::inject::{Fault, FaultKind, Outlet, Plain};
 use runtime::stage::{OneInput, is_evaluation, run_one_input, stamp, step_done};
 use runtime::transport::{
-    Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy, Wake,
+    Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy,
 };
 use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
 use serde::Serialize;
@@ -71,11 +71,7 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let fanout = cfg.pipeline.fanout;
     let exit = match cfg.pipeline.transport {
         TransportChoice::Iceoryx2 => {
-            let wake = match cfg.pipeline.wake {
-                WakeChoice::Doorbell => Wake::Doorbell,
-                WakeChoice::Event => Wake::Event,
-            };
-            let x = Iceoryx2::new(p.node.clone(), &args.domain, wake)?;
+            let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
             run_with(&mut p, &x, id, &cfg, args)?
         }
         TransportChoice::Uds => {

@@ -10,12 +10,9 @@
 
 use protocol::flags;
 use protocol::validate::{Checked, Gate, Limits};
-use protocol::{ActuatorCommand, Sample, StateEstimate};
+use protocol::{ActuatorCommand, StateEstimate};
 use runtime::Stats;
-
-fn is_evaluation<T: Sample>(s: &T) -> bool {
-    s.header().flags & flags::EVALUATION != 0
-}
+use runtime::stage::is_evaluation;
 
 /// The inner loop's view of its two inputs, and what it flies when they go stale. Deadlines
 /// count plant cycles (the newest sample of the estimator's input, read polled), like the

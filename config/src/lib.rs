@@ -170,6 +170,14 @@ impl FlightConfig {
         }
     }
 
+    /// How the iceoryx2 transport wakes a subscriber (`pipeline.wake`).
+    pub fn wake(&self) -> runtime::transport::Wake {
+        match self.pipeline.wake {
+            WakeChoice::Doorbell => runtime::transport::Wake::Doorbell,
+            WakeChoice::Event => runtime::transport::Wake::Event,
+        }
+    }
+
     /// Vehicle parameters.
     pub fn vehicle_params(&self) -> VehicleParams {
         let v = &self.vehicle;

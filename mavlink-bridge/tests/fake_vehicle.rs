@@ -98,7 +98,9 @@ fn run(
     extra: &[&str],
 ) -> (std::process::ExitStatus, String, Seen, Vec<PlantSample>) {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    let config = format!("{root}/configs/lmi-designed.toml");
+    // gains given as numbers: the bridge alone builds without the LMI solver (the supervisor
+    // hands its stages the resolved config)
+    let config = format!("{root}/configs/default.toml");
     // one domain per run: the tests of this file run side by side
     static RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

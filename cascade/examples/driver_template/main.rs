@@ -25,7 +25,7 @@ use clap::Parser;
 use protocol::services::Channel;
 use protocol::{PlantSample, Stage, StageId, StateEstimate};
 use runtime::stage::{OneInput, run_one_input};
-use runtime::transport::{Iceoryx2, Wake};
+use runtime::transport::Iceoryx2;
 use runtime::{Exit, StageProcess};
 
 /// The stage's command line: the common part, then this driver's own options.
@@ -45,11 +45,7 @@ fn main() -> Result<()> {
     let cfg = load_config(&a.config, a.duration)?;
     let id = StageId::Estimator;
     let mut p = StageProcess::new(id, &a.domain, &cfg.process_options(id, a.lockstep))?;
-    let wake = match cfg.pipeline.wake {
-        config::WakeChoice::Doorbell => Wake::Doorbell,
-        config::WakeChoice::Event => Wake::Event,
-    };
-    let x = Iceoryx2::new(p.node.clone(), &a.domain, wake)?;
+    let x = Iceoryx2::new(p.node.clone(), &a.domain, cfg.wake())?;
     eprintln!("driver_template: estimator from {}", args.source);
     // the input that wakes this stage, the output it owns
     let wiring = OneInput {

@@ -2,8 +2,9 @@
 //! control period it publishes the vehicle's pose as the truth sample (run the estimator in
 //! ground-truth mode: the pose is the estimate) — the autopilot's EKF estimate brought to now by
 //! its measured age (`--pose estimate`), or in PX4 SITL the simulator's ground truth, the
-//! stand-in for motion capture (`--pose sim-truth`) — and sends either the outer loop's newest setpoint as SET_ATTITUDE_TARGET (`--setpoint
-//! attitude`: our cascade flies, PX4's attitude loop replaces our inner loop) or our reference
+//! stand-in for motion capture (`--pose sim-truth`) — and sends either the outer loop's newest
+//! setpoint as SET_ATTITUDE_TARGET (`--setpoint attitude`: our cascade flies, PX4's attitude
+//! loop replaces our inner loop) or our reference
 //! as SET_POSITION_TARGET_LOCAL_NED (`--setpoint position`: PX4's own position controller flies
 //! the same path, the baseline). On link loss its samples are flagged FAILSAFE and it stops
 //! sending setpoints: PX4's offboard-loss failsafe (COM_OF_LOSS_T) flies the vehicle.
@@ -39,7 +40,7 @@ use protocol::services::Channel;
 use protocol::validate::Gate;
 use protocol::{AttitudeSetpoint, PlantSample, SensorSample, StageId, flags, lifecycle};
 use runtime::clock::{monotonic_ns, sleep_until_ns};
-use runtime::transport::{Iceoryx2, Publish, Subscribe, Transport, Wake};
+use runtime::transport::{Iceoryx2, Publish, Subscribe, Transport};
 use runtime::{StageArgs, StageProcess};
 use serde_json::json;
 use std::net::{SocketAddr, UdpSocket};
@@ -238,11 +239,7 @@ fn main() -> Result<()> {
     let cfg = config::FlightConfig::load_for_flight(&a.config, a.duration)?;
     let id = StageId::Plant;
     let mut p = StageProcess::new(id, &a.domain, &cfg.process_options(id, false))?;
-    let wake = match cfg.pipeline.wake {
-        config::WakeChoice::Doorbell => Wake::Doorbell,
-        config::WakeChoice::Event => Wake::Event,
-    };
-    let x = Iceoryx2::new(p.node.clone(), &a.domain, wake)?;
+    let x = Iceoryx2::new(p.node.clone(), &a.domain, cfg.wake())?;
     let mut truth = x.publisher::<PlantSample>(Channel::Truth)?;
     let mut sensors = x.publisher::<SensorSample>(Channel::Sensors)?;
     let setpoints = x.subscriber::<AttitudeSetpoint>(Channel::Setpoint, "plant-sim", false)?;
