@@ -22,7 +22,7 @@ use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, Stage, StageId,
     StateAndSetpoint, StateEstimate,
 };
-use runtime::clock::{monotonic_ns, sleep_until_ns};
+use runtime::clock::Clock;
 use runtime::inject::{Fault, FaultKind, Outlet, Plain};
 use runtime::stage::{OneInput, is_evaluation, run_one_input, stamp, step_done};
 use runtime::transport::{
@@ -72,15 +72,15 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let exit = match cfg.pipeline.transport {
         TransportChoice::Iceoryx2 => {
             let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
-            run_with(&mut p, &x, id, &cfg, args)?
+            run_stage_on(&mut p, &x, id, &cfg, args)?
         }
         TransportChoice::Uds => {
             let x = Sockets::new(SocketKind::Unix, &args.domain, fanout)?;
-            run_with(&mut p, &x, id, &cfg, args)?
+            run_stage_on(&mut p, &x, id, &cfg, args)?
         }
         TransportChoice::Udp => {
             let x = Sockets::new(SocketKind::Udp, &args.domain, fanout)?;
-            run_with(&mut p, &x, id, &cfg, args)?
+            run_stage_on(&mut p, &x, id, &cfg, args)?
         }
     };
     if exit == Exit::Signal {
@@ -93,7 +93,10 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_with<X: Transport>(
+/// Runs stage `id` as the process `p` on transport `x` (the pipeline's, or
+/// [`runtime::transport::Memory`] in a test, on the process's clock) until its last cycle or a
+/// signal.
+pub fn run_stage_on<X: Transport>(
     p: &mut StageProcess,
     x: &X,
     id: StageId,
@@ -187,7 +190,9 @@ fn inner<X: Transport, C: Payload + Checked>(
     let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
     let ticks: X::Rx<C> = x.subscriber(clock, me, false)?;
     let limits = cfg.limits();
-    let mut tx = Outlet::new(x.publisher(Channel::Command)?, p.id, faults, limits);
+    let clock = p.clock.clone();
+    let mut tx =
+        Outlet::new(x.publisher(Channel::Command)?, p.id, faults, limits).with_clock(clock.clone());
     let mut stage = cfg.build().inner;
     let law = cfg.failsafe_law();
     let last = cfg.cycles();
@@ -209,8 +214,9 @@ fn inner<X: Transport, C: Payload + Checked>(
         }
         Ok(())
     };
-    // the hold when the setpoints stop: checked while waiting, and on a rejected setpoint
-    let fallback = |stats: &mut Stats, now: u64| -> Result<(), RuntimeError> {
+    // the hold when the setpoints stop: checked while waiting, and on a rejected setpoint;
+    // it ends the stage's work at the plant's last cycle, as a setpoint of that cycle would
+    let fallback = |stats: &mut Stats, now: u64| -> Result<Flow, RuntimeError> {
         let mut w = watch.borrow_mut();
         catch_up(&mut w, stats, now)?;
         while let Some(s) = states.try_next()? {
@@ -219,16 +225,18 @@ fn inner<X: Transport, C: Payload + Checked>(
         if let Some(c) = w.hold(&law) {
             let c = stage.borrow_mut().number(c);
             let input_ns = c.header.publish_time_ns;
-            tx.borrow_mut().send(&stamp(c, input_ns, now))?;
+            tx.borrow_mut().send(&stamp(c, input_ns, now, &clock))?;
+            if w.plant_cycle() >= last {
+                return Ok(Flow::Done);
+            }
         }
-        Ok(())
+        Ok(Flow::Continue)
     };
     stage.borrow_mut().start();
     let on_setpoint = |stats: &mut Stats, sp: &AttitudeSetpoint, wake: u64| {
         let input_ns = sp.header.publish_time_ns;
         if !stats.admit(&mut gate, sp, &limits, wake) {
-            fallback(stats, wake)?;
-            return Ok(Flow::Continue);
+            return fallback(stats, wake);
         }
         let mut w = watch.borrow_mut();
         catch_up(&mut w, stats, wake)?;
@@ -242,7 +250,7 @@ fn inner<X: Transport, C: Payload + Checked>(
                 setpoint: *sp,
             };
             let c = Stage::evaluate(&**stage.borrow(), &both);
-            tx.borrow_mut().send(&stamp(c, input_ns, wake))?;
+            tx.borrow_mut().send(&stamp(c, input_ns, wake, &clock))?;
             return Ok(Flow::Continue);
         }
         stats.track_sequence(&mut seq, sp.header.sequence);
@@ -272,8 +280,8 @@ fn inner<X: Transport, C: Payload + Checked>(
         if w.estimate_stale(sp.header.cycle) {
             c.header.flags |= flags::FAILSAFE;
         }
-        tx.borrow_mut().send(&stamp(c, input_ns, wake))?;
-        Ok(step_done(stats, wake, sp.header.cycle, last))
+        tx.borrow_mut().send(&stamp(c, input_ns, wake, &clock))?;
+        Ok(step_done(stats, wake, sp.header.cycle, last, &clock))
     };
     let period_ns = (1e9 / rate).round() as u64;
     let idle = (!lockstep).then_some(period_ns);
@@ -294,6 +302,7 @@ struct PlantOut<S, T> {
     freezes: Vec<(Fault, Option<SensorSample>)>,
     /// A recording to publish instead of the simulation, indexed by cycle.
     replay: Option<Vec<Cycle>>,
+    clock: Clock,
 }
 
 /// The cycles of the recording at `path`, indexed by cycle, covering the flight of `cfg`.
@@ -370,20 +379,21 @@ impl<S: Publish<SensorSample>, T: Publish<PlantSample>> PlantOut<S, T> {
             h.wake_time_ns = wake_ns;
             h.flags |= self.flags;
         }
+        let c = &self.clock;
         if self.truth_feeds_estimator {
-            self.sensors.send(&stamp_source(measured))?;
-            self.truth.send(&stamp_source(truth))
+            self.sensors.send(&stamp_source(measured, c))?;
+            self.truth.send(&stamp_source(truth, c))
         } else {
-            self.truth.send(&stamp_source(truth))?;
-            self.sensors.send(&stamp_source(measured))
+            self.truth.send(&stamp_source(truth, c))?;
+            self.sensors.send(&stamp_source(measured, c))
         }
     }
 }
 
 /// Stamps a plant sample's publish time, which is also the source time of all it sets off.
-fn stamp_source<T: Sample>(mut s: T) -> T {
+fn stamp_source<T: Sample>(mut s: T, clock: &Clock) -> T {
     let h = s.header_mut();
-    let now = monotonic_ns();
+    let now = clock.now_ns();
     (h.publish_time_ns, h.source_time_ns) = (now, now);
     s
 }
@@ -393,11 +403,12 @@ fn evaluate_remote<P: Publish<PlantSample>, R: Subscribe<ActuatorCommand>>(
     tx: &mut P,
     commands: &R,
     s: &PlantSample,
+    clock: &Clock,
 ) -> Result<ActuatorCommand> {
     let mut s = *s;
     s.header.flags |= flags::EVALUATION;
-    let now = monotonic_ns();
-    tx.send(&stamp(s, now, now))?;
+    let now = clock.now_ns();
+    tx.send(&stamp(s, now, now, clock))?;
     let until = now + 10_000_000_000;
     loop {
         while let Some(c) = commands.wait(Duration::from_millis(5))? {
@@ -405,7 +416,7 @@ fn evaluate_remote<P: Publish<PlantSample>, R: Subscribe<ActuatorCommand>>(
                 return Ok(c);
             }
         }
-        if monotonic_ns() > until {
+        if clock.now_ns() > until {
             bail!("no answer to an evaluation within 10 s: is the inner loop running?");
         }
     }
@@ -418,7 +429,7 @@ fn await_command<R: Subscribe<ActuatorCommand>>(
     cycle: u64,
     timeout: Duration,
 ) -> Result<ActuatorCommand> {
-    let until = monotonic_ns() + timeout.as_nanos() as u64;
+    let until = p.clock.now_ns() + timeout.as_nanos() as u64;
     loop {
         while let Some(c) = rx.wait(Duration::from_millis(5))? {
             if c.header.cycle == cycle {
@@ -428,7 +439,7 @@ fn await_command<R: Subscribe<ActuatorCommand>>(
         if p.signalled() {
             bail!("stopped by signal while waiting for the first command");
         }
-        if monotonic_ns() > until {
+        if p.clock.now_ns() > until {
             bail!("no command for cycle {cycle} within {timeout:?}: is the inner loop running?");
         }
     }
@@ -454,8 +465,10 @@ fn plant<X: Transport>(
         (faults, &[][..])
     };
     let mut out = PlantOut {
-        sensors: Outlet::new(x.publisher(Channel::Sensors)?, p.id, f_sensors, limits),
-        truth: Outlet::new(x.publisher(Channel::Truth)?, p.id, f_truth, limits),
+        sensors: Outlet::new(x.publisher(Channel::Sensors)?, p.id, f_sensors, limits)
+            .with_clock(p.clock.clone()),
+        truth: Outlet::new(x.publisher(Channel::Truth)?, p.id, f_truth, limits)
+            .with_clock(p.clock.clone()),
         truth_feeds_estimator: truth_in,
         flags: 0,
         freezes: faults
@@ -464,7 +477,9 @@ fn plant<X: Transport>(
             .map(|f| (f.clone(), None))
             .collect(),
         replay,
+        clock: p.clock.clone(),
     };
+    let clock = p.clock.clone();
     let mut gate = Gate::new();
     let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
     let b = cfg.build();
@@ -472,7 +487,7 @@ fn plant<X: Transport>(
     let sched = cfg.schedule();
     let last = cfg.cycles();
     p.beat(protocol::lifecycle::READY);
-    let now = monotonic_ns();
+    let now = clock.now_ns();
     out.publish(&sched, &mut plant, &mut sensors, 0, (now, now))?;
     if lockstep {
         let mut k = 0u64;
@@ -487,7 +502,7 @@ fn plant<X: Transport>(
                 return Ok(Flow::Continue);
             }
             if k == last {
-                return Ok(step_done(stats, wake, k, last));
+                return Ok(step_done(stats, wake, k, last, &clock));
             }
             if continuous {
                 // the controller inside every RK4 stage, one round trip per evaluation
@@ -497,6 +512,7 @@ fn plant<X: Transport>(
                         &mut out.truth,
                         &commands,
                         s,
+                        &clock,
                     ) {
                         Ok(c) => c,
                         Err(e) => {
@@ -512,23 +528,23 @@ fn plant<X: Transport>(
                 sched.hold(&mut plant, k, cmd);
             }
             k += 1;
-            let now = monotonic_ns();
+            let now = clock.now_ns();
             let due = cmd.header.publish_time_ns;
             out.publish(&sched, &mut plant, &mut sensors, k, (due, now))?;
-            Ok(step_done(stats, wake, k - 1, last))
+            Ok(step_done(stats, wake, k - 1, last, &clock))
         })?);
     }
     // real time: after the first, commands are read at each tick, never waited for
     let mut latest = await_command(p, &commands, 0, Duration::from_secs(10))?;
     let period = (1e9 / cfg.controller.rate_hz).round() as u64;
-    let start = monotonic_ns();
+    let start = clock.now_ns();
     let mut seq = Some(latest.header.sequence);
     let mut last_beat = start;
     let mut watchdog = cfg.watchdog();
     let failsafe = cfg.failsafe_law();
     let mut engaged = watchdog.check(0, &latest);
     for k in 0..last {
-        let t0 = monotonic_ns();
+        let t0 = clock.now_ns();
         // never a command older than the deadline, flagged, or not finite: the failsafe
         match engaged {
             None => sched.hold(&mut plant, k, &latest),
@@ -539,13 +555,13 @@ fn plant<X: Transport>(
             }
         }
         let deadline = start + (k + 1) * period;
-        let done = monotonic_ns();
+        let done = clock.now_ns();
         p.stats.max_step_ns = p.stats.max_step_ns.max(done - t0);
         if done > deadline {
             p.stats.overruns += 1;
         }
-        sleep_until_ns(deadline);
-        let wake = monotonic_ns();
+        clock.sleep_until_ns(deadline);
+        let wake = clock.now_ns();
         while let Some(c) = commands.try_next()? {
             // a command for a cycle not yet sensed is a lie
             if c.header.cycle > k {
@@ -732,12 +748,13 @@ fn logger<X: Transport>(
     // that failed or skipped a cycle never sends it)
     let grace_ns = 200_000_000;
     let mut last_truth_ns: Option<u64> = None;
+    let clock = p.clock.clone();
     let mut done = |book: &Book, stats: &mut Stats| {
         stats.cycles = book.complete as u64;
         if book.have[n - 1] & crate::sim::present::TRUTH != 0 {
-            last_truth_ns.get_or_insert_with(monotonic_ns);
+            last_truth_ns.get_or_insert_with(|| clock.now_ns());
         }
-        if book.complete == n || last_truth_ns.is_some_and(|t| monotonic_ns() > t + grace_ns) {
+        if book.complete == n || last_truth_ns.is_some_and(|t| clock.now_ns() > t + grace_ns) {
             Flow::Done
         } else {
             Flow::Continue

@@ -90,6 +90,11 @@ impl InnerWatch {
         }
     }
 
+    /// The newest plant cycle seen.
+    pub fn plant_cycle(&self) -> u64 {
+        self.now
+    }
+
     /// The estimate is past its deadline at plant cycle `at`.
     pub fn estimate_stale(&self, at: u64) -> bool {
         self.timeouts

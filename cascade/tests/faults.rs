@@ -1,7 +1,10 @@
 //! Faults injected into real-time flights (`cascade fly --inject`): the plant's watchdog flies
 //! the failsafe, the log keeps every cycle and the event, nothing is left running. Separate OS
-//! processes over iceoryx2, one flight at a time. No test asserts a timing beyond the
-//! configured deadlines, counted in control cycles.
+//! processes over iceoryx2, one flight at a time: the end-to-end check of the supervisor's
+//! signals, restarts and records. The rules themselves (deadlines, holds, the watchdog and
+//! its release, rejections, injected delays and garbage) are tested to the cycle in memory by
+//! shells.rs. No test here asserts a timing beyond the configured deadlines, counted in
+//! control cycles.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -275,69 +278,6 @@ fn total(v: &serde_json::Value) -> u64 {
 const STALE: u32 = protocol::flags::STALE_INPUT;
 
 #[test]
-fn a_killed_outer_loop_gives_the_inner_loops_level_hold_and_no_failsafe() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("kill-outer");
-    let before = common::iceoryx_files();
-    let o = fly(&dir, "3", &["kill:outer-loop@1"]);
-    // the killed stage's node too: the supervisor cleans dead nodes at the end
-    assert_eq!(common::iceoryx_files(), before, "iceoryx2 files left");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("outer-loop failed"),
-        "{err}"
-    );
-    let s = summary(&dir);
-    assert!(
-        s["failsafe"].is_null(),
-        "the hold needs no failsafe: {}",
-        s["failsafe"]
-    );
-    let t: Vec<f64> = column(&dir, "t").into_iter().map(Option::unwrap).collect();
-    assert_eq!(t.len(), 3001, "every cycle is in the log");
-    let sp: Vec<Option<f64>> = column(&dir, "thrust");
-    let cmd_flags: Vec<Option<u32>> = column(&dir, "flags");
-    let last_sp = sp.iter().rposition(|x| x.is_some()).unwrap();
-    let first_hold = cmd_flags
-        .iter()
-        .position(|f| f.is_some_and(|f| f & STALE != 0))
-        .expect("the inner loop holds");
-    // setpoint_timeout_s = 20 ms (cycles), give or take the cycle in flight
-    let late = t[first_hold] - t[last_sp];
-    assert!(
-        (0.019..=0.023).contains(&late),
-        "hold {late} s after the last setpoint"
-    );
-    // from then on every command is the hold, and the vehicle stays level at its altitude
-    assert!(
-        cmd_flags[first_hold..]
-            .iter()
-            .flatten()
-            .all(|f| f & STALE != 0)
-    );
-    let (z, theta, phi) = (
-        column::<f64>(&dir, "z"),
-        column::<f64>(&dir, "theta"),
-        column::<f64>(&dir, "phi"),
-    );
-    let z0 = z[first_hold].unwrap();
-    for i in first_hold..t.len() {
-        let (zi, th, ph) = (z[i].unwrap(), theta[i].unwrap(), phi[i].unwrap());
-        assert!(
-            (zi - z0).abs() < 0.05,
-            "altitude {zi} m at {} s (held {z0})",
-            t[i]
-        );
-        assert!(
-            th.abs().max(ph.abs()) < 0.05,
-            "tilt ({th}, {ph}) rad at {} s",
-            t[i]
-        );
-    }
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-#[test]
 fn a_restarted_outer_loop_resumes_tracking_and_the_flight_succeeds() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("restart");
@@ -458,43 +398,6 @@ fn a_frozen_imu_is_detected_and_the_inner_loop_asks_for_the_failsafe() {
 }
 
 #[test]
-fn delayed_commands_trip_the_watchdog_and_dropped_estimates_are_flagged() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("delay");
-    let o = fly(
-        &dir,
-        "3",
-        &["drop:estimator@0.5,5", "delay:inner-loop@1+1,0.08"],
-    );
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("stale command"), "{err}");
-    let s = summary(&dir);
-    // 80 ms late commands: the newest is 80 cycles old, the deadline is 50
-    let engaged = s["failsafe"]["engaged_at_s"].as_f64().unwrap();
-    assert!(
-        (1.049..=1.053).contains(&engaged),
-        "failsafe at {engaged} s"
-    );
-    // five estimates never published: missing in the log, the setpoint after the gap flagged
-    assert_eq!(
-        s["pipeline"]["missing"][2], 5,
-        "{}",
-        s["pipeline"]["missing"]
-    );
-    let sp_t: Vec<Option<f64>> = column(&dir, "thrust");
-    let est: Vec<Option<f64>> = column(&dir, "x_hat");
-    let gap: Vec<usize> = (0..est.len())
-        .filter(|&i| est[i].is_none() && i < 1000)
-        .collect();
-    assert_eq!(gap.len(), 5, "{gap:?}");
-    assert!(
-        gap.iter().all(|&i| sp_t[i].is_none()),
-        "no setpoint without an estimate"
-    );
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-#[test]
 fn shared_memory_is_owner_only() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use std::os::unix::fs::PermissionsExt;
@@ -514,54 +417,6 @@ fn shared_memory_is_owner_only() {
             assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f);
         }
     }
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-#[test]
-fn a_stalled_plant_trips_no_deadline_the_deadlines_count_plant_cycles() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("stall");
-    // the simulator (or a driver) descheduled for 30 ms: no stage is late in plant time
-    let o = fly(&dir, "3", &["stop:plant-sim@1+0.03"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
-    let s = summary(&dir);
-    assert!(s["failsafe"].is_null(), "{}", s["failsafe"]);
-    let cmd_flags: Vec<Option<u32>> = column(&dir, "flags");
-    assert!(
-        cmd_flags.iter().flatten().all(|f| f & STALE == 0),
-        "no hold"
-    );
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-#[test]
-fn a_released_failsafe_hands_the_vehicle_back_once_commands_are_good_again() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("release");
-    let cfg = default_with(
-        &dir,
-        "release.toml",
-        "\n[failsafe]\nrelease_after_s = 0.3\n",
-    );
-    let out = dir.join("out");
-    // the inner loop hangs for 0.2 s: failsafe after 50 ms, commands back at 1.2 s
-    let o = fly_with(&cfg, &out, "3", &["stop:inner-loop@1+0.2"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("failsafe released"), "{err}");
-    let (t, fs) = failsafe_cycles(&out);
-    let first = fs.iter().position(|f| *f).unwrap();
-    let last = fs.iter().rposition(|f| *f).unwrap();
-    assert!((1.04..1.10).contains(&t[first]), "engaged at {}", t[first]);
-    // one stretch: engaged, then released 0.3 s after the commands came back (SIGCONT at
-    // 1.2 s of the supervisor's clock, give or take its 5-ms poll)
-    assert!(fs[first..=last].iter().all(|f| *f));
-    assert!(
-        (1.49..1.60).contains(&t[last]),
-        "released after {}",
-        t[last]
-    );
-    assert!(!fs[t.len() - 1]);
     std::fs::remove_dir_all(&dir).ok();
 }
 

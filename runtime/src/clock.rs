@@ -34,3 +34,66 @@ pub fn sleep_until_ns(deadline_ns: u64) {
         }
     }
 }
+
+/// The time a stage loop runs on: the machine's CLOCK_MONOTONIC, or a test's manual clock.
+/// The runtime reads every time through it (a stage's wake-ups, deadlines, stamps, injected
+/// delays), so the same loop runs in real time or, on the in-memory transport, to the
+/// nanosecond in a test with no sleep.
+#[derive(Clone, Debug, Default)]
+pub enum Clock {
+    /// CLOCK_MONOTONIC; sleeps are real.
+    #[default]
+    Monotonic,
+    /// A test's time: it moves only when a sleep or a wait moves it (shared by clones).
+    Manual(std::rc::Rc<std::cell::Cell<u64>>),
+}
+
+impl Clock {
+    /// A manual clock at `start_ns`.
+    pub fn manual(start_ns: u64) -> Self {
+        Clock::Manual(std::rc::Rc::new(std::cell::Cell::new(start_ns)))
+    }
+
+    /// Now, ns.
+    #[inline]
+    pub fn now_ns(&self) -> u64 {
+        match self {
+            Clock::Monotonic => monotonic_ns(),
+            Clock::Manual(t) => t.get(),
+        }
+    }
+
+    /// Sleeps until `deadline_ns` (a manual clock jumps there; never backwards).
+    #[inline]
+    pub fn sleep_until_ns(&self, deadline_ns: u64) {
+        match self {
+            Clock::Monotonic => sleep_until_ns(deadline_ns),
+            Clock::Manual(t) => t.set(t.get().max(deadline_ns)),
+        }
+    }
+
+    /// True for a manual clock (a busy-wait on it would never end).
+    pub fn is_manual(&self) -> bool {
+        matches!(self, Clock::Manual(_))
+    }
+}
+
+#[cfg(test)]
+mod clock_tests {
+    use super::*;
+
+    #[test]
+    fn a_manual_clock_moves_only_forward_and_only_when_slept_on() {
+        let c = Clock::manual(5);
+        let d = c.clone();
+        assert_eq!(c.now_ns(), 5);
+        d.sleep_until_ns(1_000);
+        assert_eq!(c.now_ns(), 1_000, "clones share the time");
+        c.sleep_until_ns(10);
+        assert_eq!(c.now_ns(), 1_000, "never backwards");
+        let m = Clock::Monotonic;
+        let t = m.now_ns();
+        m.sleep_until_ns(t + 1_000_000);
+        assert!(m.now_ns() >= t + 1_000_000);
+    }
+}

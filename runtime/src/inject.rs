@@ -227,6 +227,8 @@ pub struct Outlet<T, P> {
     limits: Limits,
     /// Outputs refused because they were not finite.
     pub refused: u64,
+    /// The time of a `delay`.
+    clock: crate::clock::Clock,
 }
 
 /// Most outputs a `delay` holds at once (a second at 1 kHz); more are dropped.
@@ -261,7 +263,14 @@ impl<T: Plain + Sample + Checked, P: Publish<T>> Outlet<T, P> {
                 ..limits
             },
             refused: 0,
+            clock: crate::clock::Clock::Monotonic,
         }
+    }
+
+    /// The same outlet timing its delays on `clock` (a test's manual clock).
+    pub fn with_clock(mut self, clock: crate::clock::Clock) -> Self {
+        self.clock = clock;
+        self
     }
 
     /// Publishes what is due of the delayed samples at `now_ns`.
@@ -286,7 +295,7 @@ impl<T: Plain + Sample + Checked, P: Publish<T>> Publish<T> for Outlet<T, P> {
         if self.faults.is_empty() && self.delayed.is_empty() {
             return self.tx.send(value);
         }
-        let now = crate::clock::monotonic_ns();
+        let now = self.clock.now_ns();
         self.flush(now)?;
         let t = value.header().t;
         let mut s = *value;

@@ -128,6 +128,8 @@ pub struct StageProcess {
     heartbeat: Outbox<Heartbeat>,
     /// Counters.
     pub stats: Stats,
+    /// The time its loops run on (CLOCK_MONOTONIC but in tests).
+    pub clock: clock::Clock,
     beats: u64,
 }
 
@@ -185,8 +187,15 @@ impl StageProcess {
             node: std::rc::Rc::new(node),
             heartbeat,
             stats: Stats::default(),
+            clock: clock::Clock::Monotonic,
             beats: 0,
         })
+    }
+
+    /// The same process on `clock` (a test's manual clock: its loops then never sleep).
+    pub fn with_clock(mut self, clock: clock::Clock) -> Self {
+        self.clock = clock;
+        self
     }
 
     /// Publishes a heartbeat in `state` with the current counters.
@@ -194,7 +203,7 @@ impl StageProcess {
         let hb = Heartbeat {
             header: Header {
                 sequence: self.beats,
-                publish_time_ns: clock::monotonic_ns(),
+                publish_time_ns: self.clock.now_ns(),
                 stage: self.id.wire(),
                 ..Default::default()
             },
@@ -223,24 +232,25 @@ impl StageProcess {
         policy: WaitPolicy,
         on_sample: impl FnMut(&mut Stats, &T, u64) -> Result<Flow, RuntimeError>,
     ) -> Result<Exit, RuntimeError> {
-        self.run_on_or_idle(rx, policy, None, on_sample, |_, _| Ok(()))
+        self.run_on_or_idle(rx, policy, None, on_sample, |_, _| Ok(Flow::Continue))
     }
 
     /// [`run_on`](Self::run_on), and `on_idle` with the time whenever `idle_ns` passed without
     /// a sample (then every `idle_ns` while none comes): how a stage notices that its input
-    /// stopped.
+    /// stopped (and may end its work without it: [`Flow::Done`]).
     pub fn run_on_or_idle<T: Sample, R: Subscribe<T>>(
         &mut self,
         rx: &R,
         policy: WaitPolicy,
         idle_ns: Option<u64>,
         mut on_sample: impl FnMut(&mut Stats, &T, u64) -> Result<Flow, RuntimeError>,
-        mut on_idle: impl FnMut(&mut Stats, u64) -> Result<(), RuntimeError>,
+        mut on_idle: impl FnMut(&mut Stats, u64) -> Result<Flow, RuntimeError>,
     ) -> Result<Exit, RuntimeError> {
         let beat_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
+        let clock = self.clock.clone();
         self.beat(lifecycle::READY);
-        let mut next_beat = clock::monotonic_ns() + beat_ns;
-        let mut next_idle = idle_ns.map(|d| clock::monotonic_ns() + d);
+        let mut next_beat = clock.now_ns() + beat_ns;
+        let mut next_idle = idle_ns.map(|d| clock.now_ns() + d);
         // when the next input should be published, known from the tick schedule
         let mut due: Option<u64> = None;
         loop {
@@ -252,29 +262,33 @@ impl StageProcess {
                     },
                     Some(due),
                 ) = (policy, due)
+                // a manual clock stands still while polled: its test waits blocking
+                && !clock.is_manual()
             {
                 let start = due.saturating_sub(lead_ns).min(next_beat);
-                if clock::monotonic_ns() < start {
-                    clock::sleep_until_ns(start);
+                if clock.now_ns() < start {
+                    clock.sleep_until_ns(start);
                 }
                 let until = due + budget_ns;
-                while got.is_none() && clock::monotonic_ns() < until {
+                while got.is_none() && clock.now_ns() < until {
                     got = rx.try_next()?;
                     core::hint::spin_loop();
                 }
             }
             if got.is_none() {
                 let until = next_idle.map_or(next_beat, |i| i.min(next_beat));
-                let left = until.saturating_sub(clock::monotonic_ns());
+                let left = until.saturating_sub(clock.now_ns());
                 got = rx.wait(Duration::from_nanos(left.max(MIN_WAIT_NS)))?;
             }
-            let now = clock::monotonic_ns();
+            let now = clock.now_ns();
             if let (Some(d), Some(i)) = (idle_ns, next_idle) {
                 if got.is_some() {
                     next_idle = Some(now + d);
                 } else if now >= i {
                     next_idle = Some(now + d);
-                    on_idle(&mut self.stats, now)?;
+                    if on_idle(&mut self.stats, now)? == Flow::Done {
+                        return Ok(Exit::Done);
+                    }
                 }
             }
             if let Some(s) = got {
@@ -303,15 +317,16 @@ impl StageProcess {
         mut on_tick: impl FnMut(&mut Stats) -> Result<Flow, RuntimeError>,
     ) -> Result<Exit, RuntimeError> {
         let (period_ns, beat_ns) = (period.as_nanos() as u64, HEARTBEAT_PERIOD.as_nanos() as u64);
+        let clock = self.clock.clone();
         self.beat(lifecycle::READY);
-        let mut next = clock::monotonic_ns();
+        let mut next = clock.now_ns();
         let mut next_beat = next + beat_ns;
         loop {
             if on_tick(&mut self.stats)? == Flow::Done {
                 return Ok(Exit::Done);
             }
             next += period_ns;
-            clock::sleep_until_ns(next);
+            clock.sleep_until_ns(next);
             if next >= next_beat {
                 next_beat = next + beat_ns;
                 self.beat(lifecycle::RUNNING);

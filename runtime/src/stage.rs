@@ -8,9 +8,10 @@
 //! and ends on the flight's last cycle or a signal. The built-in estimator and outer loop run
 //! on it, and so does the driver template.
 
+use crate::clock::Clock;
 use crate::inject::{Fault, Outlet, Plain};
 use crate::transport::{Publish, Transport, WaitPolicy};
-use crate::{Exit, Flow, RuntimeError, StageProcess, Stats, clock};
+use crate::{Exit, Flow, RuntimeError, StageProcess, Stats};
 use protocol::services::{Channel, Payload};
 use protocol::validate::{Checked, Gate, Limits};
 use protocol::{Sample, Stage, flags};
@@ -38,21 +39,19 @@ pub fn is_evaluation<T: Sample>(s: &T) -> bool {
 }
 
 /// Stamps the timing fields of an output made from an input published at `input_ns` and taken
-/// at `wake_ns`.
-pub fn stamp<T: Sample>(mut s: T, input_ns: u64, wake_ns: u64) -> T {
+/// at `wake_ns`, published now by `clock`.
+pub fn stamp<T: Sample>(mut s: T, input_ns: u64, wake_ns: u64, clock: &Clock) -> T {
     let h = s.header_mut();
     h.scheduled_time_ns = input_ns;
     h.wake_time_ns = wake_ns;
-    h.publish_time_ns = clock::monotonic_ns();
+    h.publish_time_ns = clock.now_ns();
     s
 }
 
 /// Books a finished cycle taken at `t0` (its step time), and says whether it was the last.
-pub fn step_done(stats: &mut Stats, t0: u64, cycle: u64, last: u64) -> Flow {
+pub fn step_done(stats: &mut Stats, t0: u64, cycle: u64, last: u64, clock: &Clock) -> Flow {
     stats.cycles += 1;
-    stats.max_step_ns = stats
-        .max_step_ns
-        .max(clock::monotonic_ns().saturating_sub(t0));
+    stats.max_step_ns = stats.max_step_ns.max(clock.now_ns().saturating_sub(t0));
     if cycle >= last {
         Flow::Done
     } else {
@@ -75,7 +74,9 @@ where
 {
     let rx: X::Rx<S::Input> = x.subscriber(w.input, p.id.name(), true)?;
     let limits = w.limits;
-    let mut tx = Outlet::new(x.publisher::<S::Output>(w.output)?, p.id, w.faults, limits);
+    let clock = p.clock.clone();
+    let mut tx = Outlet::new(x.publisher::<S::Output>(w.output)?, p.id, w.faults, limits)
+        .with_clock(clock.clone());
     let last = w.last_cycle;
     let mut seq = None;
     let mut gate = Gate::new();
@@ -91,7 +92,7 @@ where
             let mut o = stage.evaluate(s);
             o.header_mut().flags |= flags::EVALUATION;
             o.header_mut().stage = id;
-            tx.send(&stamp(o, input_ns, wake))?;
+            tx.send(&stamp(o, input_ns, wake, &clock))?;
             return Ok(Flow::Continue);
         }
         stats.track_sequence(&mut seq, s.header().sequence);
@@ -103,8 +104,8 @@ where
         if gap || s.header().has(flags::STALE_INPUT) {
             out.header_mut().flags |= flags::STALE_INPUT;
         }
-        tx.send(&stamp(out, input_ns, wake))?;
-        Ok(step_done(stats, wake, k, last))
+        tx.send(&stamp(out, input_ns, wake, &clock))?;
+        Ok(step_done(stats, wake, k, last, &clock))
     })?;
     stage.stop();
     Ok(exit)
