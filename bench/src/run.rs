@@ -313,7 +313,149 @@ fn timed<T>(pb: &ProgressBar, msg: String, expect_s: f64, f: impl FnOnce() -> T)
     })
 }
 
-/// Runs the plan.
+/// One rate of the plan: its timing and the time the bar gives each step.
+struct Rate {
+    rate_hz: f64,
+    duration_s: f64,
+    period_ns: u64,
+    cycles: u64,
+    deadline_ns: u64,
+}
+
+/// A flight of variant `v` at rate `r`, analysed.
+fn pipeline_outcome(plan: &Plan, base: &Base, v: &Variant, r: &Rate, pb: &ProgressBar) -> Outcome {
+    let dir = plan
+        .out
+        .join(format!("{}hz", r.rate_hz))
+        .join(v.name.replace([' ', '/', ','], "_"));
+    let res = timed(
+        pb,
+        format!("{} Hz {}", r.rate_hz, v.name),
+        r.duration_s + 2.0,
+        || flight(plan, base, v, r.rate_hz, r.duration_s, &dir),
+    );
+    let (metrics, counters, error) = match res {
+        Ok((rows, mut c)) => {
+            let (metrics, overruns) = analyze(&rows, r.period_ns, r.deadline_ns);
+            c.overruns = overruns;
+            (metrics, Some(c), None)
+        }
+        Err(e) => (Vec::new(), None, Some(e)),
+    };
+    Outcome {
+        name: v.name.clone(),
+        kind: "pipeline",
+        settings: v.settings(),
+        metrics,
+        counters,
+        error,
+    }
+}
+
+fn metric(name: &str, hist: Histogram<u64>) -> Metric {
+    Metric {
+        name: name.into(),
+        hist,
+    }
+}
+
+fn measured(name: &str, kind: &'static str, settings: String, metrics: Vec<Metric>) -> Outcome {
+    Outcome {
+        name: name.into(),
+        kind,
+        settings,
+        metrics,
+        counters: None,
+        error: None,
+    }
+}
+
+/// The machine's floors at rate `r`, measured in the same run as the flights: the timer, one
+/// hop between two processes, cyclictest (when installed) and the stages' compute.
+fn floor_outcomes(plan: &Plan, cfg: &FlightConfig, r: &Rate, pb: &ProgressBar) -> Vec<Outcome> {
+    let (rate, duration_s, period_ns, cycles) = (r.rate_hz, r.duration_s, r.period_ns, r.cycles);
+    let mut rcfg = cfg.clone();
+    rcfg.controller.rate_hz = rate;
+    rcfg.plant.step_s = dividing_step(cfg.plant.step_s, rate);
+    // the plant's placement and priority under the reference variant
+    let mut pcfg = rcfg.clone();
+    if let Some(v) = plan.variants.first() {
+        pcfg.pipeline.placement = v.placement;
+        pcfg.pipeline.fifo = v.fifo;
+    }
+    let opts = pcfg.process_options(protocol::StageId::Plant, false);
+    let mut out = Vec::new();
+    let res = timed(pb, format!("{rate} Hz timer floor"), duration_s, || {
+        floor::timer_floor(period_ns, cycles, opts)
+    });
+    out.push(match res {
+        Ok((wake, jitter)) => measured(
+            "timer floor",
+            "timer floor",
+            format!(
+                "clock_nanosleep(ABSTIME) loop, cores {:?}, fifo {:?}",
+                opts.cores.map(runtime::process::cores_of),
+                opts.fifo_priority
+            ),
+            vec![
+                metric("wake-up latency", wake),
+                metric("period jitter", jitter),
+            ],
+        ),
+        Err(e) => failed("timer floor", "timer floor", e),
+    });
+    let res = timed(pb, format!("{rate} Hz hop floor"), duration_s, || {
+        floor::hop_floor(period_ns, cycles, opts)
+    });
+    out.push(match res {
+        Ok(h) => measured(
+            "hop floor",
+            "hop floor",
+            "two processes, Unix socket pair, one round trip per tick, half of it".into(),
+            vec![metric("one hop (wake-up + switch)", h)],
+        ),
+        Err(e) => failed("hop floor", "hop floor", e),
+    });
+    let core = opts
+        .cores
+        .filter(|m| m.count_ones() == 1)
+        .map(|m| m.trailing_zeros() as usize);
+    let prio = opts
+        .fifo_priority
+        .filter(|_| runtime::process::fifo_permitted());
+    let scratch = plan.out.join(format!("{}hz", rate));
+    let _ = std::fs::create_dir_all(&scratch);
+    if let Some(res) = timed(pb, format!("{rate} Hz cyclictest"), duration_s, || {
+        floor::cyclictest(period_ns, cycles, prio, core, &scratch)
+    }) {
+        out.push(match res {
+            Ok((h, line)) => measured(
+                "cyclictest",
+                "cyclictest",
+                line,
+                vec![metric("wake-up latency", h)],
+            ),
+            Err(e) => failed("cyclictest", "cyclictest", e),
+        });
+    }
+    pb.set_message(format!("{rate} Hz compute floor"));
+    let f = floor::compute_floor(&rcfg, cycles.max(1000));
+    out.push(measured(
+        "compute floor",
+        "compute floor",
+        "all stages in one process, no transport".into(),
+        vec![
+            metric("compute estimator+outer+inner", f.stages),
+            metric("control law (outer+inner)", f.control_law),
+            metric("estimator step, no fix", f.estimator),
+            metric("estimator step with a fix", f.estimator_fix),
+            metric("plant period (RK4)", f.plant),
+        ],
+    ));
+    out
+}
+
+/// Runs the plan: per rate, every variant's flight, then the floors.
 pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
     let cfg = FlightConfig::load(&plan.config).map_err(|e| e.to_string())?;
     let base = Base {
@@ -341,168 +483,30 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
         .then(|| runtime::process::CpuDmaLatency::zero().ok())
         .flatten();
     let mut results = Vec::new();
-    for &rate in &plan.rates {
-        let duration_s = duration(rate);
-        let period_ns = (1e9 / rate).round() as u64;
-        let cycles = (duration_s * rate).round().max(1.0) as u64;
-        let deadline_ns = plan
-            .deadline_us
-            .map_or(period_ns, |d| (d * 1e3).round() as u64);
-        let mut outcomes = Vec::new();
-        for v in &plan.variants {
-            let dir = plan
-                .out
-                .join(format!("{}hz", rate))
-                .join(v.name.replace([' ', '/', ','], "_"));
-            let r = timed(
-                &pb,
-                format!("{rate} Hz {}", v.name),
-                duration_s + 2.0,
-                || flight(plan, &base, v, rate, duration_s, &dir),
-            );
-            outcomes.push(match r {
-                Ok((rows, mut c)) => {
-                    let (metrics, overruns) = analyze(&rows, period_ns, deadline_ns);
-                    c.overruns = overruns;
-                    Outcome {
-                        name: v.name.clone(),
-                        kind: "pipeline",
-                        settings: v.settings(),
-                        metrics,
-                        counters: Some(c),
-                        error: None,
-                    }
-                }
-                Err(e) => Outcome {
-                    name: v.name.clone(),
-                    kind: "pipeline",
-                    settings: v.settings(),
-                    metrics: Vec::new(),
-                    counters: None,
-                    error: Some(e),
-                },
-            });
-        }
+    for &rate_hz in &plan.rates {
+        let duration_s = duration(rate_hz);
+        let period_ns = (1e9 / rate_hz).round() as u64;
+        let r = Rate {
+            rate_hz,
+            duration_s,
+            period_ns,
+            cycles: (duration_s * rate_hz).round().max(1.0) as u64,
+            deadline_ns: plan
+                .deadline_us
+                .map_or(period_ns, |d| (d * 1e3).round() as u64),
+        };
+        let mut outcomes: Vec<Outcome> = plan
+            .variants
+            .iter()
+            .map(|v| pipeline_outcome(plan, &base, v, &r, &pb))
+            .collect();
         if plan.floors {
-            let mut rcfg = cfg.clone();
-            rcfg.controller.rate_hz = rate;
-            rcfg.plant.step_s = dividing_step(cfg.plant.step_s, rate);
-            // the plant's placement and priority under the reference variant
-            let mut pcfg = rcfg.clone();
-            if let Some(v) = plan.variants.first() {
-                pcfg.pipeline.placement = v.placement;
-                pcfg.pipeline.fifo = v.fifo;
-            }
-            let opts = pcfg.process_options(protocol::StageId::Plant, false);
-            let r = timed(&pb, format!("{rate} Hz timer floor"), duration_s, || {
-                floor::timer_floor(period_ns, cycles, opts)
-            });
-            outcomes.push(match r {
-                Ok((wake, jitter)) => Outcome {
-                    name: "timer floor".into(),
-                    kind: "timer floor",
-                    settings: format!(
-                        "clock_nanosleep(ABSTIME) loop, cores {:?}, fifo {:?}",
-                        opts.cores.map(runtime::process::cores_of),
-                        opts.fifo_priority
-                    ),
-                    metrics: vec![
-                        Metric {
-                            name: "wake-up latency".into(),
-                            hist: wake,
-                        },
-                        Metric {
-                            name: "period jitter".into(),
-                            hist: jitter,
-                        },
-                    ],
-                    counters: None,
-                    error: None,
-                },
-                Err(e) => failed("timer floor", "timer floor", e),
-            });
-            let r = timed(&pb, format!("{rate} Hz hop floor"), duration_s, || {
-                floor::hop_floor(period_ns, cycles, opts)
-            });
-            outcomes.push(match r {
-                Ok(h) => Outcome {
-                    name: "hop floor".into(),
-                    kind: "hop floor",
-                    settings:
-                        "two processes, Unix socket pair, one round trip per tick, half of it"
-                            .into(),
-                    metrics: vec![Metric {
-                        name: "one hop (wake-up + switch)".into(),
-                        hist: h,
-                    }],
-                    counters: None,
-                    error: None,
-                },
-                Err(e) => failed("hop floor", "hop floor", e),
-            });
-            let core = opts
-                .cores
-                .filter(|m| m.count_ones() == 1)
-                .map(|m| m.trailing_zeros() as usize);
-            let prio = opts
-                .fifo_priority
-                .filter(|_| runtime::process::fifo_permitted());
-            let scratch = plan.out.join(format!("{}hz", rate));
-            let _ = std::fs::create_dir_all(&scratch);
-            if let Some(r) = timed(&pb, format!("{rate} Hz cyclictest"), duration_s, || {
-                floor::cyclictest(period_ns, cycles, prio, core, &scratch)
-            }) {
-                outcomes.push(match r {
-                    Ok((h, line)) => Outcome {
-                        name: "cyclictest".into(),
-                        kind: "cyclictest",
-                        settings: line,
-                        metrics: vec![Metric {
-                            name: "wake-up latency".into(),
-                            hist: h,
-                        }],
-                        counters: None,
-                        error: None,
-                    },
-                    Err(e) => failed("cyclictest", "cyclictest", e),
-                });
-            }
-            pb.set_message(format!("{rate} Hz compute floor"));
-            let f = floor::compute_floor(&rcfg, cycles.max(1000));
-            outcomes.push(Outcome {
-                name: "compute floor".into(),
-                kind: "compute floor",
-                settings: "all stages in one process, no transport".into(),
-                metrics: vec![
-                    Metric {
-                        name: "compute estimator+outer+inner".into(),
-                        hist: f.stages,
-                    },
-                    Metric {
-                        name: "control law (outer+inner)".into(),
-                        hist: f.control_law,
-                    },
-                    Metric {
-                        name: "estimator step, no fix".into(),
-                        hist: f.estimator,
-                    },
-                    Metric {
-                        name: "estimator step with a fix".into(),
-                        hist: f.estimator_fix,
-                    },
-                    Metric {
-                        name: "plant period (RK4)".into(),
-                        hist: f.plant,
-                    },
-                ],
-                counters: None,
-                error: None,
-            });
+            outcomes.extend(floor_outcomes(plan, &cfg, &r, &pb));
         }
         results.push(RateResult {
-            rate_hz: rate,
-            cycles,
-            deadline_ns,
+            rate_hz,
+            cycles: r.cycles,
+            deadline_ns: r.deadline_ns,
             outcomes,
         });
     }

@@ -32,58 +32,66 @@ struct Proc {
     status: Option<std::process::ExitStatus>,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn spawn(
-    cfg: &config::FlightConfig,
-    id: StageId,
-    config: &Path,
-    domain: &str,
+/// How the supervisor starts a stage: the same arguments for every stage of the flight.
+struct Launch<'a> {
+    cfg: &'a config::FlightConfig,
+    /// The resolved config the stages load.
+    config: &'a Path,
+    domain: String,
     lockstep: bool,
     duration: Option<f64>,
-    out: &Path,
-    faults: &[Fault],
-    replay: Option<&Path>,
-) -> Result<Proc> {
-    let sc = cfg.stages.of(id);
-    let mut cmd = match &sc.executable {
-        Some(exe) => Command::new(exe),
-        None => {
-            let mut c = Command::new(
-                std::env::current_exe().context("cannot find the cascade executable")?,
-            );
-            c.args(["stage", id.name()]);
-            c
+    out: &'a Path,
+    faults: &'a [Fault],
+    replay: Option<&'a Path>,
+}
+
+impl Launch<'_> {
+    /// Starts stage `id` (the built-in one, or the executable the config names for it).
+    fn spawn(&self, id: StageId) -> Result<Proc> {
+        let sc = self.cfg.stages.of(id);
+        let mut cmd = match &sc.executable {
+            Some(exe) => Command::new(exe),
+            None => {
+                let mut c = Command::new(
+                    std::env::current_exe().context("cannot find the cascade executable")?,
+                );
+                c.args(["stage", id.name()]);
+                c
+            }
+        };
+        cmd.arg("--config")
+            .arg(self.config)
+            .args(["--domain", &self.domain]);
+        if self.lockstep {
+            cmd.arg("--lockstep");
         }
-    };
-    cmd.arg("--config").arg(config).args(["--domain", domain]);
-    if lockstep {
-        cmd.arg("--lockstep");
+        if let Some(d) = self.duration {
+            cmd.arg("--duration").arg(d.to_string());
+        }
+        // every stage gets the output folder: the logger writes the flight's files there, a
+        // driver (the MAVLink bridge) its own report
+        cmd.arg("--out").arg(self.out);
+        if let Some(r) = self.replay.filter(|_| id == StageId::Plant) {
+            cmd.arg("--replay").arg(r);
+        }
+        // the stage applies its own output faults; the supervisor sends the signals
+        for f in self
+            .faults
+            .iter()
+            .filter(|f| f.stage == id && !f.kind.is_signal())
+        {
+            cmd.arg("--inject").arg(f.to_string());
+        }
+        cmd.args(&sc.args);
+        let child = cmd.spawn().with_context(|| {
+            format!("cannot start stage {} ({:?})", id.name(), cmd.get_program())
+        })?;
+        Ok(Proc {
+            id,
+            child,
+            status: None,
+        })
     }
-    if let Some(d) = duration {
-        cmd.arg("--duration").arg(d.to_string());
-    }
-    // every stage gets the output folder: the logger writes the flight's files there, a
-    // driver (the MAVLink bridge) its own report
-    cmd.arg("--out").arg(out);
-    if let Some(r) = replay.filter(|_| id == StageId::Plant) {
-        cmd.arg("--replay").arg(r);
-    }
-    // the stage applies its own output faults; the supervisor sends the signals
-    for f in faults
-        .iter()
-        .filter(|f| f.stage == id && !f.kind.is_signal())
-    {
-        cmd.arg("--inject").arg(f.to_string());
-    }
-    cmd.args(&sc.args);
-    let child = cmd
-        .spawn()
-        .with_context(|| format!("cannot start stage {} ({:?})", id.name(), cmd.get_program()))?;
-    Ok(Proc {
-        id,
-        child,
-        status: None,
-    })
 }
 
 fn signal(p: &Proc, sig: i32) {
@@ -170,103 +178,43 @@ impl Monitor {
     }
 }
 
-/// `cascade fly`.
-pub fn fly(
-    config: &Path,
-    lockstep: bool,
-    duration: Option<f64>,
-    out: &Path,
-    faults: &[Fault],
-    replay: Option<&Path>,
-) -> Result<()> {
-    if lockstep && !faults.is_empty() {
-        bail!("--inject needs a real-time flight: lock-step has no deadlines to miss");
+/// A flight under the supervisor's watch: its stages, their heartbeats, and what happened.
+struct Flight<'a> {
+    launch: Launch<'a>,
+    mon: Monitor,
+    procs: Vec<Proc>,
+    /// Processes replaced by a restart, for the summary.
+    retired: Vec<Proc>,
+    events: Vec<(f64, String)>,
+    /// Stages the vehicle flies on without.
+    failed: Vec<StageId>,
+    restarts: u32,
+    /// Rejections already reported, by stage and reason.
+    reported: HashMap<u32, [u64; REJECT_REASONS]>,
+}
+
+/// How a flight ended: `Ok(true)` it ran to its end (or a failed stage ended it early and
+/// the vehicle flew on without it), `Ok(false)` a signal stopped it.
+type Ended = Result<bool>;
+
+impl Flight<'_> {
+    fn event(&mut self, now: f64, what: String) {
+        eprintln!("supervisor: t = {now:.3} s: {what}");
+        self.events.push((now, what));
     }
-    let cfg = load_config(config, duration)?;
-    crate::pipeline::check_flyable(&cfg, lockstep)?;
-    if let Some(r) = replay {
-        if cfg.stages.plant.executable.is_some() {
-            bail!(
-                "--replay takes the place of plant-sim: drop `stages.plant.executable` from the config to replay {}",
-                r.display()
-            );
-        }
-        if !r.is_file() {
-            bail!(
-                "--replay {}: no such file (a flight's out folder has samples.bin)",
-                r.display()
-            );
-        }
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    // the stages load the resolved config: the gains as numbers (no stage needs the LMI
-    // solver), and the flight's exact config kept with its record
-    let resolved = out.join(RESOLVED_CONFIG);
-    std::fs::write(&resolved, cfg.resolved_toml())
-        .with_context(|| format!("cannot write {}", resolved.display()))?;
-    let config = resolved.as_path();
-    let domain = format!(
-        "fly{}x{}",
-        std::process::id(),
-        monotonic_ns() % 1_000_000_007
-    );
-    runtime::process::owner_only();
-    let node = NodeBuilder::new()
-        .name(&"cascade-supervisor".try_into()?)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("supervisor: cannot create the iceoryx2 node: {e:?}"))?;
-    let _ = node.try_cleanup_dead_nodes();
-    let heartbeats = Inbox::open(&node, &domain, Channel::Heartbeat)?;
-    let mut mon = Monitor {
-        node,
-        heartbeats,
-        last: HashMap::new(),
-        seen: HashMap::new(),
-    };
-    // the supervisor keeps off the control core like the logger
-    if let Some(mask) = cfg.process_options(StageId::Logger, lockstep).cores {
-        let _ = runtime::process::set_affinity(mask);
-    }
-    if cfg.pipeline.fifo == config::FifoChoice::Auto && !runtime::process::fifo_permitted() {
-        eprintln!(
-            "supervisor: warning: SCHED_FIFO is not permitted for this user; the stages run on the normal scheduler (pipeline.fifo = \"auto\"); latency tails will be longer"
-        );
-    }
-    // held until this function returns, i.e. for the whole flight
-    let _idle = (!lockstep && cfg.pipeline.cpu_dma_latency_zero)
-        .then(|| {
-            runtime::process::CpuDmaLatency::zero()
-                .map_err(|e| {
-                    eprintln!(
-                        "supervisor: warning: {e}; CPUs may enter deep idle states (pipeline.cpu_dma_latency_zero)"
-                    )
-                })
-                .ok()
-        })
-        .flatten();
-    let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();
-    if cfg.pipeline.fanout > 0 {
-        // subscribed before the estimator publishes
-        order.insert(1, StageId::Fanout);
-    }
-    let mut procs: Vec<Proc> = Vec::new();
-    let mut events: Vec<(f64, String)> = Vec::new();
-    let mut failed: Vec<StageId> = Vec::new();
-    // processes replaced by a restart, for the summary
-    let mut retired: Vec<Proc> = Vec::new();
-    let result = (|| -> Result<bool> {
-        for &id in &order {
-            procs.push(spawn(
-                &cfg, id, config, &domain, lockstep, duration, out, faults, replay,
-            )?);
+
+    /// Starts the stages in `order`, each once the one before reports ready.
+    fn start(&mut self, order: &[StageId]) -> Ended {
+        for &id in order {
+            self.procs.push(self.launch.spawn(id)?);
             let since = Instant::now();
-            while !mon.ready(id) {
-                if !mon.wait(Duration::from_millis(10)) {
+            while !self.mon.ready(id) {
+                if !self.mon.wait(Duration::from_millis(10)) {
                     return Ok(false);
                 }
-                mon.poll()?;
-                reap(&mut procs)?;
-                if let Some(p) = procs.iter().find(|p| p.status.is_some()) {
+                self.mon.poll()?;
+                reap(&mut self.procs)?;
+                if let Some(p) = self.procs.iter().find(|p| p.status.is_some()) {
                     // once the plant runs, the flight is under way: a short lock-step flight
                     // may end before its READY is even seen
                     if id == StageId::Plant && p.status.is_some_and(|s| s.success()) {
@@ -287,160 +235,281 @@ pub fn fly(
             }
         }
         eprintln!(
-            "supervisor: {} stages running in domain {domain} ({})",
-            procs.len(),
-            if lockstep { "lock-step" } else { "real time" }
+            "supervisor: {} stages running in domain {} ({})",
+            self.procs.len(),
+            self.launch.domain,
+            if self.launch.lockstep {
+                "lock-step"
+            } else {
+                "real time"
+            }
         );
-        // fly until the plant's last cycle
-        let t0 = Instant::now();
+        Ok(true)
+    }
+
+    /// Reports the inputs each stage rejected since the last heartbeat, by reason.
+    fn report_rejections(&mut self, now: f64) {
+        let mut new = Vec::new();
+        for (stage, h) in &self.mon.last {
+            let seen = self.reported.entry(*stage).or_default();
+            for r in Reject::ALL {
+                let (n, before) = (h.rejected[r as usize], seen[r as usize]);
+                if n > before {
+                    let name = StageId::from_wire(*stage).map_or("?", |s| s.name());
+                    new.push(format!(
+                        "{name} rejected {} input sample(s): {} (total {n})",
+                        n - before,
+                        r.name()
+                    ));
+                }
+            }
+            *seen = h.rejected;
+        }
+        for what in new {
+            self.event(now, what);
+        }
+    }
+
+    /// The stages that failed or hung since the last look (a hung one is killed); an error
+    /// when the config says a failed stage stops the flight.
+    fn failures(
+        &mut self,
+        now: f64,
+        keep_flying: bool,
+        heartbeat_timeout: Duration,
+    ) -> Result<Vec<StageId>> {
+        let mut gone: Vec<StageId> = Vec::new();
+        let mut what = Vec::new();
+        for p in &self.procs {
+            if p.status.is_some_and(|s| !s.success()) && !self.failed.contains(&p.id) {
+                let w = format!("stage {} failed ({})", p.id.name(), p.status.unwrap());
+                if !keep_flying {
+                    bail!("{w} during the flight");
+                }
+                what.push(w);
+                gone.push(p.id);
+            }
+        }
+        for w in what {
+            self.event(now, w);
+        }
+        if let Some(id) = self.mon.silent(&self.procs, heartbeat_timeout) {
+            let w = format!(
+                "stage {} sent no heartbeat for {heartbeat_timeout:?}: hung",
+                id.name()
+            );
+            if !keep_flying {
+                bail!("{w}; the flight was stopped");
+            }
+            eprintln!("supervisor: t = {now:.3} s: {w}; killing it");
+            self.events.push((now, format!("{w}; killed")));
+            if let Some(p) = self.procs.iter_mut().find(|p| p.id == id) {
+                signal(p, libc::SIGKILL);
+                p.status = Some(p.child.wait()?);
+                gone.push(id);
+            }
+        }
+        Ok(gone)
+    }
+
+    /// Restarts a failed stage when the config allows it, or flies on without it.
+    fn restart_or_fly_on(&mut self, id: StageId, now: f64) -> Result<()> {
+        let cfg = self.launch.cfg;
         let policy = cfg.failsafe.on_stage_failure;
-        let keep_flying = !lockstep && policy != config::StageFailurePolicy::Stop;
-        let mut restarts = 0u32;
+        // the logger holds the flight's record: a new one would start empty
+        let restartable = id != StageId::Logger && id != StageId::Plant;
+        if policy == config::StageFailurePolicy::Restart
+            && restartable
+            && self.restarts < cfg.failsafe.max_restarts
+        {
+            self.restarts += 1;
+            let p = self.launch.spawn(id)?;
+            let what = format!(
+                "restarted {} (pid {}, restart {} of failsafe.max_restarts = {})",
+                id.name(),
+                p.child.id(),
+                self.restarts,
+                cfg.failsafe.max_restarts
+            );
+            self.event(now, what);
+            self.mon.seen.remove(&id.wire());
+            let slot = self.procs.iter_mut().find(|q| q.id == id).unwrap();
+            let old = std::mem::replace(slot, p);
+            self.retired.push(old);
+        } else {
+            eprintln!(
+                "supervisor: t = {now:.3} s: the vehicle flies on without {} (failsafe.on_stage_failure = \"{}\")",
+                id.name(),
+                policy.name()
+            );
+            self.failed.push(id);
+        }
+        Ok(())
+    }
+
+    /// Watches the flight until the plant's last cycle: delivers the signal faults, reports
+    /// rejections, and answers failed or hung stages as the config says.
+    fn watch(&mut self) -> Ended {
+        let cfg = self.launch.cfg;
+        let t0 = Instant::now();
+        let keep_flying = !self.launch.lockstep
+            && cfg.failsafe.on_stage_failure != config::StageFailurePolicy::Stop;
         // a running stage silent for this long is hung (stages beat every 200 ms)
         let heartbeat_timeout = Duration::from_secs_f64(cfg.failsafe.heartbeat_timeout_s);
-        let mut pending: Vec<(f64, Fault)> = faults
+        let mut pending: Vec<(f64, Fault)> = self
+            .launch
+            .faults
             .iter()
             .filter(|f| f.kind.is_signal())
             .map(|f| (f.at_s, f.clone()))
             .collect();
-        let mut reported: HashMap<u32, [u64; REJECT_REASONS]> = HashMap::new();
         loop {
-            if !mon.wait(Duration::from_millis(5)) {
+            if !self.mon.wait(Duration::from_millis(5)) {
                 return Ok(false);
             }
             let now = t0.elapsed().as_secs_f64();
-            inject(&mut pending, &procs, now, &mut events);
-            mon.poll()?;
-            reap(&mut procs)?;
-            // rejected inputs, by stage and reason, as they are counted (heartbeat period)
-            for (stage, h) in &mon.last {
-                let seen = reported.entry(*stage).or_default();
-                for r in Reject::ALL {
-                    let (n, before) = (h.rejected[r as usize], seen[r as usize]);
-                    if n > before {
-                        let name = StageId::from_wire(*stage).map_or("?", |s| s.name());
-                        let what = format!(
-                            "{name} rejected {} input sample(s): {} (total {n})",
-                            n - before,
-                            r.name()
-                        );
-                        eprintln!("supervisor: t = {now:.3} s: {what}");
-                        events.push((now, what));
-                    }
-                }
-                *seen = h.rejected;
-            }
-            let plant = procs.iter().find(|p| p.id == StageId::Plant).unwrap();
+            inject(&mut pending, &self.procs, now, &mut self.events);
+            self.mon.poll()?;
+            reap(&mut self.procs)?;
+            self.report_rejections(now);
+            let plant = self.procs.iter().find(|p| p.id == StageId::Plant).unwrap();
             if let Some(st) = plant.status {
                 if !st.success() {
                     bail!("plant-sim failed ({st})");
                 }
-                break;
+                return Ok(true);
             }
-            let mut gone: Vec<StageId> = Vec::new();
-            for p in procs.iter_mut() {
-                if p.status.is_some_and(|s| !s.success()) && !failed.contains(&p.id) {
-                    let what = format!("stage {} failed ({})", p.id.name(), p.status.unwrap());
-                    if !keep_flying {
-                        bail!("{what} during the flight");
-                    }
-                    eprintln!("supervisor: t = {now:.3} s: {what}");
-                    events.push((now, what));
-                    gone.push(p.id);
-                }
-            }
-            if let Some(id) = mon.silent(&procs, heartbeat_timeout) {
-                let what = format!(
-                    "stage {} sent no heartbeat for {heartbeat_timeout:?}: hung",
-                    id.name()
-                );
-                if !keep_flying {
-                    bail!("{what}; the flight was stopped");
-                }
-                eprintln!("supervisor: t = {now:.3} s: {what}; killing it");
-                events.push((now, format!("{what}; killed")));
-                if let Some(p) = procs.iter_mut().find(|p| p.id == id) {
-                    signal(p, libc::SIGKILL);
-                    p.status = Some(p.child.wait()?);
-                    gone.push(id);
-                }
-            }
-            for id in gone {
-                // the logger holds the flight's record: a new one would start empty
-                let restartable = id != StageId::Logger && id != StageId::Plant;
-                if policy == config::StageFailurePolicy::Restart
-                    && restartable
-                    && restarts < cfg.failsafe.max_restarts
-                {
-                    restarts += 1;
-                    let p = spawn(
-                        &cfg, id, config, &domain, lockstep, duration, out, faults, replay,
-                    )?;
-                    let what = format!(
-                        "restarted {} (pid {}, restart {restarts} of failsafe.max_restarts = {})",
-                        id.name(),
-                        p.child.id(),
-                        cfg.failsafe.max_restarts
-                    );
-                    eprintln!("supervisor: t = {now:.3} s: {what}");
-                    events.push((now, what));
-                    mon.seen.remove(&id.wire());
-                    let slot = procs.iter_mut().find(|q| q.id == id).unwrap();
-                    let old = std::mem::replace(slot, p);
-                    retired.push(old);
-                } else {
-                    eprintln!(
-                        "supervisor: t = {now:.3} s: the vehicle flies on without {} (failsafe.on_stage_failure = \"{}\")",
-                        id.name(),
-                        policy.name()
-                    );
-                    failed.push(id);
-                }
+            for id in self.failures(now, keep_flying, heartbeat_timeout)? {
+                self.restart_or_fly_on(id, now)?;
             }
         }
-        if !failed.is_empty() {
+    }
+
+    /// Lets the other stages finish the last cycle (the logger writes its files then).
+    fn drain(&mut self) -> Ended {
+        if !self.failed.is_empty() {
             // a stage is gone: its last cycles will never come, stop the rest now
             return Ok(true);
         }
-        // let the others finish the last cycle (the logger writes its files then)
         let until = Instant::now() + DRAIN_TIMEOUT;
-        while procs.iter().any(|p| p.status.is_none()) && Instant::now() < until {
-            if !mon.wait(Duration::from_millis(20)) {
+        while self.procs.iter().any(|p| p.status.is_none()) && Instant::now() < until {
+            if !self.mon.wait(Duration::from_millis(20)) {
                 return Ok(false);
             }
-            mon.poll()?;
-            reap(&mut procs)?;
+            self.mon.poll()?;
+            reap(&mut self.procs)?;
         }
         Ok(true)
-    })();
-    // whatever happened: no stage is left running
-    stop_all(&mut procs)?;
-    // a stage killed during the flight left its node behind: remove its resources now
-    let _ = mon.node.try_cleanup_dead_nodes();
-    runtime::transport::cleanup(&domain);
-    let _ = mon.poll();
-    let completed = result?;
-    let stages: Vec<serde_json::Value> = procs
-        .iter()
-        .map(|p| {
-            let h = mon.last.get(&p.id.wire()).copied().unwrap_or_default();
-            let rejected: serde_json::Map<String, serde_json::Value> = Reject::ALL
-                .iter()
-                .map(|r| (r.name().to_string(), h.rejected[*r as usize].into()))
-                .collect();
-            serde_json::json!({
-                "stage": p.id.name(), "pid": p.child.id(), "exit": p.status.map(|s| s.to_string()),
-                "cycles": h.cycles, "overruns": h.overruns, "dropped": h.dropped, "max_step_ns": h.max_step_ns,
-                "rejected": rejected,
-                "restarts": retired.iter().filter(|r| r.id == p.id).count(),
+    }
+
+    /// Starts, watches and drains the flight.
+    fn run(&mut self, order: &[StageId]) -> Ended {
+        Ok(self.start(order)? && self.watch()? && self.drain()?)
+    }
+
+    /// Each stage's statistics from its last heartbeat, for the summary.
+    fn stage_stats(&self) -> Vec<serde_json::Value> {
+        self.procs
+            .iter()
+            .map(|p| {
+                let h = self.mon.last.get(&p.id.wire()).copied().unwrap_or_default();
+                let rejected: serde_json::Map<String, serde_json::Value> = Reject::ALL
+                    .iter()
+                    .map(|r| (r.name().to_string(), h.rejected[*r as usize].into()))
+                    .collect();
+                serde_json::json!({
+                    "stage": p.id.name(), "pid": p.child.id(), "exit": p.status.map(|s| s.to_string()),
+                    "cycles": h.cycles, "overruns": h.overruns, "dropped": h.dropped, "max_step_ns": h.max_step_ns,
+                    "rejected": rejected,
+                    "restarts": self.retired.iter().filter(|r| r.id == p.id).count(),
+                })
             })
+            .collect()
+    }
+}
+
+/// Refuses what cannot fly before anything starts.
+fn check_request(
+    cfg: &config::FlightConfig,
+    lockstep: bool,
+    faults: &[Fault],
+    replay: Option<&Path>,
+) -> Result<()> {
+    if lockstep && !faults.is_empty() {
+        bail!("--inject needs a real-time flight: lock-step has no deadlines to miss");
+    }
+    crate::pipeline::check_flyable(cfg, lockstep)?;
+    if let Some(r) = replay {
+        if cfg.stages.plant.executable.is_some() {
+            bail!(
+                "--replay takes the place of plant-sim: drop `stages.plant.executable` from the config to replay {}",
+                r.display()
+            );
+        }
+        if !r.is_file() {
+            bail!(
+                "--replay {}: no such file (a flight's out folder has samples.bin)",
+                r.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The supervisor's node and its heartbeat inbox for `domain`.
+fn monitor(domain: &str) -> Result<Monitor> {
+    runtime::process::owner_only();
+    let node = NodeBuilder::new()
+        .name(&"cascade-supervisor".try_into()?)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("supervisor: cannot create the iceoryx2 node: {e:?}"))?;
+    let _ = node.try_cleanup_dead_nodes();
+    let heartbeats = Inbox::open(&node, domain, Channel::Heartbeat)?;
+    Ok(Monitor {
+        node,
+        heartbeats,
+        last: HashMap::new(),
+        seen: HashMap::new(),
+    })
+}
+
+/// The supervisor's own process settings: off the control core, and the machine's deep idle
+/// states held off for the flight (dropped with the returned guard).
+fn settle(cfg: &config::FlightConfig, lockstep: bool) -> Option<runtime::process::CpuDmaLatency> {
+    // the supervisor keeps off the control core like the logger
+    if let Some(mask) = cfg.process_options(StageId::Logger, lockstep).cores {
+        let _ = runtime::process::set_affinity(mask);
+    }
+    if cfg.pipeline.fifo == config::FifoChoice::Auto && !runtime::process::fifo_permitted() {
+        eprintln!(
+            "supervisor: warning: SCHED_FIFO is not permitted for this user; the stages run on the normal scheduler (pipeline.fifo = \"auto\"); latency tails will be longer"
+        );
+    }
+    (!lockstep && cfg.pipeline.cpu_dma_latency_zero)
+        .then(|| {
+            runtime::process::CpuDmaLatency::zero()
+                .map_err(|e| {
+                    eprintln!(
+                        "supervisor: warning: {e}; CPUs may enter deep idle states (pipeline.cpu_dma_latency_zero)"
+                    )
+                })
+                .ok()
         })
-        .collect();
+        .flatten()
+}
+
+/// Adds the stages' statistics and the events to the logger's `summary.json`, prints them;
+/// the failsafe's engagement time, if it flew one. Nothing when the logger wrote no summary.
+fn complete_summary(
+    out: &Path,
+    stages: &[serde_json::Value],
+    events: &[(f64, String)],
+) -> Result<Option<f64>> {
     let path = out.join("summary.json");
     let mut failsafe_at = None;
     if let Ok(text) = std::fs::read_to_string(&path) {
         let mut v: serde_json::Value = serde_json::from_str(&text)?;
-        v["pipeline"]["stages"] = serde_json::Value::Array(stages.clone());
+        v["pipeline"]["stages"] = serde_json::Value::Array(stages.to_vec());
         v["pipeline"]["events"] = events
             .iter()
             .map(|(t, what)| serde_json::json!({"t_s": t, "event": what}))
@@ -449,7 +518,7 @@ pub fn fly(
         print_pipeline(&v);
         failsafe_at = v["failsafe"]["engaged_at_s"].as_f64();
     }
-    for s in &stages {
+    for s in stages {
         println!(
             "  {:<11} pid {:>7}  cycles {:>7}  overruns {:>5}  dropped {:>5}  max step {:>8.1} us  exit {}",
             s["stage"].as_str().unwrap_or(""),
@@ -461,32 +530,101 @@ pub fn fly(
             s["exit"].as_str().unwrap_or("?")
         );
     }
+    Ok(failsafe_at)
+}
+
+/// The flight's verdict, said as it is: interrupted, failsafe, failed stages, or success.
+fn verdict(f: &Flight, completed: bool, failsafe_at: Option<f64>) -> Result<()> {
     if !completed {
         bail!(
             "flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written"
         );
     }
-    if failed.is_empty()
+    if f.failed.is_empty()
         && let Some(t) = failsafe_at
     {
         bail!(
             "the plant flew its failsafe from t = {t:.3} s (its reason is printed above: a stale, invalid or flagged command; log and summary written)"
         );
     }
-    if !failed.is_empty() {
-        let names: Vec<&str> = failed.iter().map(|id| id.name()).collect();
+    if !f.failed.is_empty() {
+        let names: Vec<&str> = f.failed.iter().map(|id| id.name()).collect();
         bail!(
             "stage(s) {} failed during the flight; the watchdogs flew the vehicle from then on (see the failsafe line and the events; log and summary written)",
             names.join(", ")
         );
     }
-    for p in &procs {
+    for p in &f.procs {
         if !p.status.is_some_and(|s| s.success()) {
             bail!("stage {} ended with {:?}", p.id.name(), p.status);
         }
     }
-    println!("  wrote {}/{{log.csv, summary.json, *.png}}", out.display());
+    println!(
+        "  wrote {}/{{log.csv, summary.json, *.png}}",
+        f.launch.out.display()
+    );
     Ok(())
+}
+
+/// `cascade fly`.
+pub fn fly(
+    config: &Path,
+    lockstep: bool,
+    duration: Option<f64>,
+    out: &Path,
+    faults: &[Fault],
+    replay: Option<&Path>,
+) -> Result<()> {
+    let cfg = load_config(config, duration)?;
+    check_request(&cfg, lockstep, faults, replay)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // the stages load the resolved config: the gains as numbers (no stage needs the LMI
+    // solver), and the flight's exact config kept with its record
+    let resolved = out.join(RESOLVED_CONFIG);
+    std::fs::write(&resolved, cfg.resolved_toml())
+        .with_context(|| format!("cannot write {}", resolved.display()))?;
+    let domain = format!(
+        "fly{}x{}",
+        std::process::id(),
+        monotonic_ns() % 1_000_000_007
+    );
+    let mon = monitor(&domain)?;
+    // held until this function returns, i.e. for the whole flight
+    let _idle = settle(&cfg, lockstep);
+    let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();
+    if cfg.pipeline.fanout > 0 {
+        // subscribed before the estimator publishes
+        order.insert(1, StageId::Fanout);
+    }
+    let mut f = Flight {
+        launch: Launch {
+            cfg: &cfg,
+            config: &resolved,
+            domain,
+            lockstep,
+            duration,
+            out,
+            faults,
+            replay,
+        },
+        mon,
+        procs: Vec::new(),
+        retired: Vec::new(),
+        events: Vec::new(),
+        failed: Vec::new(),
+        restarts: 0,
+        reported: HashMap::new(),
+    };
+    let result = f.run(&order);
+    // whatever happened: no stage is left running
+    stop_all(&mut f.procs)?;
+    // a stage killed during the flight left its node behind: remove its resources now
+    let _ = f.mon.node.try_cleanup_dead_nodes();
+    runtime::transport::cleanup(&f.launch.domain);
+    let _ = f.mon.poll();
+    let completed = result?;
+    let failsafe_at = complete_summary(out, &f.stage_stats(), &f.events)?;
+    verdict(&f, completed, failsafe_at)
 }
 
 /// Sends the signal faults due at flight time `now` (s); `pending` holds the times still to

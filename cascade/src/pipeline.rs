@@ -186,9 +186,11 @@ fn inner<X: Transport, C: Payload + Checked>(
     clock: Channel,
 ) -> Result<Exit> {
     let me = p.id.name();
-    let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, true)?;
-    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
-    let ticks: X::Rx<C> = x.subscriber(clock, me, false)?;
+    let woken = |c| protocol::topology::woken(c, p.id, lockstep);
+    let setpoints: X::Rx<AttitudeSetpoint> =
+        x.subscriber(Channel::Setpoint, me, woken(Channel::Setpoint))?;
+    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, woken(Channel::State))?;
+    let ticks: X::Rx<C> = x.subscriber(clock, me, woken(clock))?;
     let limits = cfg.limits();
     let clock = p.clock.clone();
     let mut tx =
@@ -481,7 +483,8 @@ fn plant<X: Transport>(
     };
     let clock = p.clock.clone();
     let mut gate = Gate::new();
-    let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), true)?;
+    let woken = protocol::topology::woken(Channel::Command, p.id, lockstep);
+    let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), woken)?;
     let b = cfg.build();
     let (mut plant, mut sensors) = (b.plant, b.sensors);
     let sched = cfg.schedule();
@@ -666,9 +669,9 @@ pub struct PipelineStats {
     pub stages: Vec<serde_json::Value>,
 }
 
-/// Channels the logger records.
-const CHANNELS: usize = 5;
-const ALL: u8 = (1 << CHANNELS) - 1;
+/// Channels the logger records, from the graph.
+const CHANNELS: usize = protocol::topology::RECORDED_COUNT;
+const ALL: u8 = protocol::topology::ALL_PRESENT;
 
 /// The logger's bookkeeping: which of the five samples each cycle has, and sequence gaps.
 struct Book {
@@ -682,11 +685,11 @@ struct Book {
 }
 
 impl Book {
-    /// Takes every pending sample of channel `ch` (0..5), handing cycle-indexed ones to `put`.
+    /// Takes every pending sample of channel `ch`, handing cycle-indexed ones to `put`.
     fn drain<T: Checked, R: Subscribe<T>>(
         &mut self,
         rx: &R,
-        ch: usize,
+        ch: Channel,
         mut put: impl FnMut(usize, T),
     ) -> Result<(), RuntimeError> {
         while let Some(s) = rx.try_next()? {
@@ -696,7 +699,8 @@ impl Book {
     }
 
     /// Books one sample of channel `ch`.
-    fn take<T: Checked>(&mut self, ch: usize, s: T, put: &mut impl FnMut(usize, T)) {
+    fn take<T: Checked>(&mut self, ch: Channel, s: T, put: &mut impl FnMut(usize, T)) {
+        let ch = protocol::topology::recorded_index(ch);
         // a corrupt sample is recorded where its cycle says (if it says one of this flight),
         // counted, and kept out of the sequence bookkeeping
         if s.check_values(&self.limits).is_err() {
@@ -728,12 +732,16 @@ fn logger<X: Transport>(
 ) -> Result<Exit> {
     let out_dir = args.out.clone().context("the logger needs --out DIR")?;
     let me = p.id.name();
-    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Truth, me, false)?;
-    let sensors: X::Rx<SensorSample> = x.subscriber(Channel::Sensors, me, false)?;
-    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, false)?;
-    let setpoints: X::Rx<AttitudeSetpoint> = x.subscriber(Channel::Setpoint, me, false)?;
+    let woken = |c| protocol::topology::woken(c, p.id, args.lockstep);
+    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Truth, me, woken(Channel::Truth))?;
+    let sensors: X::Rx<SensorSample> =
+        x.subscriber(Channel::Sensors, me, woken(Channel::Sensors))?;
+    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, woken(Channel::State))?;
+    let setpoints: X::Rx<AttitudeSetpoint> =
+        x.subscriber(Channel::Setpoint, me, woken(Channel::Setpoint))?;
     // lock-step: woken by each command, the last sample of a cycle or an evaluation
-    let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, me, args.lockstep)?;
+    let commands: X::Rx<ActuatorCommand> =
+        x.subscriber(Channel::Command, me, woken(Channel::Command))?;
     let n = cfg.cycles() as usize + 1;
     let mut records = vec![Record::default(); n];
     let mut book = Book {
@@ -764,11 +772,13 @@ fn logger<X: Transport>(
         // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
         // per cycle): drain at every command, or the buffers overflow between polls
         p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
-            book.drain(&plants, 0, |i, s| records[i].plant = s)?;
-            book.drain(&sensors, 1, |i, s| records[i].sensors = s)?;
-            book.drain(&states, 2, |i, s| records[i].estimate = s)?;
-            book.drain(&setpoints, 3, |i, s| records[i].setpoint = s)?;
-            book.take(4, *c, &mut |i, s| records[i].command = s);
+            book.drain(&plants, Channel::Truth, |i, s| records[i].plant = s)?;
+            book.drain(&sensors, Channel::Sensors, |i, s| records[i].sensors = s)?;
+            book.drain(&states, Channel::State, |i, s| records[i].estimate = s)?;
+            book.drain(&setpoints, Channel::Setpoint, |i, s| {
+                records[i].setpoint = s
+            })?;
+            book.take(Channel::Command, *c, &mut |i, s| records[i].command = s);
             Ok(done(&book, stats))
         })?
     } else {
@@ -776,11 +786,13 @@ fn logger<X: Transport>(
         // control stages more than anything else in their cycle
         let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
         p.run_every(poll, |stats| {
-            book.drain(&plants, 0, |i, s| records[i].plant = s)?;
-            book.drain(&sensors, 1, |i, s| records[i].sensors = s)?;
-            book.drain(&states, 2, |i, s| records[i].estimate = s)?;
-            book.drain(&setpoints, 3, |i, s| records[i].setpoint = s)?;
-            book.drain(&commands, 4, |i, s| records[i].command = s)?;
+            book.drain(&plants, Channel::Truth, |i, s| records[i].plant = s)?;
+            book.drain(&sensors, Channel::Sensors, |i, s| records[i].sensors = s)?;
+            book.drain(&states, Channel::State, |i, s| records[i].estimate = s)?;
+            book.drain(&setpoints, Channel::Setpoint, |i, s| {
+                records[i].setpoint = s
+            })?;
+            book.drain(&commands, Channel::Command, |i, s| records[i].command = s)?;
             Ok(done(&book, stats))
         })?
     };

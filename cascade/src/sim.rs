@@ -31,18 +31,20 @@ pub struct Record {
 
 /// Bits of [`Record::present`].
 pub mod present {
+    use protocol::services::Channel;
+    use protocol::topology::present_bit;
     /// The true state.
-    pub const TRUTH: u8 = 1 << 0;
+    pub const TRUTH: u8 = present_bit(Channel::Truth);
     /// The sensor sample.
-    pub const SENSORS: u8 = 1 << 1;
+    pub const SENSORS: u8 = present_bit(Channel::Sensors);
     /// The estimate.
-    pub const ESTIMATE: u8 = 1 << 2;
+    pub const ESTIMATE: u8 = present_bit(Channel::State);
     /// The setpoint.
-    pub const SETPOINT: u8 = 1 << 3;
+    pub const SETPOINT: u8 = present_bit(Channel::Setpoint);
     /// The command.
-    pub const COMMAND: u8 = 1 << 4;
+    pub const COMMAND: u8 = present_bit(Channel::Command);
     /// All five.
-    pub const ALL: u8 = 0b1_1111;
+    pub const ALL: u8 = protocol::topology::ALL_PRESENT;
 }
 
 impl Record {

@@ -17,6 +17,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod record;
 pub mod schema;
 pub mod services;
+pub mod topology;
 pub mod validate;
 
 /// Version of the wire contract; part of every `type_name`.
@@ -51,13 +52,7 @@ pub enum StageId {
 
 impl StageId {
     /// All stages that publish heartbeats, in start order of the supervisor.
-    pub const PROCESSES: [StageId; 5] = [
-        StageId::Logger,
-        StageId::InnerLoop,
-        StageId::OuterLoop,
-        StageId::Estimator,
-        StageId::Plant,
-    ];
+    pub const PROCESSES: [StageId; 5] = topology::PROCESSES;
 
     /// Position in the data flow of a cycle (plant 0 … inner loop 3); `None` off the cycle.
     pub fn chain_index(self) -> Option<usize> {

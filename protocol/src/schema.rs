@@ -3,7 +3,6 @@
 //! is generated from here ([`stages_md`]), and tests check that these tables cover each struct
 //! exactly (offsets and sizes from the compiler), so the document cannot drift from the code.
 
-use crate::services::Channel;
 use crate::{
     ActuatorCommand, AttitudeSetpoint, Header, Heartbeat, PlantSample, SensorSample, StateEstimate,
     flags, sensor,
@@ -295,36 +294,6 @@ pub const SENSOR_BITS: [Bit; 5] = [
     },
 ];
 
-/// Every channel, in data-flow order.
-pub const CHANNELS: [(Channel, &str, &str, &str); 6] = [
-    (Channel::Sensors, "SensorSample", "plant-sim", "every tick"),
-    (Channel::Truth, "PlantSample", "plant-sim", "every tick"),
-    (
-        Channel::State,
-        "StateEstimate",
-        "estimator",
-        "one per sensor (or truth) sample",
-    ),
-    (
-        Channel::Setpoint,
-        "AttitudeSetpoint",
-        "outer-loop",
-        "one per estimate",
-    ),
-    (
-        Channel::Command,
-        "ActuatorCommand",
-        "inner-loop",
-        "one per setpoint; holds when setpoints stop",
-    ),
-    (
-        Channel::Heartbeat,
-        "Heartbeat",
-        "every stage",
-        "every 200 ms",
-    ),
-];
-
 const PROSE_TOP: &str = "# The stage contract
 
 Generated from `protocol/src/schema.rs` by `cargo test -p protocol --test stages_doc` with
@@ -382,14 +351,34 @@ carry the version.
 /// `docs/stages.md`.
 pub fn stages_md() -> String {
     let mut s = String::from(PROSE_TOP);
-    s.push_str("\n## Channels\n\n| service (under `cascade/<domain>/`) | type | publisher | consumers (the last is woken) | rate | publishers / subscribers / buffer |\n|---|---|---|---|---|---|\n");
-    for (ch, ty, publisher, rate) in CHANNELS {
-        let q = ch.qos();
+    s.push_str("\n## Channels\n\nThe graph, from `protocol::topology::GRAPH` (the supervisor, the transports and the logger read the same table). Readers in delivery order: the last is woken, the others poll; *(lock-step)*: woken only in lock-step.\n\n| service (under `cascade/<domain>/`) | type | publisher | readers | rate | recorded per cycle | publishers / subscribers / buffer |\n|---|---|---|---|---|---|---|\n");
+    for e in &crate::topology::GRAPH {
+        let readers: Vec<String> = e
+            .readers
+            .iter()
+            .map(|r| {
+                let how = match r.take {
+                    crate::topology::Take::Trigger => " (woken)",
+                    crate::topology::Take::Polled => "",
+                    crate::topology::Take::TriggerInLockstep => " (lock-step)",
+                };
+                format!("{}{how}", r.stage.name())
+            })
+            .collect();
+        let q = e.qos;
         let _ = writeln!(
             s,
-            "| `{}` | `{ty}` | {publisher} | {} | {rate} | {} / {} / {} |",
-            ch.path(),
-            ch.consumers().join(", "),
+            "| `{}` | `{}` | {} | {} | {} | {} | {} / {} / {} |",
+            e.path,
+            e.sample,
+            e.publisher.map_or("every stage", |p| p.name()),
+            readers.join(", "),
+            e.rate,
+            if e.recorded {
+                format!("bit {}", crate::topology::recorded_index(e.channel))
+            } else {
+                "no".into()
+            },
             q.max_publishers,
             q.max_subscribers,
             q.buffer
@@ -450,6 +439,14 @@ mod tests {
                 at += f.size;
             }
             assert_eq!(at, t.size, "{}: fields missing at the end", t.name);
+        }
+    }
+
+    #[test]
+    fn every_channel_of_the_graph_carries_a_documented_type() {
+        let names: Vec<&str> = types().iter().map(|t| t.name).collect();
+        for e in &crate::topology::GRAPH {
+            assert!(names.contains(&e.sample), "{} is not documented", e.sample);
         }
     }
 

@@ -17,21 +17,21 @@ use iceoryx2::prelude::*;
 pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
 impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
 
-/// The channels of the cascade.
+/// The channels of the cascade (their wiring: [`crate::topology::GRAPH`], in this order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Channel {
-    /// plant-sim → estimator, logger: [`crate::SensorSample`].
-    Sensors,
     /// plant-sim → logger (and the estimator in ground-truth mode): [`crate::PlantSample`].
-    Truth,
+    Truth = 0,
+    /// plant-sim → estimator, logger: [`crate::SensorSample`].
+    Sensors = 1,
     /// estimator → outer-loop, inner-loop, logger: [`crate::StateEstimate`].
-    State,
+    State = 2,
     /// outer-loop → inner-loop, logger: [`crate::AttitudeSetpoint`].
-    Setpoint,
+    Setpoint = 3,
     /// inner-loop → plant-sim, logger: [`crate::ActuatorCommand`].
-    Command,
+    Command = 4,
     /// every stage → supervisor: [`crate::Heartbeat`].
-    Heartbeat,
+    Heartbeat = 5,
 }
 
 /// QoS of a channel.
@@ -51,48 +51,22 @@ pub struct Qos {
 impl Channel {
     /// Path below the domain.
     pub fn path(self) -> &'static str {
-        match self {
-            Channel::Sensors => "plant/sensors",
-            Channel::Truth => "plant/truth",
-            Channel::State => "estimator/state",
-            Channel::Setpoint => "outer-loop/setpoint",
-            Channel::Command => "inner-loop/command",
-            Channel::Heartbeat => "heartbeat",
-        }
+        crate::topology::edge(self).path
     }
 
-    /// The processes that subscribe to the channel in a flight, in delivery order: the readers
-    /// that poll first, the one the channel wakes last (socket transports address them by these
-    /// names and send in this order, so a consumer that preempts the publisher on its core finds
-    /// every other copy delivered — as iceoryx2 delivers all before it notifies).
-    pub fn consumers(self) -> &'static [&'static str] {
-        match self {
-            // the inner loop reads the plant's cycle to time its deadlines (polled)
-            Channel::Sensors | Channel::Truth => &["logger", "inner-loop", "estimator"],
-            Channel::State => &["inner-loop", "logger", "outer-loop"],
-            Channel::Setpoint => &["logger", "inner-loop"],
-            Channel::Command => &["logger", "plant-sim"],
-            Channel::Heartbeat => &["supervisor"],
-        }
+    /// The stages that read the channel in a flight, in delivery order: the readers that poll
+    /// first, the one the channel wakes last (socket transports address them by these names
+    /// and send in this order).
+    pub fn consumers(self) -> impl DoubleEndedIterator<Item = &'static str> + ExactSizeIterator {
+        crate::topology::edge(self)
+            .readers
+            .iter()
+            .map(|r| r.stage.name())
     }
 
     /// The channel's QoS: the same in every process.
     pub fn qos(self) -> Qos {
-        match self {
-            // the logger's buffer must absorb a lock-step burst while it writes
-            Channel::Heartbeat => Qos {
-                max_publishers: 8,
-                max_subscribers: 4,
-                buffer: 64,
-                max_nodes: 32,
-            },
-            _ => Qos {
-                max_publishers: 1,
-                max_subscribers: 16,
-                buffer: 4096,
-                max_nodes: 32,
-            },
-        }
+        crate::topology::edge(self).qos
     }
 }
 

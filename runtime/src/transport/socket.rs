@@ -171,12 +171,9 @@ impl Transport for Sockets {
             0
         };
         // the fan-out readers before the woken consumer, which is last in `consumers()`
-        let (woken, polled) = channel
-            .consumers()
-            .split_last()
-            .expect("every channel has consumers");
-        let names = polled
-            .iter()
+        let mut readers = channel.consumers();
+        let woken = readers.next_back().expect("every channel has readers");
+        let names = readers
             .map(|c| c.to_string())
             .chain((0..fanout).map(|i| format!("fanout-{i}")))
             .chain(std::iter::once(woken.to_string()));
