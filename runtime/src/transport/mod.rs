@@ -12,6 +12,7 @@
 pub mod bell;
 pub mod iceoryx2;
 pub mod memory;
+pub mod shared;
 pub mod socket;
 
 use crate::RuntimeError;
@@ -20,6 +21,7 @@ use std::time::Duration;
 
 pub use self::iceoryx2::{Iceoryx2, Wake};
 pub use memory::Memory;
+pub use shared::Shared;
 pub use socket::{SocketKind, Sockets};
 
 /// Creates the publishers and subscribers of one stage process.
