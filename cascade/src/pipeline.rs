@@ -542,77 +542,82 @@ fn plant<X: Transport>(
     let period = (1e9 / cfg.controller.rate_hz).round() as u64;
     let start = clock.now_ns();
     let mut seq = Some(latest.header.sequence);
-    let mut last_beat = start;
     let mut watchdog = cfg.watchdog();
     let failsafe = cfg.failsafe_law();
-    let mut engaged = watchdog.check(0, &latest);
-    for k in 0..last {
+    let rate = cfg.controller.rate_hz;
+    // flies period k on the newest command — never one older than the deadline, flagged or
+    // not finite: the failsafe then — and books its compute against tick k + 1
+    let fly_period = |stats: &mut Stats,
+                      plant: &mut plant_sim::Plant,
+                      k: u64,
+                      latest: &ActuatorCommand,
+                      engaged: Option<plant_sim::watchdog::Engaged>| {
         let t0 = clock.now_ns();
-        // never a command older than the deadline, flagged, or not finite: the failsafe
         match engaged {
-            None => sched.hold(&mut plant, k, &latest),
+            None => sched.hold(plant, k, latest),
             Some(e) => {
-                let since = (k - e.cycle) as f64 / cfg.controller.rate_hz;
-                let c = failsafe.command(&sched.sample(&plant, k), since);
-                sched.hold(&mut plant, k, &c);
+                let since = (k - e.cycle) as f64 / rate;
+                let c = failsafe.command(&sched.sample(plant, k), since);
+                sched.hold(plant, k, &c);
             }
         }
-        let deadline = start + (k + 1) * period;
         let done = clock.now_ns();
-        p.stats.max_step_ns = p.stats.max_step_ns.max(done - t0);
-        if done > deadline {
-            p.stats.overruns += 1;
+        stats.max_step_ns = stats.max_step_ns.max(done - t0);
+        if done > start + (k + 1) * period {
+            stats.overruns += 1;
         }
-        clock.sleep_until_ns(deadline);
-        let wake = clock.now_ns();
+    };
+    let mut engaged = watchdog.check(0, &latest);
+    fly_period(&mut p.stats, &mut plant, 0, &latest, engaged);
+    let on_tick = |stats: &mut Stats, t: runtime::Tick| -> Result<Flow, RuntimeError> {
+        // tick j ends period k = j − 1
+        let (j, wake) = (t.k, t.wake_ns);
+        let k = j - 1;
         while let Some(c) = commands.try_next()? {
             // a command for a cycle not yet sensed is a lie
             if c.header.cycle > k {
-                p.stats.rejected[Reject::Future as usize] += 1;
+                stats.rejected[Reject::Future as usize] += 1;
                 continue;
             }
-            if p.stats.admit(&mut gate, &c, &limits, wake) {
-                p.stats.track_sequence(&mut seq, c.header.sequence);
+            if stats.admit(&mut gate, &c, &limits, wake) {
+                stats.track_sequence(&mut seq, c.header.sequence);
                 latest = c;
             }
         }
         // the command of cycle k should be here by tick k + 1 (the failsafe needs none)
         if latest.header.cycle < k && engaged.is_none() {
-            p.stats.overruns += 1;
+            stats.overruns += 1;
         }
-        // decided before sample k + 1 goes out, so it is flagged when period k + 1 is not
-        // flown on a command
+        // decided before sample j goes out, so it is flagged when period j is not flown on a
+        // command
         let was = engaged;
-        engaged = watchdog.check(k + 1, &latest);
+        engaged = watchdog.check(j, &latest);
         if was.is_some() && engaged.is_none() {
             out.flags &= !flags::FAILSAFE;
             eprintln!(
                 "plant-sim: failsafe released at t = {:.3} s (fresh commands for failsafe.release_after_s)",
-                (k + 1) as f64 / cfg.controller.rate_hz
+                j as f64 / rate
             );
         }
         if let Some(e) = engaged
-            && e.cycle == k + 1
+            && e.cycle == j
         {
             out.flags |= flags::FAILSAFE;
             eprintln!(
                 "plant-sim: failsafe at t = {:.3} s ({}; last command of cycle {})",
-                e.cycle as f64 / cfg.controller.rate_hz,
+                e.cycle as f64 / rate,
                 e.reason.name(),
                 latest.header.cycle
             );
         }
-        out.publish(&sched, &mut plant, &mut sensors, k + 1, (deadline, wake))?;
-        p.stats.cycles += 1;
-        if deadline - last_beat >= runtime::HEARTBEAT_PERIOD.as_nanos() as u64 {
-            last_beat = deadline;
-            p.beat(protocol::lifecycle::RUNNING);
-            if p.signalled() {
-                return Ok(Exit::Signal);
-            }
+        out.publish(&sched, &mut plant, &mut sensors, j, (t.deadline_ns, wake))?;
+        stats.cycles += 1;
+        if j < last {
+            fly_period(stats, &mut plant, j, &latest, engaged);
         }
-    }
-    Ok(Exit::Done)
+        Ok(Flow::Continue)
+    };
+    Ok(p.run_ticks(start, period, 1..=last, on_tick)?)
 }
 
 /// Extra subscribers on the state channel (the bench's fan-out), each read every millisecond

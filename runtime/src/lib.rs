@@ -1,9 +1,12 @@
 //! The stage runtime shared by every process of the pipeline: the iceoryx2 node (dead nodes of
-//! an earlier crash are cleaned on creation), the data [`transport`] (iceoryx2, or sockets for
-//! comparison), the event-driven loop (block on the triggering input, or spin briefly when the
-//! tick schedule says it is due — busy-polling four processes on two cores collapses), the
-//! absolute-time clock of the plant's tick, core pinning, SCHED_FIFO and mlockall, statistics
-//! and heartbeats, and clean shutdown on SIGINT/SIGTERM.
+//! an earlier crash are cleaned on creation), the data [`transport`] (iceoryx2, sockets for
+//! comparison, in-memory ones for tests), the loops every stage runs on — event-driven
+//! ([`StageProcess::run_on`]: block on the triggering input, or spin briefly when the tick
+//! schedule says it is due — busy-polling four processes on two cores collapses), polled
+//! ([`StageProcess::run_every`]), periodic ([`StageProcess::run_ticks`], the plant's or a
+//! driver's absolute tick) and the one-input [`stage::run_one_input`] — on an injectable
+//! [`clock::Clock`], core pinning, SCHED_FIFO and mlockall, statistics and heartbeats, and clean
+//! shutdown on SIGINT/SIGTERM.
 //!
 //! Nothing here allocates or blocks inside a cycle: ports are created before the loop, samples
 //! are copied in and out of shared memory by value.
@@ -97,6 +100,17 @@ impl Stats {
             }
         }
     }
+}
+
+/// One tick of a periodic stage ([`StageProcess::run_ticks`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Tick {
+    /// Its number.
+    pub k: u64,
+    /// When it was due, ns of the stage's clock.
+    pub deadline_ns: u64,
+    /// When the stage woke for it.
+    pub wake_ns: u64,
 }
 
 /// Why a stage loop ended.
@@ -335,6 +349,42 @@ impl StageProcess {
                 }
             }
         }
+    }
+
+    /// The loop of a periodic source — the plant, or a driver in its place: sleeps until
+    /// `start_ns + k × period_ns` for every k of `ticks` on an absolute schedule (no drift),
+    /// hands each tick to `on_tick`, beats every [`HEARTBEAT_PERIOD`] of ticks, and returns
+    /// after the last tick, on [`Flow::Done`] or on SIGINT/SIGTERM.
+    pub fn run_ticks<E: From<RuntimeError>>(
+        &mut self,
+        start_ns: u64,
+        period_ns: u64,
+        ticks: std::ops::RangeInclusive<u64>,
+        mut on_tick: impl FnMut(&mut Stats, Tick) -> Result<Flow, E>,
+    ) -> Result<Exit, E> {
+        let clock = self.clock.clone();
+        let beat_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
+        let mut last_beat = start_ns;
+        for k in ticks {
+            let deadline_ns = start_ns + k * period_ns;
+            clock.sleep_until_ns(deadline_ns);
+            let tick = Tick {
+                k,
+                deadline_ns,
+                wake_ns: clock.now_ns(),
+            };
+            if on_tick(&mut self.stats, tick)? == Flow::Done {
+                return Ok(Exit::Done);
+            }
+            if deadline_ns - last_beat >= beat_ns {
+                last_beat = deadline_ns;
+                self.beat(lifecycle::RUNNING);
+                if self.signalled() {
+                    return Ok(Exit::Signal);
+                }
+            }
+        }
+        Ok(Exit::Done)
     }
 
     /// True once SIGINT or SIGTERM was received (for loops that do not wait on a WaitSet).

@@ -39,9 +39,9 @@ use nalgebra::Vector3;
 use protocol::services::Channel;
 use protocol::validate::Gate;
 use protocol::{AttitudeSetpoint, PlantSample, SensorSample, StageId, flags, lifecycle};
-use runtime::clock::{monotonic_ns, sleep_until_ns};
+use runtime::clock::monotonic_ns;
 use runtime::transport::{Iceoryx2, Publish, Subscribe, Transport};
-use runtime::{StageArgs, StageProcess};
+use runtime::{Flow, StageArgs, StageProcess};
 use serde_json::json;
 use std::net::{SocketAddr, UdpSocket};
 
@@ -284,11 +284,9 @@ fn main() -> Result<()> {
     // the vehicle's local NED position of the path's origin
     let mut origin = [0.0; 3];
     p.beat(lifecycle::READY);
-    let mut last_beat = start;
-    for k in 0..=last {
-        let tick = start + k * period;
-        sleep_until_ns(tick);
-        let now_ns = monotonic_ns();
+    // the runtime's periodic loop: absolute ticks, beats, the end on a signal
+    let on_tick = |stats: &mut runtime::Stats, t: runtime::Tick| -> Result<Flow> {
+        let (k, tick, now_ns) = (t.k, t.deadline_ns, t.wake_ns);
         let now_ms = (now_ns - start) / 1_000_000;
         // the vehicle's messages since the last tick
         let mut heard = None;
@@ -338,7 +336,7 @@ fn main() -> Result<()> {
             first_heard_ms.get_or_insert(now_ms);
         }
         while let Some(sp) = setpoints.try_next()? {
-            if p.stats.admit(&mut gate, &sp, &limits, monotonic_ns()) {
+            if stats.admit(&mut gate, &sp, &limits, monotonic_ns()) {
                 newest = Some(sp);
             }
         }
@@ -606,16 +604,11 @@ fn main() -> Result<()> {
             (m.header.publish_time_ns, m.header.source_time_ns) = (now, now);
             sensors.send(&m)?;
             truth.send(&s)?;
-            p.stats.cycles += 1;
+            stats.cycles += 1;
         }
-        if tick - last_beat >= runtime::HEARTBEAT_PERIOD.as_nanos() as u64 {
-            last_beat = tick;
-            p.beat(lifecycle::RUNNING);
-            if p.signalled() {
-                break;
-            }
-        }
-    }
+        Ok(Flow::Continue)
+    };
+    p.run_ticks(start, period, 0..=last, on_tick)?;
     if let Some(out) = &a.out {
         write_report(out, &args, &report, &vehicle, &sync)?;
     }
