@@ -2,7 +2,7 @@
 //! what it answers), and this does the rest — takes every sample of its triggering input in
 //! order, validates it (a rejected one gives no output: downstream keeps its last good input
 //! until its own deadline), answers lock-step evaluations without stepping, tracks sequence
-//! numbers (gaps are counted), flags the output [`flags::STALE_INPUT`] when the input was or
+//! numbers (gaps are counted) and numbers its outputs, flags the output [`flags::STALE_INPUT`] when the input was or
 //! when cycles were missing just before it (the stage does not extrapolate), stamps the timing
 //! fields and the stage's id, publishes through the [`Outlet`] (never a non-finite value; fault injection), beats,
 //! and ends on the flight's last cycle or a signal. The built-in estimator and outer loop run
@@ -81,6 +81,8 @@ where
     let mut seq = None;
     let mut gate = Gate::new();
     let mut last_cycle: Option<u64> = None;
+    // the runtime numbers what the stage publishes: 0, 1, 2 … per stepped output
+    let mut sequence = 0u64;
     let id = p.id.wire();
     stage.start();
     let exit = p.run_on(&rx, w.wait, |stats, s, wake| {
@@ -91,7 +93,8 @@ where
         if is_evaluation(s) {
             let mut o = stage.evaluate(s);
             o.header_mut().flags |= flags::EVALUATION;
-            o.header_mut().stage = id;
+            // an evaluation carries the number the next step will: it repeats, never advances
+            (o.header_mut().stage, o.header_mut().sequence) = (id, sequence);
             tx.send(&stamp(o, input_ns, wake, &clock))?;
             return Ok(Flow::Continue);
         }
@@ -100,7 +103,8 @@ where
         let gap = last_cycle.is_some_and(|c| k > c + 1);
         last_cycle = Some(k);
         let mut out = stage.step(s);
-        out.header_mut().stage = id;
+        (out.header_mut().stage, out.header_mut().sequence) = (id, sequence);
+        sequence += 1;
         if gap || s.header().has(flags::STALE_INPUT) {
             out.header_mut().flags |= flags::STALE_INPUT;
         }

@@ -31,7 +31,8 @@ impl Stage for Copy {
     fn evaluate(&self, s: &PlantSample) -> StateEstimate {
         StateEstimate {
             header: protocol::Header {
-                sequence: self.sequence,
+                // whatever the stage says: the runtime numbers its outputs (asserted below)
+                sequence: 1000 + self.sequence,
                 cycle: s.header.cycle,
                 t: s.header.t,
                 ..Default::default()

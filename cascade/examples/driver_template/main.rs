@@ -16,7 +16,8 @@
 //! by `args`. The stage is the [`Stage`] below: its math, and nothing else. The runtime's
 //! `run_one_input` owns the loop and does what the contract (docs/stages.md) asks: beats READY
 //! then RUNNING, validates every input, answers lock-step evaluations, counts sequence gaps and
-//! flags the output STALE_INPUT after one, stamps the timing fields, never publishes a
+//! flags the output STALE_INPUT after one, numbers the outputs, stamps the timing fields and
+//! the stage id, never publishes a
 //! non-finite value, applies `--inject` faults, ends on the flight's last cycle or on SIGTERM.
 
 use anyhow::Result;
@@ -56,7 +57,7 @@ fn main() -> Result<()> {
         last_cycle: cfg.cycles(),
         faults: &a.inject,
     };
-    if run_one_input(&mut p, &x, &wiring, Mocap::default())? == Exit::Signal {
+    if run_one_input(&mut p, &x, &wiring, Mocap)? == Exit::Signal {
         eprintln!("driver_template: stopped by signal");
     }
     Ok(())
@@ -65,18 +66,14 @@ fn main() -> Result<()> {
 // ---- your device: replace from here ----
 /// The stage: one estimate per pose.
 #[derive(Default)]
-struct Mocap {
-    sequence: u64,
-}
+struct Mocap;
 
 impl Stage for Mocap {
     type Input = PlantSample;
     type Output = StateEstimate;
 
     fn step(&mut self, s: &PlantSample) -> StateEstimate {
-        let e = self.evaluate(s);
-        self.sequence += 1;
-        e
+        self.evaluate(s)
     }
 
     /// The estimate of cycle `s.header.cycle`: a real driver reads its device here (without
@@ -84,12 +81,11 @@ impl Stage for Mocap {
     /// up, quaternion body→world (w, x, y, z), ZYX Euler angles (ψ, θ, φ) and their rates.
     fn evaluate(&self, s: &PlantSample) -> StateEstimate {
         StateEstimate {
+            // the runtime adds the sequence number, the stage id and the timing fields
             header: protocol::Header {
-                sequence: self.sequence,
                 cycle: s.header.cycle,
                 t: s.header.t,
                 source_time_ns: s.header.publish_time_ns,
-                stage: StageId::Estimator.wire(),
                 ..Default::default()
             },
             position: s.position,
