@@ -773,16 +773,20 @@ fn logger<X: Transport>(
             Flow::Continue
         }
     };
+    // every channel but the commands (which wake the lock-step logger)
+    let drain_polled = |book: &mut Book, records: &mut [Record]| -> Result<(), RuntimeError> {
+        book.drain(&plants, Channel::Truth, |i, s| records[i].plant = s)?;
+        book.drain(&sensors, Channel::Sensors, |i, s| records[i].sensors = s)?;
+        book.drain(&states, Channel::State, |i, s| records[i].estimate = s)?;
+        book.drain(&setpoints, Channel::Setpoint, |i, s| {
+            records[i].setpoint = s
+        })
+    };
     let exit = if args.lockstep {
         // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
         // per cycle): drain at every command, or the buffers overflow between polls
         p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
-            book.drain(&plants, Channel::Truth, |i, s| records[i].plant = s)?;
-            book.drain(&sensors, Channel::Sensors, |i, s| records[i].sensors = s)?;
-            book.drain(&states, Channel::State, |i, s| records[i].estimate = s)?;
-            book.drain(&setpoints, Channel::Setpoint, |i, s| {
-                records[i].setpoint = s
-            })?;
+            drain_polled(&mut book, &mut records)?;
             book.take(Channel::Command, *c, &mut |i, s| records[i].command = s);
             Ok(done(&book, stats))
         })?
@@ -791,12 +795,7 @@ fn logger<X: Transport>(
         // control stages more than anything else in their cycle
         let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
         p.run_every(poll, |stats| {
-            book.drain(&plants, Channel::Truth, |i, s| records[i].plant = s)?;
-            book.drain(&sensors, Channel::Sensors, |i, s| records[i].sensors = s)?;
-            book.drain(&states, Channel::State, |i, s| records[i].estimate = s)?;
-            book.drain(&setpoints, Channel::Setpoint, |i, s| {
-                records[i].setpoint = s
-            })?;
+            drain_polled(&mut book, &mut records)?;
             book.drain(&commands, Channel::Command, |i, s| records[i].command = s)?;
             Ok(done(&book, stats))
         })?

@@ -156,29 +156,31 @@ pub const fn edge(channel: Channel) -> &'static Edge {
     &GRAPH[channel as usize]
 }
 
-/// How many channels the logger records per cycle.
-pub const RECORDED_COUNT: usize = {
-    let mut n = 0;
-    let mut i = 0;
-    while i < GRAPH.len() {
-        if GRAPH[i].recorded {
-            n += 1;
-        }
-        i += 1;
-    }
-    n
-};
-
-/// The recorded channels in graph order: a cycle's record holds one sample of each, and its
-/// `present` bit i says whether the sample of `RECORDED[i]` arrived.
-pub const RECORDED: [Channel; RECORDED_COUNT] = {
-    let mut out = [Channel::Heartbeat; RECORDED_COUNT];
+/// The recorded channels in graph order (the rest of the array unused), and how many.
+const fn recorded() -> ([Channel; GRAPH.len()], usize) {
+    let mut out = [Channel::Heartbeat; GRAPH.len()];
     let (mut i, mut n) = (0, 0);
     while i < GRAPH.len() {
         if GRAPH[i].recorded {
             out[n] = GRAPH[i].channel;
             n += 1;
         }
+        i += 1;
+    }
+    (out, n)
+}
+
+/// How many channels the logger records per cycle.
+pub const RECORDED_COUNT: usize = recorded().1;
+
+/// The recorded channels in graph order: a cycle's record holds one sample of each, and its
+/// `present` bit i says whether the sample of `RECORDED[i]` arrived.
+pub const RECORDED: [Channel; RECORDED_COUNT] = {
+    let (all, _) = recorded();
+    let mut out = [Channel::Heartbeat; RECORDED_COUNT];
+    let mut i = 0;
+    while i < RECORDED_COUNT {
+        out[i] = all[i];
         i += 1;
     }
     out
