@@ -617,7 +617,7 @@ fn plant<X: Transport>(
         }
         Ok(Flow::Continue)
     };
-    Ok(p.run_ticks(start, period, 1..=last, on_tick)?)
+    Ok(p.run_ticks(start, period, 1..=last, runtime::Late::CatchUp, on_tick)?)
 }
 
 /// Extra subscribers on the state channel (the bench's fan-out), each read every millisecond

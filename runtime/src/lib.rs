@@ -113,6 +113,17 @@ pub struct Tick {
     pub wake_ns: u64,
 }
 
+/// What a periodic stage does with ticks it woke too late for ([`StageProcess::run_ticks`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Late {
+    /// Handle every tick, the late ones back to back: a simulator, whose time must advance by
+    /// every period.
+    CatchUp,
+    /// Go on from the newest tick due, counting the missed ones as overruns: a driver, whose
+    /// vehicle must not get a burst of stale setpoints after a stall.
+    Skip,
+}
+
 /// Why a stage loop ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Exit {
@@ -354,24 +365,36 @@ impl StageProcess {
     /// The loop of a periodic source — the plant, or a driver in its place: sleeps until
     /// `start_ns + k × period_ns` for every k of `ticks` on an absolute schedule (no drift),
     /// hands each tick to `on_tick`, beats every [`HEARTBEAT_PERIOD`] of ticks, and returns
-    /// after the last tick, on [`Flow::Done`] or on SIGINT/SIGTERM.
+    /// after the last tick, on [`Flow::Done`] or on SIGINT/SIGTERM. A tick woken more than a
+    /// period late is handled as `late` says.
     pub fn run_ticks<E: From<RuntimeError>>(
         &mut self,
         start_ns: u64,
         period_ns: u64,
         ticks: std::ops::RangeInclusive<u64>,
+        late: Late,
         mut on_tick: impl FnMut(&mut Stats, Tick) -> Result<Flow, E>,
     ) -> Result<Exit, E> {
         let clock = self.clock.clone();
         let beat_ns = HEARTBEAT_PERIOD.as_nanos() as u64;
         let mut last_beat = start_ns;
-        for k in ticks {
+        let (mut k, last) = (*ticks.start(), *ticks.end());
+        while k <= last {
+            clock.sleep_until_ns(start_ns + k * period_ns);
+            let wake_ns = clock.now_ns();
+            if late == Late::Skip {
+                // the newest tick due: the ticks missed in between are overruns, not a burst
+                let due = (wake_ns.saturating_sub(start_ns) / period_ns).min(last);
+                if due > k {
+                    self.stats.overruns += due - k;
+                    k = due;
+                }
+            }
             let deadline_ns = start_ns + k * period_ns;
-            clock.sleep_until_ns(deadline_ns);
             let tick = Tick {
                 k,
                 deadline_ns,
-                wake_ns: clock.now_ns(),
+                wake_ns,
             };
             if on_tick(&mut self.stats, tick)? == Flow::Done {
                 return Ok(Exit::Done);
@@ -383,6 +406,7 @@ impl StageProcess {
                     return Ok(Exit::Signal);
                 }
             }
+            k += 1;
         }
         Ok(Exit::Done)
     }

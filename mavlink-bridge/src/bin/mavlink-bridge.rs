@@ -608,7 +608,8 @@ fn main() -> Result<()> {
         }
         Ok(Flow::Continue)
     };
-    p.run_ticks(start, period, 0..=last, on_tick)?;
+    // after a stall the vehicle gets the newest setpoint, never a burst of old ones
+    p.run_ticks(start, period, 0..=last, runtime::Late::Skip, on_tick)?;
     if let Some(out) = &a.out {
         write_report(out, &args, &report, &vehicle, &sync)?;
     }
