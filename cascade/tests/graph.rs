@@ -18,10 +18,14 @@ fn root() -> PathBuf {
 fn fly_in_threads(config: &Path, duration: f64, out: &Path) -> PathBuf {
     let cfg = load_config(config, Some(duration)).unwrap();
     let x = Shared::new();
+    // one domain per flight, named for its config
+    let name = out
+        .file_stem()
+        .map_or("flight".into(), |n| n.to_string_lossy().into_owned());
     let domain = format!(
         "graph{}{}",
         std::process::id(),
-        out.display().to_string().len()
+        name.replace(['.', '-'], "")
     );
     let args = StageArgs {
         config: config.to_path_buf(),

@@ -477,24 +477,9 @@ fn an_estimator_that_stops_gives_the_hold_and_the_failsafe_request_together() {
     let first_at = out[stop as usize].0;
     assert_eq!(first_at, T0 + (stop - 1 + deadline + 1) * P + SETPOINT_AT);
     // the plant answers the request at the next tick
-    let (cfg_p, path_p) = config("estimator-stop-plant", "", 0.3);
-    let mp = Memory::with_clock(Clock::manual(T0));
-    let mut tx = mp.publisher::<ActuatorCommand>(Channel::Command).unwrap();
-    for (k, (t, c)) in out.iter().enumerate() {
-        // the plant's clock starts at the first command; the others come after their tick
-        tx.send_at(
-            if k == 0 {
-                T0
-            } else {
-                t + COMMAND_AT - SETPOINT_AT
-            },
-            c,
-        );
-    }
-    let (_, samples) = run_plant(&mp, &cfg_p, &path_p, "estimator-stop-plant");
+    let samples = plant_on(&out, "estimator-stop-plant", 0.3);
     assert_eq!(failsafe_from(&samples), Some(stop + deadline + 1));
     std::fs::remove_file(path).ok();
-    std::fs::remove_file(path_p).ok();
 }
 
 /// The plant flown on the commands `out` of an inner loop that ran on the same time line.
