@@ -316,8 +316,8 @@ impl Flight<'_> {
     fn restart_or_fly_on(&mut self, id: StageId, now: f64) -> Result<()> {
         let cfg = self.launch.cfg;
         let policy = cfg.failsafe.on_stage_failure;
-        // the logger holds the flight's record: a new one would start empty
-        let restartable = id != StageId::Logger && id != StageId::Plant;
+        // the plant is the vehicle; a restarted logger continues in a new recording segment
+        let restartable = id != StageId::Plant;
         if policy == config::StageFailurePolicy::Restart
             && restartable
             && self.restarts < cfg.failsafe.max_restarts
@@ -385,7 +385,7 @@ impl Flight<'_> {
         }
     }
 
-    /// Lets the other stages finish the last cycle (the logger writes its files then).
+    /// Lets the other stages finish the last cycle (the logger closes its recording then).
     fn drain(&mut self) -> Ended {
         if !self.failed.is_empty() {
             // a stage is gone: its last cycles will never come, stop the rest now
@@ -440,6 +440,12 @@ fn check_request(
     }
     crate::pipeline::check_flyable(cfg, lockstep)?;
     if let Some(r) = replay {
+        if cfg.until_stopped() {
+            bail!(
+                "--replay {} needs a set duration (simulation.duration_s or --duration S): the recorded flight's",
+                r.display()
+            );
+        }
         if cfg.stages.plant.executable.is_some() {
             bail!(
                 "--replay takes the place of plant-sim: drop `stages.plant.executable` from the config to replay {}",
@@ -533,36 +539,58 @@ fn complete_summary(
     Ok(failsafe_at)
 }
 
+/// What the flight left in its folder, said as it is: the recording's segments and the files
+/// derived from them, or why there are none.
+fn files_said(out: &Path, exported: &Result<crate::export::Exported>) -> String {
+    let mut names: Vec<String> = recorder::read::segments(out)
+        .unwrap_or_default()
+        .iter()
+        .chain(exported.as_ref().map(|e| e.files.as_slice()).unwrap_or(&[]))
+        .filter_map(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()))
+        .collect();
+    let pngs = names.iter().filter(|n| n.ends_with(".png")).count();
+    names.retain(|n| !n.ends_with(".png"));
+    if pngs > 0 {
+        names.push(format!("{pngs} plots"));
+    }
+    match exported {
+        Ok(_) => format!("wrote {}/{{{}}}", out.display(), names.join(", ")),
+        Err(e) if names.is_empty() => format!("no record was written: {e:#}"),
+        Err(e) => format!(
+            "{}/{{{}}} exist, but no log could be derived: {e:#}",
+            out.display(),
+            names.join(", ")
+        ),
+    }
+}
+
 /// The flight's verdict, said as it is: interrupted, failsafe, failed stages, or success.
-fn verdict(f: &Flight, completed: bool, failsafe_at: Option<f64>) -> Result<()> {
+fn verdict(f: &Flight, completed: bool, failsafe_at: Option<f64>, files: &str) -> Result<()> {
+    // a flight until stopped ends so; any other is cut short by it
+    let completed = completed || f.launch.cfg.until_stopped();
     if !completed {
-        bail!(
-            "flight interrupted (Ctrl-C or SIGTERM); every stage was stopped and the log was written"
-        );
+        bail!("flight interrupted (Ctrl-C or SIGTERM); every stage was stopped; {files}");
     }
     if f.failed.is_empty()
         && let Some(t) = failsafe_at
     {
         bail!(
-            "the plant flew its failsafe from t = {t:.3} s (its reason is printed above: a stale, invalid or flagged command; log and summary written)"
+            "the plant flew its failsafe from t = {t:.3} s (its reason is printed above: a stale, invalid or flagged command); {files}"
         );
     }
     if !f.failed.is_empty() {
         let names: Vec<&str> = f.failed.iter().map(|id| id.name()).collect();
         bail!(
-            "stage(s) {} failed during the flight; the watchdogs flew the vehicle from then on (see the failsafe line and the events; log and summary written)",
+            "stage(s) {} failed during the flight; the watchdogs flew the vehicle from then on (see the failsafe line and the events); {files}",
             names.join(", ")
         );
     }
     for p in &f.procs {
         if !p.status.is_some_and(|s| s.success()) {
-            bail!("stage {} ended with {:?}", p.id.name(), p.status);
+            bail!("stage {} ended with {:?}; {files}", p.id.name(), p.status);
         }
     }
-    println!(
-        "  wrote {}/{{log.csv, summary.json, *.png}}",
-        f.launch.out.display()
-    );
+    println!("  {files}");
     Ok(())
 }
 
@@ -578,6 +606,18 @@ pub fn fly(
     let cfg = load_config(config, duration)?;
     check_request(&cfg, lockstep, faults, replay)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // the folder holds one flight's recording: an earlier flight's segments would join it
+    let old = recorder::read::segments(out).unwrap_or_default();
+    if !old.is_empty() {
+        eprintln!(
+            "supervisor: replacing the recording of an earlier flight in {} ({} segment(s))",
+            out.display(),
+            old.len()
+        );
+        for p in old {
+            std::fs::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+    }
     // the stages load the resolved config: the gains as numbers (no stage needs the LMI
     // solver), and the flight's exact config kept with its record
     let resolved = out.join(RESOLVED_CONFIG);
@@ -622,9 +662,21 @@ pub fn fly(
     let _ = f.mon.node.try_cleanup_dead_nodes();
     runtime::transport::cleanup(&f.launch.domain);
     let _ = f.mon.poll();
+    // whatever happened, the flight's files are derived from what was recorded
+    let exported = crate::export::export(out, out);
+    if let Ok(e) = &exported {
+        for s in e.segments.iter().filter(|s| s.unfinished.is_some()) {
+            eprintln!(
+                "supervisor: {}: {}",
+                s.path.display(),
+                s.unfinished.as_deref().unwrap_or("")
+            );
+        }
+    }
+    let files = files_said(out, &exported);
     let completed = result?;
     let failsafe_at = complete_summary(out, &f.stage_stats(), &f.events)?;
-    verdict(&f, completed, failsafe_at)
+    verdict(&f, completed, failsafe_at, &files)
 }
 
 /// Sends the signal faults due at flight time `now` (s); `pending` holds the times still to

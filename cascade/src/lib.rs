@@ -4,6 +4,7 @@
 
 pub mod bench_cli;
 pub mod csv;
+pub mod export;
 pub mod fly;
 #[cfg(feature = "lmi")]
 pub mod gains_cli;

@@ -45,7 +45,8 @@ enum Command {
         /// Override the flight duration, s.
         #[arg(long)]
         duration: Option<f64>,
-        /// Output folder for log.csv, summary.json and the plots.
+        /// Output folder: the recording (recording-NNN.mcap) and, derived from it, log.csv,
+        /// summary.json and the plots.
         #[arg(long, default_value = "out")]
         out: PathBuf,
         /// Inject a fault (repeatable), at flight time T s: kill:STAGE@T, stop:STAGE@T+W,
@@ -57,6 +58,16 @@ enum Command {
         /// of the simulation: the estimator and controllers run on the same data again.
         #[arg(long, value_name = "FILE")]
         replay: Option<PathBuf>,
+    },
+    /// Derive a flight's files (log.csv, samples.bin, timing.csv, summary.json, plots) from its
+    /// recording: a folder of recording-NNN.mcap segments, or one segment file. `fly` does
+    /// this at the end of every flight; after a crash, run it on what was recorded.
+    Export {
+        /// The recording: a flight's folder or one of its .mcap segments.
+        recording: PathBuf,
+        /// Where to write the files.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Run one stage process of the pipeline (the supervisor starts these).
     Stage {
@@ -226,6 +237,11 @@ fn run(cli: Cli) -> Result<()> {
             duration,
         } => {
             let cfg = cascade::pipeline::load_config(&config, duration)?;
+            if cfg.until_stopped() {
+                anyhow::bail!(
+                    "config field `simulation.duration_s` = inf (until stopped): the simulator needs a set duration; set it, or pass --duration S"
+                );
+            }
             let case = config
                 .file_stem()
                 .map_or("flight".into(), |s| s.to_string_lossy().into_owned());
@@ -272,6 +288,27 @@ fn run(cli: Cli) -> Result<()> {
             &inject,
             replay.as_deref(),
         ),
+        Command::Export { recording, out } => {
+            let e = cascade::export::export(&recording, &out)?;
+            for s in &e.segments {
+                let n: u64 = s.messages.values().sum();
+                match &s.unfinished {
+                    None => println!("  {}: {n} messages, closed", s.path.display()),
+                    Some(why) => println!("  {}: {n} messages; {why}", s.path.display()),
+                }
+            }
+            println!(
+                "  wrote {} cycles to {}/{{log.csv, samples.bin, timing.csv, summary.json{}}}",
+                e.cycles,
+                out.display(),
+                if e.files.iter().any(|f| f.extension().is_some_and(|x| x == "png")) {
+                    ", *.png"
+                } else {
+                    ""
+                }
+            );
+            Ok(())
+        }
         Command::Stage { stage, args } => {
             let id = match stage {
                 StageArg::PlantSim => protocol::StageId::Plant,

@@ -7,11 +7,8 @@
 //! ticks on an absolute clock, publishes sample k at tick k and integrates period k with the
 //! newest command at that tick (the command of cycle k−1: a one-cycle delay, as on hardware).
 
-use crate::sim::{FlightLog, Record};
-use crate::summary::{Percentiles, summarize};
 use crate::watch::InnerWatch;
 use anyhow::{Context, Result, bail};
-use bench::timing::{CycleTiming, StageTimes};
 use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice};
 use estimator::Estimator;
 use protocol::flags;
@@ -29,7 +26,6 @@ use runtime::transport::{
     Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy,
 };
 use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
-use serde::Serialize;
 use std::path::Path;
 use std::time::Duration;
 
@@ -42,6 +38,11 @@ pub fn load_config(path: &Path, duration: Option<f64>) -> Result<FlightConfig> {
 
 /// Refuses configs the pipeline cannot fly as configured.
 pub fn check_flyable(cfg: &FlightConfig, lockstep: bool) -> Result<()> {
+    if lockstep && cfg.until_stopped() {
+        bail!(
+            "config field `simulation.duration_s` = inf (until stopped): a lock-step flight runs as fast as it can and needs a set duration; set it, or pass --duration S"
+        );
+    }
     if cfg.controller.continuous && !lockstep {
         bail!(
             "config field `controller.continuous` = true: evaluating the controller inside every RK4 stage cannot run in real time; fly it with --lockstep, or set it to false"
@@ -647,88 +648,140 @@ fn fanout<X: Transport>(p: &mut StageProcess, x: &X, cfg: &FlightConfig) -> Resu
     })?)
 }
 
-/// End-to-end and per-channel statistics of a pipeline flight (in `summary.json`).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct PipelineStats {
-    /// "lockstep" or "realtime".
-    pub mode: String,
-    /// Cycles with all five samples logged.
-    pub cycles_logged: usize,
-    /// Cycles in log.csv: every cycle whose true state arrived, complete or not.
-    pub cycles_in_log: usize,
-    /// Per channel (truth, sensors, state, setpoint, command): logged cycles without it.
-    pub missing: [usize; CHANNELS],
-    /// Cycles expected.
-    pub cycles_expected: usize,
-    /// Sequence gaps seen by the logger per channel (truth, sensors, state, setpoint,
-    /// command).
-    pub gaps: [u64; CHANNELS],
-    /// Samples that failed the value check (NaN, out of range) per channel, recorded in the
-    /// log when their cycle is one of the flight's.
-    pub invalid: [u64; CHANNELS],
-    /// Sensor→actuator latency: command publish time − plant sample publish time, µs.
-    pub latency_us: Percentiles,
-    /// Hops: plant→estimate, estimate→setpoint, setpoint→command publish times, µs.
-    pub hop_latency_us: [Percentiles; 3],
-    /// Per-stage process statistics (filled by the supervisor).
-    pub stages: Vec<serde_json::Value>,
-}
-
-/// Channels the logger records, from the graph.
-const CHANNELS: usize = protocol::topology::RECORDED_COUNT;
-const ALL: u8 = protocol::topology::ALL_PRESENT;
-
-/// The logger's bookkeeping: which of the five samples each cycle has, and sequence gaps.
+/// The logger's bookkeeping, bounded: which samples the cycles of a sliding window have (to
+/// know when the flight's last cycle is complete), sequence gaps and invalid samples. The
+/// record itself is the recording; nothing here grows with the flight.
 struct Book {
-    have: Vec<u8>,
-    complete: usize,
+    /// (cycle, present bits) per slot `cycle % WINDOW`.
+    window: Vec<(u64, u8)>,
+    complete: u64,
+    last_cycle: u64,
     seqs: [Option<u64>; CHANNELS],
     gaps: [u64; CHANNELS],
-    /// Samples that failed the value check, per channel.
     invalid: [u64; CHANNELS],
     limits: Limits,
 }
 
+/// Cycles the logger's window spans (samples of a cycle arrive within a few cycles of each
+/// other; one older than this still goes into the recording, it only cannot complete a cycle).
+const WINDOW: usize = 1 << 13;
+
+/// Channels the logger records by cycle, from the graph.
+pub const CHANNELS: usize = protocol::topology::RECORDED_COUNT;
+const ALL: u8 = protocol::topology::ALL_PRESENT;
+
 impl Book {
-    /// Takes every pending sample of channel `ch`, handing cycle-indexed ones to `put`.
-    fn drain<T: Checked, R: Subscribe<T>>(
-        &mut self,
-        rx: &R,
-        ch: Channel,
-        mut put: impl FnMut(usize, T),
-    ) -> Result<(), RuntimeError> {
-        while let Some(s) = rx.try_next()? {
-            self.take(ch, s, &mut put);
+    fn new(cfg: &FlightConfig) -> Self {
+        Book {
+            window: vec![(u64::MAX, 0); WINDOW],
+            complete: 0,
+            last_cycle: cfg.cycles(),
+            seqs: [None; CHANNELS],
+            gaps: [0; CHANNELS],
+            invalid: [0; CHANNELS],
+            limits: cfg.limits(),
         }
-        Ok(())
     }
 
-    /// Books one sample of channel `ch`.
-    fn take<T: Checked>(&mut self, ch: Channel, s: T, put: &mut impl FnMut(usize, T)) {
-        let ch = protocol::topology::recorded_index(ch);
-        // a corrupt sample is recorded where its cycle says (if it says one of this flight),
-        // counted, and kept out of the sequence bookkeeping
-        if s.check_values(&self.limits).is_err() {
-            self.invalid[ch] += 1;
-        } else if is_evaluation(&s) {
-            return;
+    /// Books sample `s` of channel `ch`; what to say about it, if anything. An evaluation is
+    /// not booked (nor recorded: it is not a cycle).
+    fn take<T: Checked>(&mut self, ch: Channel, s: &T) -> Option<String> {
+        let i = protocol::topology::recorded_index(ch);
+        let mut said = None;
+        if let Err(e) = s.check_values(&self.limits) {
+            self.invalid[i] += 1;
+            said = Some(format!(
+                "invalid sample on {} (cycle {}): {}",
+                recorder::topic(ch),
+                s.header().cycle,
+                e.name()
+            ));
         } else {
             let mut gaps = Stats::default();
-            gaps.track_sequence(&mut self.seqs[ch], s.header().sequence);
-            self.gaps[ch] = self.gaps[ch].saturating_add(gaps.dropped);
+            gaps.track_sequence(&mut self.seqs[i], s.header().sequence);
+            if gaps.dropped > 0 {
+                said = Some(format!(
+                    "{} sample(s) missing on {} before sequence {}",
+                    gaps.dropped,
+                    recorder::topic(ch),
+                    s.header().sequence
+                ));
+            }
+            self.gaps[i] = self.gaps[i].saturating_add(gaps.dropped);
         }
-        let i = s.header().cycle as usize;
-        if i < self.have.len() && self.have[i] & (1 << ch) == 0 {
-            self.have[i] |= 1 << ch;
-            if self.have[i] == ALL {
+        let c = s.header().cycle;
+        if c > self.last_cycle {
+            return said;
+        }
+        let slot = &mut self.window[c as usize % WINDOW];
+        if slot.0 != c {
+            if slot.0 != u64::MAX && slot.0 > c {
+                return said; // older than the window
+            }
+            *slot = (c, 0);
+        }
+        if slot.1 & (1 << i) == 0 {
+            slot.1 |= 1 << i;
+            if slot.1 == ALL {
                 self.complete += 1;
             }
-            put(i, s);
+        }
+        said
+    }
+
+    /// Whether the flight's last cycle has its true state.
+    fn saw_last(&self) -> bool {
+        let slot = self.window[self.last_cycle as usize % WINDOW];
+        slot.0 == self.last_cycle && slot.1 & crate::sim::present::TRUTH != 0
+    }
+}
+
+/// What the logger says about the stages from their heartbeats: a start, a restart (a new
+/// pid), a failure, new rejections.
+#[derive(Default)]
+struct Stages {
+    last: std::collections::HashMap<u32, protocol::Heartbeat>,
+}
+
+impl Stages {
+    fn take(&mut self, h: &protocol::Heartbeat, say: &mut impl FnMut(&str, String)) {
+        let name = StageId::from_wire(h.header.stage).map_or("?", |s| s.name());
+        let before = self.last.insert(h.header.stage, *h);
+        match before {
+            None => say(name, format!("{name} started (pid {})", h.pid)),
+            Some(b) if b.pid != h.pid => say(name, format!("{name} restarted (pid {})", h.pid)),
+            Some(b) => {
+                if h.state == protocol::lifecycle::FAILED && b.state != h.state {
+                    say(name, format!("{name} failed"));
+                }
+                for r in Reject::ALL {
+                    let (n, was) = (h.rejected[r as usize], b.rejected[r as usize]);
+                    if n > was {
+                        say(
+                            name,
+                            format!(
+                                "{name} rejected {} input sample(s): {} (total {n})",
+                                n - was,
+                                r.name()
+                            ),
+                        );
+                    }
+                }
+            }
         }
     }
 }
 
-/// The logger: records every channel, writes `log.csv`, `summary.json` and the plots.
+/// The logger's peak resident memory, KiB (VmHWM), if the kernel says.
+fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The logger: streams every sample of every channel, the heartbeats and its events to the
+/// flight's recording (`recorder`) as they arrive. log.csv, the summary and the plots are
+/// derived from the recording afterwards (`cascade export`, which the supervisor runs).
 fn logger<X: Transport>(
     p: &mut StageProcess,
     x: &X,
@@ -736,6 +789,8 @@ fn logger<X: Transport>(
     args: &StageArgs,
 ) -> Result<Exit> {
     let out_dir = args.out.clone().context("the logger needs --out DIR")?;
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
     let me = p.id.name();
     let woken = |c| protocol::topology::woken(c, p.id, args.lockstep);
     let plants: X::Rx<PlantSample> = x.subscriber(Channel::Truth, me, woken(Channel::Truth))?;
@@ -747,184 +802,156 @@ fn logger<X: Transport>(
     // lock-step: woken by each command, the last sample of a cycle or an evaluation
     let commands: X::Rx<ActuatorCommand> =
         x.subscriber(Channel::Command, me, woken(Channel::Command))?;
-    let n = cfg.cycles() as usize + 1;
-    let mut records = vec![Record::default(); n];
-    let mut book = Book {
-        have: vec![0u8; n],
-        complete: 0,
-        seqs: [None; CHANNELS],
-        gaps: [0; CHANNELS],
-        invalid: [0; CHANNELS],
-        limits: cfg.limits(),
+    // the stages' heartbeats (over iceoryx2 whatever the data transport), polled
+    let heartbeats: protocol::services::Inbox<protocol::Heartbeat> =
+        protocol::services::Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?;
+    let mut book = Book::new(cfg);
+    let clock = p.clock.clone();
+    let flight = recorder::Flight {
+        config_toml: cfg.resolved_toml(),
+        mode: if args.lockstep { "lockstep" } else { "realtime" },
+        last_cycle: book.last_cycle,
+        rate_hz: cfg.controller.rate_hz,
     };
+    // a recording that cannot start or stops (a full disk) is said once; the vehicle flies on
+    // and the logger goes on reading, so no stage ever waits on it
+    let mut rec = match recorder::Recorder::start(&out_dir, flight, clock.now_ns()) {
+        Ok(r) => {
+            eprintln!(
+                "logger: recording to {}",
+                r.path().map_or(String::new(), |p| p.display().to_string())
+            );
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("logger: {e}; the vehicle flies on without a record");
+            None
+        }
+    };
+    let mut stages = Stages::default();
     // after the plant's last sample, what is still missing gets this long to arrive (a stage
     // that failed or skipped a cycle never sends it)
     let grace_ns = 200_000_000;
     let mut last_truth_ns: Option<u64> = None;
-    let clock = p.clock.clone();
-    let mut done = |book: &Book, stats: &mut Stats| {
-        stats.cycles = book.complete as u64;
-        if book.have[n - 1] & crate::sim::present::TRUTH != 0 {
+    let mut failsafe = false;
+    // `commands`: whether to drain the commands too (in lock-step they wake the loop, which
+    // takes them itself)
+    let mut step = |book: &mut Book,
+                    rec: &mut Option<recorder::Recorder>,
+                    stats: &mut Stats,
+                    commands_too: bool| {
+        let say = |rec: &mut Option<recorder::Recorder>, source: &str, what: String| {
+            eprintln!("logger: {what}");
+            if let Some(r) = rec.as_mut() {
+                r.event(source, &what);
+            }
+        };
+        macro_rules! drain {
+            ($rx:expr, $ch:expr) => {
+                while let Some(s) = $rx.try_next()? {
+                    if is_evaluation(&s) {
+                        continue;
+                    }
+                    if let Some(what) = book.take($ch, &s) {
+                        say(rec, me, what);
+                    }
+                    if $ch == Channel::Truth {
+                        let fs = s.header().flags & flags::FAILSAFE != 0;
+                        if fs != failsafe {
+                            failsafe = fs;
+                            let what = if fs {
+                                format!("the plant flies its failsafe (cycle {})", s.header().cycle)
+                            } else {
+                                format!("the plant's failsafe ended (cycle {})", s.header().cycle)
+                            };
+                            say(rec, "plant-sim", what);
+                        }
+                    }
+                    if let Some(r) = rec.as_mut() {
+                        r.record($ch, &s);
+                    }
+                }
+            };
+        }
+        drain!(plants, Channel::Truth);
+        drain!(sensors, Channel::Sensors);
+        drain!(states, Channel::State);
+        drain!(setpoints, Channel::Setpoint);
+        if commands_too {
+            drain!(commands, Channel::Command);
+        }
+        while let Some(h) = heartbeats.next()? {
+            stages.take(&h, &mut |source, what| say(rec, source, what));
+            if let Some(r) = rec.as_mut() {
+                r.record(Channel::Heartbeat, &h);
+            }
+        }
+        if let Some(r) = rec.as_mut()
+            && let Err(e) = r.tick(clock.now_ns())
+        {
+            eprintln!("logger: {e}; the vehicle flies on");
+        }
+        stats.cycles = book.complete;
+        if book.saw_last() {
             last_truth_ns.get_or_insert_with(|| clock.now_ns());
         }
-        if book.complete == n || last_truth_ns.is_some_and(|t| clock.now_ns() > t + grace_ns) {
-            Flow::Done
-        } else {
-            Flow::Continue
-        }
-    };
-    // every channel but the commands (which wake the lock-step logger)
-    let drain_polled = |book: &mut Book, records: &mut [Record]| -> Result<(), RuntimeError> {
-        book.drain(&plants, Channel::Truth, |i, s| records[i].plant = s)?;
-        book.drain(&sensors, Channel::Sensors, |i, s| records[i].sensors = s)?;
-        book.drain(&states, Channel::State, |i, s| records[i].estimate = s)?;
-        book.drain(&setpoints, Channel::Setpoint, |i, s| {
-            records[i].setpoint = s
-        })
+        let done = book.complete > book.last_cycle
+            || last_truth_ns.is_some_and(|t| clock.now_ns() > t + grace_ns);
+        Ok::<_, RuntimeError>(if done { Flow::Done } else { Flow::Continue })
     };
     let exit = if args.lockstep {
         // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
         // per cycle): drain at every command, or the buffers overflow between polls
         p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
-            drain_polled(&mut book, &mut records)?;
-            book.take(Channel::Command, *c, &mut |i, s| records[i].command = s);
-            Ok(done(&book, stats))
+            if !is_evaluation(c) {
+                book.take(Channel::Command, c);
+                if let Some(r) = rec.as_mut() {
+                    r.record(Channel::Command, c);
+                }
+            }
+            step(&mut book, &mut rec, stats, false)
         })?
     } else {
         // real time: polled, never woken per sample; a wake-up per sample would cost the
         // control stages more than anything else in their cycle
         let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
-        p.run_every(poll, |stats| {
-            drain_polled(&mut book, &mut records)?;
-            book.drain(&commands, Channel::Command, |i, s| records[i].command = s)?;
-            Ok(done(&book, stats))
-        })?
+        p.run_every(poll, |stats| step(&mut book, &mut rec, stats, true))?
     };
-    // outputs are written after the flight: the loop itself does no I/O
-    let (have, gap_counts, invalid) = (book.have, book.gaps, book.invalid);
-    // every cycle the plant lived through goes to log.csv, with what arrived of it (a failed
-    // stage leaves holes); timing and the summary use the complete cycles
-    let logged: Vec<Record> = records
-        .into_iter()
-        .zip(&have)
-        .filter(|(_, h)| **h & crate::sim::present::TRUTH != 0)
-        .map(|(mut r, h)| {
-            r.present = *h;
-            r
-        })
-        .collect();
-    let mut kept: Vec<Record> = logged.iter().filter(|r| r.complete()).copied().collect();
-    let truth_in = cfg.estimator.kind == EstimatorKind::Truth;
-    let timing: Vec<CycleTiming> = kept.iter().map(|r| cycle_timing(r, truth_in)).collect();
-    for (r, t) in kept.iter_mut().zip(&timing) {
-        r.compute_ns = t.end_to_end_ns();
+    let Some(mut r) = rec else {
+        return Ok(exit);
+    };
+    if let Some(e) = r.take_stopped() {
+        eprintln!("logger: {e}; the vehicle flies on");
     }
-    let hop = |i| Percentiles::of_ns(timing.iter().map(|t| t.hop_ns(i)));
-    let stats = PipelineStats {
-        mode: if args.lockstep {
-            "lockstep"
-        } else {
-            "realtime"
-        }
-        .into(),
-        cycles_logged: kept.len(),
-        cycles_in_log: logged.len(),
-        missing: std::array::from_fn(|ch| {
-            logged.iter().filter(|r| r.present & (1 << ch) == 0).count()
-        }),
-        cycles_expected: n,
-        gaps: gap_counts,
-        invalid,
-        latency_us: Percentiles::of_ns(kept.iter().map(|r| r.compute_ns)),
-        hop_latency_us: [hop(0), hop(1), hop(2)],
-        stages: Vec::new(),
-    };
-    let rotors = cfg.rotor_count();
-    let all = FlightLog {
-        records: logged,
-        rotors,
-    };
-    let log = FlightLog {
-        records: kept,
-        rotors,
-    };
-    write_outputs(&out_dir, cfg, (&all, &log), &timing, &stats)?;
+    let samples = r.samples;
+    let mut end = std::collections::BTreeMap::from([
+        ("cycles_complete".to_string(), book.complete.to_string()),
+        ("gaps".to_string(), format!("{:?}", book.gaps)),
+        ("invalid".to_string(), format!("{:?}", book.invalid)),
+        (
+            "ended".to_string(),
+            match exit {
+                Exit::Done => "the flight's last cycle",
+                _ => "a signal",
+            }
+            .to_string(),
+        ),
+    ]);
+    if let Some(kib) = peak_rss_kib() {
+        end.insert("logger_peak_rss_kib".into(), kib.to_string());
+    }
+    match r.finish(&end) {
+        Ok(files) => eprintln!(
+            "logger: recorded {samples} samples ({} complete cycles) in {}",
+            book.complete,
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        Err(e) => eprintln!("logger: {e}"),
+    }
     Ok(exit)
 }
 
-/// The four stages' timestamps of one logged cycle; the plant's are those of the sample the
-/// estimator read (the truth in ground-truth mode, else the sensors).
-fn cycle_timing(r: &Record, truth_in: bool) -> CycleTiming {
-    CycleTiming {
-        cycle: r.plant.header.cycle,
-        stages: [
-            if truth_in {
-                &r.plant.header
-            } else {
-                &r.sensors.header
-            },
-            &r.estimate.header,
-            &r.setpoint.header,
-            &r.command.header,
-        ]
-        .map(StageTimes::of),
-    }
-}
-
-/// `summary.json` of a pipeline flight: the tracking summary plus the pipeline's statistics.
-#[derive(Serialize)]
-struct FlySummary<'a> {
-    #[serde(flatten)]
-    tracking: &'a crate::summary::Summary,
-    pipeline: &'a PipelineStats,
-}
-
-fn write_outputs(
-    dir: &Path,
-    cfg: &FlightConfig,
-    (all, log): (&FlightLog, &FlightLog),
-    timing: &[CycleTiming],
-    stats: &PipelineStats,
-) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let f = std::fs::File::create(dir.join("log.csv"))
-        .with_context(|| format!("cannot write {}/log.csv", dir.display()))?;
-    crate::csv::write(all, f)?;
-    // the same cycles as they travelled, for `cascade fly --replay`
-    let cycles: Vec<Cycle> = all
-        .records
-        .iter()
-        .map(|r| Cycle {
-            truth: r.plant,
-            sensors: r.sensors,
-            estimate: r.estimate,
-            setpoint: r.setpoint,
-            command: r.command,
-            present: r.present as u64,
-        })
-        .collect();
-    let f = std::fs::File::create(dir.join("samples.bin"))
-        .with_context(|| format!("cannot write {}/samples.bin", dir.display()))?;
-    protocol::record::write(std::io::BufWriter::new(f), &cycles)?;
-    let f = std::fs::File::create(dir.join("timing.csv"))
-        .with_context(|| format!("cannot write {}/timing.csv", dir.display()))?;
-    bench::timing::write_csv(timing, f)?;
-    let case = "flight";
-    let mut tracking = summarize(case, cfg, log);
-    // the failsafe flies on incomplete cycles (a stage is gone): read it from all of them
-    tracking.failsafe = crate::summary::failsafe_summary(cfg, all);
-    tracking.timing = "sensor->actuator latency (multi-process)";
-    println!("{tracking}");
-    std::fs::write(
-        dir.join("summary.json"),
-        serde_json::to_string_pretty(&FlySummary {
-            tracking: &tracking,
-            pipeline: stats,
-        })? + "\n",
-    )?;
-    if !log.records.is_empty() {
-        crate::plot::write_all(log, dir, case)
-            .map_err(|e| anyhow::anyhow!("plotting failed: {e}"))?;
-    }
-    Ok(())
-}

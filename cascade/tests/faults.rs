@@ -198,29 +198,6 @@ fn a_stopped_estimator_trips_the_watchdog_and_the_flight_ends_cleanly() {
 }
 
 #[test]
-fn a_killed_supervisor_leaves_a_written_log_and_no_stage() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("supervisor");
-    let mut child = spawn_flight(&dir, "30");
-    let pid = child.id();
-    std::thread::sleep(Duration::from_secs(4));
-    child.kill().unwrap(); // SIGKILL: no chance to stop anything
-    child.wait().unwrap();
-    // the stages get SIGTERM from the kernel (PR_SET_PDEATHSIG); the logger writes its files
-    let since = Instant::now();
-    while !(dir.join("summary.json").exists() && no_stage_left(pid)) {
-        assert!(
-            since.elapsed() < Duration::from_secs(15),
-            "no log, or stages left running"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let (_, rows) = log_rows(&dir);
-    assert!(rows.len() > 1000, "{} cycles logged", rows.len());
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-#[test]
 fn bad_injections_are_refused_naming_the_flag() {
     for (bad, says) in [
         ("kill:plant-sim@1", "the plant is the vehicle"),

@@ -112,13 +112,19 @@ impl FlightConfig {
     pub fn load_for_flight(path: &Path, duration: Option<f64>) -> Result<Self, ConfigError> {
         let mut cfg = Self::load(path)?;
         if let Some(d) = duration {
-            cfg.simulation.duration_s = d;
-            let [w0, w1] = cfg.summary.window_s;
-            cfg.summary.window_s = if w0 < d { [w0, w1.min(d)] } else { [0.0, d] };
-            cfg.summary.limits_after_s = cfg.summary.limits_after_s.min(d);
+            cfg.cut_to(d);
             cfg.validate()?;
         }
         Ok(cfg)
+    }
+
+    /// The flight cut to `d` s: the summary window and the limits' start cut with it (a
+    /// window past the end becomes the whole flight).
+    pub fn cut_to(&mut self, d: f64) {
+        self.simulation.duration_s = d;
+        let [w0, w1] = self.summary.window_s;
+        self.summary.window_s = if w0 < d { [w0, w1.min(d)] } else { [0.0, d] };
+        self.summary.limits_after_s = self.summary.limits_after_s.min(d);
     }
 
     /// The config with every gain in force written as numbers (`synthesize` tables replaced
@@ -191,9 +197,18 @@ impl FlightConfig {
         }
     }
 
-    /// Number of control cycles of the flight.
+    /// Number of control cycles of the flight: the last cycle's number; `u64::MAX` for a
+    /// flight until stopped.
     pub fn cycles(&self) -> u64 {
-        (self.simulation.duration_s * self.controller.rate_hz).round() as u64
+        if !self.until_stopped() {
+            return (self.simulation.duration_s * self.controller.rate_hz).round() as u64;
+        }
+        u64::MAX
+    }
+
+    /// True when the flight has no set duration: it flies until stopped.
+    pub fn until_stopped(&self) -> bool {
+        self.simulation.duration_s == f64::INFINITY
     }
 
     /// Integration steps per control period.

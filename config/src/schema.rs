@@ -801,8 +801,14 @@ pub enum TrajectoryConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimulationConfig {
-    /// Flight duration, s.
+    /// Flight duration, s; `inf` (or left out) flies until stopped (Ctrl-C, SIGTERM), which
+    /// only `cascade fly` in real time can.
+    #[serde(default = "until_stopped")]
     pub duration_s: f64,
+}
+
+fn until_stopped() -> f64 {
+    f64::INFINITY
 }
 
 /// `[summary]`.

@@ -4,6 +4,9 @@ use crate::{ConfigError, FlightConfig, GainPair, PlantModel, TrajectoryConfig, V
 use outer_loop::{Airframe, LAWS, LawEntry, law_named};
 use vehicle::RotorLayout;
 
+/// The longest flight with a set duration, s (longer: `inf`, until stopped).
+const MAX_DURATION_S: f64 = 3600.0;
+
 type R = Result<(), ConfigError>;
 
 /// `lo < v <= hi` (or `lo <= v` when `closed_low`).
@@ -249,13 +252,23 @@ impl FlightConfig {
 
     /// `[simulation]`, `[summary]` and `[stages]`.
     fn validate_run_and_stages(&self) -> R {
-        range(
-            "simulation.duration_s",
-            self.simulation.duration_s,
-            0.0,
-            3600.0,
-            false,
-        )?;
+        // `inf`: until stopped (a real-time `fly` only; `simulate` refuses it)
+        if self.simulation.duration_s != f64::INFINITY {
+            range(
+                "simulation.duration_s",
+                self.simulation.duration_s,
+                0.0,
+                MAX_DURATION_S,
+                false,
+            )
+            .map_err(|_| {
+                ConfigError::invalid(
+                    "simulation.duration_s",
+                    self.simulation.duration_s,
+                    format!("allowed range (0, {MAX_DURATION_S}] s, or inf (fly until stopped)"),
+                )
+            })?;
+        }
         let [w0, w1] = self.summary.window_s;
         range(
             "summary.window_s[0]",

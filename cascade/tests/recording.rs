@@ -1,0 +1,462 @@
+//! The flight recorder end to end: real flights of separate processes, killed the hard way
+//! (`kill -9` of the logger, of the supervisor, of the whole process group), on a full disk, with
+//! a restarted logger; each recording then read back with the `mcap` crate's reader. The loss
+//! window is measured on CLOCK_MONOTONIC: the kill's time against the publish time of the last
+//! true state in the file (the recorder's promise: at most 250 ms of chunk plus the logger's
+//! poll period; the bound: 0.5 s).
+
+use protocol::services::Channel;
+use protocol::{Plain, PlantSample};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+mod common;
+use common::{cascade, summary};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// The bound on what a kill may lose, ns.
+const LOSS_NS: u64 = 500_000_000;
+
+fn tmp(name: &str) -> PathBuf {
+    common::tmp("recording", name)
+}
+
+fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a plain syscall writing into a local.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// A real-time flight of the default config (plus `extra` TOML lines) in its own process group.
+fn spawn(dir: &Path, duration: &str, extra: &str, inject: &[&str]) -> Child {
+    let base = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
+    let cfg = dir.join("flight.toml");
+    std::fs::write(&cfg, format!("{base}\n{extra}")).unwrap();
+    let mut c = cascade();
+    c.arg("fly")
+        .arg("--config")
+        .arg(&cfg)
+        .args(["--duration", duration, "--out"])
+        .arg(dir);
+    for f in inject {
+        c.args(["--inject", f]);
+    }
+    c.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .unwrap()
+}
+
+/// The processes whose parent is `pid`, with their command lines.
+fn children(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        // ppid is the 2nd field after the ")" that ends the command name
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, r)| r.split_whitespace().nth(1))
+            .and_then(|s| s.parse::<u32>().ok());
+        if ppid == Some(pid) {
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).unwrap_or_default();
+            out.push((p, String::from_utf8_lossy(&cmd).replace('\0', " ")));
+        }
+    }
+    out
+}
+
+/// Waits until the flight's recording has been written for `flying` (its plant runs).
+fn wait_flying(dir: &Path, flight: &Child, flying: Duration) {
+    let since = Instant::now();
+    while !(dir.join("recording-000.mcap").exists()
+        && children(flight.id())
+            .iter()
+            .any(|(_, c)| c.contains("stage plant-sim")))
+    {
+        assert!(
+            since.elapsed() < Duration::from_secs(30),
+            "the flight did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(flying);
+}
+
+fn kill(pid: i32) {
+    // SAFETY: a plain syscall; a negative pid is a process group.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+}
+
+/// Cycle and publish time of every true state in a segment, read by the `mcap` crate's own
+/// message stream (the file may end in a half-written chunk: it ignores the missing end).
+fn truths(path: &Path) -> Vec<(u64, u64)> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    let stream = mcap::MessageStream::new_with_options(
+        &bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .unwrap();
+    for m in stream {
+        // a truncated file ends in an error: everything before it is what it holds
+        let Ok(m) = m else { break };
+        if m.channel.topic == "/plant/truth" {
+            let s = PlantSample::from_bytes(&m.data);
+            out.push((s.header.cycle, s.header.publish_time_ns));
+        }
+    }
+    out
+}
+
+/// Every cycle from the first to the last, in order, none missing.
+fn contiguous(t: &[(u64, u64)]) -> bool {
+    t.windows(2).all(|w| w[1].0 == w[0].0 + 1)
+}
+
+fn wait_exit(mut c: Child, within: Duration) -> std::process::Output {
+    let since = Instant::now();
+    while c.try_wait().unwrap().is_none() {
+        assert!(since.elapsed() < within, "the flight did not end");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    c.wait_with_output().unwrap()
+}
+
+#[test]
+fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("logger");
+    let flight = spawn(&dir, "6", "", &[]);
+    wait_flying(&dir, &flight, Duration::from_secs(3));
+    let (logger, _) = children(flight.id())
+        .into_iter()
+        .find(|(_, c)| c.contains("stage logger"))
+        .expect("a logger");
+    let at = now_ns();
+    kill(logger as i32);
+    let o = wait_exit(flight, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    let seg = dir.join("recording-000.mcap");
+    let t = truths(&seg);
+    assert!(contiguous(&t) && t[0].0 == 0, "cycles missing before the kill");
+    let last = t.last().unwrap().1;
+    eprintln!(
+        "kill -9 of the logger: the recording ends {:.1} ms before the kill ({} cycles)",
+        (at as f64 - last as f64) * 1e-6,
+        t.len()
+    );
+    assert!(last + LOSS_NS >= at, "lost {} ms", (at - last) / 1_000_000);
+    // the logger was killed, not stopped: nothing after the kill
+    assert!(last < at, "a sample after the kill");
+    // the vehicle flew on to its end, the supervisor said the logger failed and the
+    // recording was cut, and the log was still derived from what was kept
+    assert!(
+        err.contains("stage logger failed") && err.contains("not closed"),
+        "{err}"
+    );
+    let s = summary(&dir);
+    assert_eq!(s["pipeline"]["cycles_in_log"].as_u64(), Some(t.len() as u64));
+    let plant = s["pipeline"]["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|st| st["stage"] == "plant-sim")
+        .unwrap()
+        .clone();
+    assert_eq!(plant["cycles"], 6000, "{plant}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn kill_9_of_the_supervisor_leaves_a_closed_recording_that_exports() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("supervisor");
+    let flight = spawn(&dir, "30", "", &[]);
+    wait_flying(&dir, &flight, Duration::from_secs(3));
+    let pid = flight.id();
+    let stages: Vec<u32> = children(pid).into_iter().map(|(p, _)| p).collect();
+    let at = now_ns();
+    kill(pid as i32);
+    let _ = wait_exit(flight, Duration::from_secs(5));
+    // the stages get SIGTERM from the kernel (PR_SET_PDEATHSIG): the logger closes the file
+    let since = Instant::now();
+    while stages
+        .iter()
+        .any(|p| Path::new(&format!("/proc/{p}")).exists())
+    {
+        assert!(since.elapsed() < Duration::from_secs(15), "stages left");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let seg = dir.join("recording-000.mcap");
+    let info = recorder::read::read(&seg, |_| {}).unwrap();
+    assert!(info.unfinished.is_none() && info.end.is_some(), "not closed");
+    assert_eq!(info.end.unwrap()["ended"], "a signal");
+    let t = truths(&seg);
+    assert!(contiguous(&t) && t[0].0 == 0);
+    let last = t.last().unwrap().1;
+    eprintln!(
+        "kill -9 of the supervisor: the recording ends {:.1} ms after the kill ({} cycles)",
+        (last as f64 - at as f64) * 1e-6,
+        t.len()
+    );
+    assert!(last + LOSS_NS >= at);
+    // nobody derived the log: `cascade export` does it from the recording
+    assert!(!dir.join("log.csv").exists());
+    let out = dir.join("export");
+    let o = cascade()
+        .arg("export")
+        .arg(&dir)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = std::fs::read_to_string(out.join("log.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(rows, t.len() + 1, "a header and a row per recorded cycle");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn kill_9_of_the_whole_group_leaves_a_file_that_reads_up_to_the_last_chunk() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("group");
+    let flight = spawn(&dir, "30", "", &[]);
+    wait_flying(&dir, &flight, Duration::from_secs(3));
+    let at = now_ns();
+    kill(-(flight.id() as i32));
+    let _ = wait_exit(flight, Duration::from_secs(5));
+    let seg = dir.join("recording-000.mcap");
+    let t = truths(&seg);
+    assert!(contiguous(&t) && t[0].0 == 0);
+    let last = t.last().unwrap().1;
+    eprintln!(
+        "kill -9 of the group: the recording ends {:.1} ms before the kill ({} cycles)",
+        (at as f64 - last as f64) * 1e-6,
+        t.len()
+    );
+    assert!(last + LOSS_NS >= at && last < at);
+    let info = recorder::read::read(&seg, |_| {}).unwrap();
+    assert!(info.unfinished.is_some() && info.end.is_none());
+    // and the flight's files come back from it
+    let o = cascade()
+        .arg("export")
+        .arg(&seg)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        summary(&dir)["pipeline"]["cycles_in_log"].as_u64(),
+        Some(t.len() as u64)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_restarted_logger_continues_in_a_new_segment_and_together_they_cover_the_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("restart");
+    let flight = spawn(
+        &dir,
+        "6",
+        "[failsafe]\non_stage_failure = \"restart\"\n",
+        &["kill:logger@2.5"],
+    );
+    let o = wait_exit(flight, Duration::from_secs(60));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let (a, b) = (
+        truths(&dir.join("recording-000.mcap")),
+        truths(&dir.join("recording-001.mcap")),
+    );
+    assert!(contiguous(&a) && contiguous(&b) && a[0].0 == 0);
+    assert_eq!(b.last().unwrap().0, 6000, "the second segment runs to the end");
+    // the gap: the cycles flown between the first logger's last chunk and the second's start
+    let gap_s = (b[0].1 - a.last().unwrap().1) as f64 * 1e-9;
+    let restarted = err
+        .lines()
+        .find(|l| l.contains("restarted logger"))
+        .expect("a restart event");
+    eprintln!(
+        "restarted logger: segments hold cycles 0..={} and {}..={}; gap {gap_s:.3} s",
+        a.last().unwrap().0,
+        b[0].0,
+        b.last().unwrap().0
+    );
+    // no longer than the restart: the kill's loss (≤ 0.5 s) plus the new process's start
+    assert!(gap_s < 2.0, "gap {gap_s} s ({restarted})");
+    let s = summary(&dir);
+    assert_eq!(s["pipeline"]["recording"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        s["pipeline"]["cycles_in_log"].as_u64(),
+        Some((a.len() + b.len()) as u64)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_recordings_channels_schemas_and_counts_match_the_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("channels");
+    let o = cascade()
+        .args(["fly", "--lockstep", "--duration", "2", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(dir.join("recording-000.mcap")).unwrap();
+    // the closed file's summary section, read by the crate's indexed reader
+    let sum = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let counts = sum.stats.as_ref().unwrap().channel_message_counts.clone();
+    let by_topic = |t: &str| {
+        let c = sum.channels.values().find(|c| c.topic == t).expect(t);
+        (c.clone(), counts.get(&c.id).copied().unwrap_or(0))
+    };
+    for e in &protocol::topology::GRAPH {
+        let (c, n) = by_topic(&format!("/{}", e.path));
+        let schema = c.schema.as_ref().unwrap();
+        assert_eq!(
+            (
+                c.message_encoding.as_str(),
+                schema.encoding.as_str(),
+                schema.name.as_str()
+            ),
+            ("ros1", "ros1msg", format!("cascade/{}", e.sample).as_str())
+        );
+        if e.recorded {
+            // t = 0 … 2 s at 1 kHz: one per cycle, evaluations and nothing else
+            assert_eq!(n, 2001, "{}", e.path);
+        } else {
+            assert!(n >= 5, "{} heartbeats", n);
+        }
+    }
+    for (t, schema) in [
+        ("/vehicle/pose", "foxglove.PoseInFrame"),
+        ("/vehicle/desired_pose", "foxglove.PoseInFrame"),
+        ("/tf", "foxglove.FrameTransform"),
+    ] {
+        let (c, n) = by_topic(t);
+        assert_eq!(c.schema.as_ref().unwrap().name, schema);
+        assert_eq!(c.message_encoding, "json");
+        // 50 Hz of 2001 cycles: cycles 0, 20, … 2000
+        assert_eq!(n, 101, "{t}");
+    }
+    // the pose is the truth's, a valid Foxglove JSON message
+    let stream = mcap::MessageStream::new(&bytes).unwrap();
+    let (mut poses, mut truth) = (Vec::new(), Vec::new());
+    for m in stream.map(Result::unwrap) {
+        match m.channel.topic.as_str() {
+            "/vehicle/pose" => {
+                poses.push(serde_json::from_slice::<serde_json::Value>(&m.data).unwrap())
+            }
+            "/plant/truth" => truth.push(PlantSample::from_bytes(&m.data)),
+            _ => {}
+        }
+    }
+    let (p, s) = (&poses[5], &truth[100]);
+    assert_eq!(p["pose"]["position"]["x"].as_f64(), Some(s.position[0]));
+    assert_eq!(p["pose"]["orientation"]["w"].as_f64(), Some(s.quaternion[0]));
+    assert_eq!(p["timestamp"]["nsec"].as_u64(), Some(100_000_000));
+    assert_eq!(summary(&dir)["pipeline"]["cycles_logged"], 2001);
+    let _ = Channel::Truth;
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The logger's peak RSS of a lock-step flight of `seconds`, as its recording's end says.
+fn logger_rss_kib(dir: &Path, seconds: &str) -> u64 {
+    let o = cascade()
+        .args(["fly", "--lockstep", "--duration", seconds, "--out"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let info = recorder::read::read(&dir.join("recording-000.mcap"), |_| {}).unwrap();
+    info.end.unwrap()["logger_peak_rss_kib"].parse().unwrap()
+}
+
+#[test]
+fn the_loggers_memory_does_not_grow_with_the_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("rss");
+    let short = logger_rss_kib(&dir, "5");
+    let long = logger_rss_kib(&dir, "100");
+    eprintln!("logger peak RSS: 5 s {short} KiB, 100 s {long} KiB");
+    // 95 000 more cycles: a logger keeping them would grow by ~130 MB (1.4 KB a cycle)
+    assert!(
+        long < short + 8 * 1024,
+        "logger RSS {short} KiB for 5 s, {long} KiB for 100 s"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("full");
+    // a 512-KiB tmpfs: the recording fills it within the first second
+    let mnt = dir.join("disk");
+    std::fs::create_dir_all(&mnt).unwrap();
+    let ok = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=512k", "tmpfs"])
+        .arg(&mnt)
+        .status()
+        .unwrap();
+    assert!(ok.success(), "this test mounts a tmpfs: it needs root");
+    let flight = spawn(&mnt, "4", "", &[]);
+    let o = wait_exit(flight, Duration::from_secs(60));
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    );
+    let t = truths(&mnt.join("recording-000.mcap"));
+    let _ = std::process::Command::new("umount").arg(&mnt).status();
+    let stopped = err
+        .lines()
+        .find(|l| l.contains("recording stopped"))
+        .unwrap_or_else(|| panic!("no report of the full disk: {err}"));
+    assert!(stopped.contains("No space left on device"), "{stopped}");
+    // what it says it kept is what the file holds
+    let kept: f64 = stopped
+        .split("up to t = ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{stopped}"));
+    assert!(contiguous(&t) && !t.is_empty());
+    assert!((t.last().unwrap().0 as f64 * 1e-3 - kept).abs() < 0.0015, "{kept} vs {:?}", t.last());
+    // the vehicle flew on: every stage ran to the flight's end and exited normally
+    for stage in ["plant-sim", "estimator", "outer-loop", "inner-loop", "logger"] {
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(stage))
+            .unwrap_or_else(|| panic!("{stage}: {out}"));
+        assert!(line.contains("exit status: 0"), "{line}");
+    }
+    let plant: Vec<&str> = out
+        .lines()
+        .find(|l| l.contains("plant-sim"))
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    let at = plant.iter().position(|w| *w == "cycles").unwrap();
+    assert_eq!(plant[at + 1], "4000", "{plant:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
