@@ -199,9 +199,12 @@ fn take(b: &mut Book, ch: Channel, data: &[u8], records: &mut Vec<Record>) -> Re
         Channel::State => b.take(ch, decode::<StateEstimate>(ch, data)?, records, |r, s| {
             r.estimate = s
         }),
-        Channel::Setpoint => b.take(ch, decode::<AttitudeSetpoint>(ch, data)?, records, |r, s| {
-            r.setpoint = s
-        }),
+        Channel::Setpoint => b.take(
+            ch,
+            decode::<AttitudeSetpoint>(ch, data)?,
+            records,
+            |r, s| r.setpoint = s,
+        ),
         Channel::Command => b.take(ch, decode::<ActuatorCommand>(ch, data)?, records, |r, s| {
             r.command = s
         }),
@@ -257,7 +260,9 @@ fn write(
     }
     let hop = |i| Percentiles::of_ns(timing.iter().map(|t| t.hop_ns(i)));
     let expected = if book.last_cycle == u64::MAX {
-        logged.last().map_or(0, |r| r.plant.header.cycle as usize + 1)
+        logged
+            .last()
+            .map_or(0, |r| r.plant.header.cycle as usize + 1)
     } else {
         book.last_cycle as usize + 1
     };
@@ -325,7 +330,8 @@ fn write_outputs(
     let mut files = Vec::new();
     let mut create = |name: &str| -> Result<std::fs::File> {
         let p = dir.join(name);
-        let f = std::fs::File::create(&p).with_context(|| format!("cannot write {}", p.display()))?;
+        let f =
+            std::fs::File::create(&p).with_context(|| format!("cannot write {}", p.display()))?;
         files.push(p);
         Ok(f)
     };

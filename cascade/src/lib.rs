@@ -12,4 +12,5 @@ pub mod pipeline;
 pub mod plot;
 pub mod sim;
 pub mod summary;
+pub mod top;
 pub mod watch;

@@ -69,6 +69,20 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Watch a running flight: per stage its rate, output latency (last, p50, p99, max),
+    /// overruns, dropped and rejected inputs, state; the failsafe. Reads only, never wakes a
+    /// stage.
+    Top {
+        /// The flight's domain (the supervisor prints it); default: the only one running.
+        #[arg(long)]
+        domain: Option<String>,
+        /// Refreshes per second.
+        #[arg(long, default_value_t = 4.0)]
+        hz: f64,
+        /// Stop after this many refreshes (default: when the flight ends, or Ctrl-C).
+        #[arg(long)]
+        frames: Option<u64>,
+    },
     /// Run one stage process of the pipeline (the supervisor starts these).
     Stage {
         /// Which stage.
@@ -301,7 +315,10 @@ fn run(cli: Cli) -> Result<()> {
                 "  wrote {} cycles to {}/{{log.csv, samples.bin, timing.csv, summary.json{}}}",
                 e.cycles,
                 out.display(),
-                if e.files.iter().any(|f| f.extension().is_some_and(|x| x == "png")) {
+                if e.files
+                    .iter()
+                    .any(|f| f.extension().is_some_and(|x| x == "png"))
+                {
                     ", *.png"
                 } else {
                     ""
@@ -309,6 +326,7 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Top { domain, hz, frames } => cascade::top::top(domain.as_deref(), hz, frames),
         Command::Stage { stage, args } => {
             let id = match stage {
                 StageArg::PlantSim => protocol::StageId::Plant,

@@ -809,7 +809,11 @@ fn logger<X: Transport>(
     let clock = p.clock.clone();
     let flight = recorder::Flight {
         config_toml: cfg.resolved_toml(),
-        mode: if args.lockstep { "lockstep" } else { "realtime" },
+        mode: if args.lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        },
         last_cycle: book.last_cycle,
         rate_hz: cfg.controller.rate_hz,
     };
@@ -954,4 +958,3 @@ fn logger<X: Transport>(
     }
     Ok(exit)
 }
-

@@ -106,11 +106,9 @@ fn kill(pid: i32) {
 fn truths(path: &Path) -> Vec<(u64, u64)> {
     let bytes = std::fs::read(path).unwrap();
     let mut out = Vec::new();
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .unwrap();
+    let stream =
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .unwrap();
     for m in stream {
         // a truncated file ends in an error: everything before it is what it holds
         let Ok(m) = m else { break };
@@ -152,7 +150,10 @@ fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
     let err = String::from_utf8_lossy(&o.stderr);
     let seg = dir.join("recording-000.mcap");
     let t = truths(&seg);
-    assert!(contiguous(&t) && t[0].0 == 0, "cycles missing before the kill");
+    assert!(
+        contiguous(&t) && t[0].0 == 0,
+        "cycles missing before the kill"
+    );
     let last = t.last().unwrap().1;
     eprintln!(
         "kill -9 of the logger: the recording ends {:.1} ms before the kill ({} cycles)",
@@ -169,7 +170,10 @@ fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
         "{err}"
     );
     let s = summary(&dir);
-    assert_eq!(s["pipeline"]["cycles_in_log"].as_u64(), Some(t.len() as u64));
+    assert_eq!(
+        s["pipeline"]["cycles_in_log"].as_u64(),
+        Some(t.len() as u64)
+    );
     let plant = s["pipeline"]["stages"]
         .as_array()
         .unwrap()
@@ -203,7 +207,10 @@ fn kill_9_of_the_supervisor_leaves_a_closed_recording_that_exports() {
     }
     let seg = dir.join("recording-000.mcap");
     let info = recorder::read::read(&seg, |_| {}).unwrap();
-    assert!(info.unfinished.is_none() && info.end.is_some(), "not closed");
+    assert!(
+        info.unfinished.is_none() && info.end.is_some(),
+        "not closed"
+    );
     assert_eq!(info.end.unwrap()["ended"], "a signal");
     let t = truths(&seg);
     assert!(contiguous(&t) && t[0].0 == 0);
@@ -288,7 +295,11 @@ fn a_restarted_logger_continues_in_a_new_segment_and_together_they_cover_the_fli
         truths(&dir.join("recording-001.mcap")),
     );
     assert!(contiguous(&a) && contiguous(&b) && a[0].0 == 0);
-    assert_eq!(b.last().unwrap().0, 6000, "the second segment runs to the end");
+    assert_eq!(
+        b.last().unwrap().0,
+        6000,
+        "the second segment runs to the end"
+    );
     // the gap: the cycles flown between the first logger's last chunk and the second's start
     let gap_s = (b[0].1 - a.last().unwrap().1) as f64 * 1e-9;
     let restarted = err
@@ -373,7 +384,10 @@ fn the_recordings_channels_schemas_and_counts_match_the_flight() {
     }
     let (p, s) = (&poses[5], &truth[100]);
     assert_eq!(p["pose"]["position"]["x"].as_f64(), Some(s.position[0]));
-    assert_eq!(p["pose"]["orientation"]["w"].as_f64(), Some(s.quaternion[0]));
+    assert_eq!(
+        p["pose"]["orientation"]["w"].as_f64(),
+        Some(s.quaternion[0])
+    );
     assert_eq!(p["timestamp"]["nsec"].as_u64(), Some(100_000_000));
     assert_eq!(summary(&dir)["pipeline"]["cycles_logged"], 2001);
     let _ = Channel::Truth;
@@ -441,9 +455,19 @@ fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on()
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("{stopped}"));
     assert!(contiguous(&t) && !t.is_empty());
-    assert!((t.last().unwrap().0 as f64 * 1e-3 - kept).abs() < 0.0015, "{kept} vs {:?}", t.last());
+    assert!(
+        (t.last().unwrap().0 as f64 * 1e-3 - kept).abs() < 0.0015,
+        "{kept} vs {:?}",
+        t.last()
+    );
     // the vehicle flew on: every stage ran to the flight's end and exited normally
-    for stage in ["plant-sim", "estimator", "outer-loop", "inner-loop", "logger"] {
+    for stage in [
+        "plant-sim",
+        "estimator",
+        "outer-loop",
+        "inner-loop",
+        "logger",
+    ] {
         let line = out
             .lines()
             .find(|l| l.trim_start().starts_with(stage))
@@ -458,5 +482,63 @@ fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on()
         .collect();
     let at = plant.iter().position(|w| *w == "cycles").unwrap();
     assert_eq!(plant[at + 1], "4000", "{plant:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn top_shows_every_stage_of_a_running_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("top");
+    let mut flight = spawn(&dir, "6", "", &[]);
+    // the supervisor says the flight's domain once every stage runs
+    let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
+    let mut domain = None;
+    let mut line = String::new();
+    while domain.is_none() {
+        line.clear();
+        assert!(
+            std::io::BufRead::read_line(&mut err, &mut line).unwrap() > 0,
+            "no domain"
+        );
+        domain = line
+            .split("running in domain ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .map(str::to_string);
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let o = cascade()
+        .args(["top", "--frames", "3", "--hz", "2", "--domain"])
+        .arg(domain.as_ref().unwrap())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let last = text.rsplit("cascade top").next().unwrap();
+    assert!(last.contains("failsafe: off"), "{last}");
+    for stage in [
+        "plant-sim",
+        "estimator",
+        "outer-loop",
+        "inner-loop",
+        "logger",
+    ] {
+        let row: Vec<&str> = last
+            .lines()
+            .find(|l| l.starts_with(stage))
+            .unwrap_or_else(|| panic!("no {stage} row: {last}"))
+            .split_whitespace()
+            .collect();
+        assert_eq!(row.last(), Some(&"running"), "{row:?}");
+        let rate: f64 = row[2].parse().unwrap();
+        assert!(rate > 0.0, "{stage} rate {rate}");
+        if stage != "logger" {
+            // a latency was measured from its outputs
+            let p50: f64 = row[5].parse().unwrap_or_else(|_| panic!("{row:?}"));
+            assert!(p50 > 0.0);
+        }
+    }
+    let _ = std::io::Read::read_to_end(&mut err, &mut Vec::new());
+    let _ = flight.wait();
     std::fs::remove_dir_all(&dir).ok();
 }

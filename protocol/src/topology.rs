@@ -139,11 +139,12 @@ pub const GRAPH: [Edge; 6] = [
         path: "heartbeat",
         sample: "Heartbeat",
         publisher: None,
-        readers: &[r(Supervisor, Trigger)],
+        // the logger records them (and `cascade top` reads them, polled, from outside)
+        readers: &[r(Supervisor, Trigger), r(Logger, Polled)],
         rate: "every 200 ms",
         qos: Qos {
             max_publishers: 8,
-            max_subscribers: 4,
+            max_subscribers: 8,
             buffer: 64,
             max_nodes: 32,
         },

@@ -283,7 +283,10 @@ impl Recorder {
         let meta = Metadata {
             name: META_START.into(),
             metadata: BTreeMap::from([
-                ("protocol_version".into(), protocol::PROTOCOL_VERSION.to_string()),
+                (
+                    "protocol_version".into(),
+                    protocol::PROTOCOL_VERSION.to_string(),
+                ),
                 ("mode".into(), flight.mode.into()),
                 ("segment".into(), n.to_string()),
                 ("last_cycle".into(), flight.last_cycle.to_string()),
@@ -329,7 +332,12 @@ impl Recorder {
         let h = *s.header();
         let t_ns = flight_ns(h.t);
         self.t_ns = self.t_ns.max(t_ns);
-        self.write(|ids| ids.wire[ch as usize], t_ns, h.publish_time_ns, s.as_bytes());
+        self.write(
+            |ids| ids.wire[ch as usize],
+            t_ns,
+            h.publish_time_ns,
+            s.as_bytes(),
+        );
         self.samples += 1;
         if h.cycle % self.view_every != 0 || self.stopped {
             return;
@@ -339,13 +347,25 @@ impl Recorder {
             Channel::Truth => {
                 let p = PlantSample::from_bytes(bytes);
                 let [w, x, y, z] = p.quaternion;
-                self.view(|ids| ids.pose, t_ns, |j| pose_json(j, t_ns, p.position, [x, y, z, w]));
-                self.view(|ids| ids.tf, t_ns, |j| tf_json(j, t_ns, p.position, [x, y, z, w]));
+                self.view(
+                    |ids| ids.pose,
+                    t_ns,
+                    |j| pose_json(j, t_ns, p.position, [x, y, z, w]),
+                );
+                self.view(
+                    |ids| ids.tf,
+                    t_ns,
+                    |j| tf_json(j, t_ns, p.position, [x, y, z, w]),
+                );
             }
             Channel::Setpoint => {
                 let sp = AttitudeSetpoint::from_bytes(bytes);
                 let q = quaternion_zyx(sp.xi_d);
-                self.view(|ids| ids.desired, t_ns, |j| pose_json(j, t_ns, sp.position_d, q));
+                self.view(
+                    |ids| ids.desired,
+                    t_ns,
+                    |j| pose_json(j, t_ns, sp.position_d, q),
+                );
             }
             _ => {}
         }
@@ -363,7 +383,11 @@ impl Recorder {
     pub fn event(&mut self, source: &str, what: &str) {
         let t_ns = self.t_ns;
         let v = serde_json::json!({ "t_s": t_ns as f64 * 1e-9, "source": source, "event": what });
-        self.view(|ids| ids.events, t_ns, |j| serde_json::to_writer(j, &v).expect("to a Vec"));
+        self.view(
+            |ids| ids.events,
+            t_ns,
+            |j| serde_json::to_writer(j, &v).expect("to a Vec"),
+        );
     }
 
     /// The write error that stopped the recording, once.
@@ -382,7 +406,11 @@ impl Recorder {
         }
         self.flush()?;
         self.last_flush_ns = now_ns;
-        if self.seg.as_ref().is_some_and(|s| now_ns >= s.opened_ns + SEGMENT_NS) {
+        if self
+            .seg
+            .as_ref()
+            .is_some_and(|s| now_ns >= s.opened_ns + SEGMENT_NS)
+        {
             self.close(&BTreeMap::new())?;
             self.n += 1;
             self.open(now_ns)?;
@@ -414,7 +442,10 @@ impl Recorder {
         };
         let mut end = end.clone();
         end.insert("messages".into(), seg.messages.to_string());
-        let meta = Metadata { name: META_END.into(), metadata: end };
+        let meta = Metadata {
+            name: META_END.into(),
+            metadata: end,
+        };
         let r = seg
             .w
             .write_metadata(&meta)

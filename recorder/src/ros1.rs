@@ -117,7 +117,10 @@ mod tests {
     #[test]
     fn a_definition_lists_the_nested_header_once_after_a_separator() {
         let d = definition("PlantSample").unwrap();
-        assert!(d.starts_with("cascade/Header header\nfloat64[3] position  # m\n"), "{d}");
+        assert!(
+            d.starts_with("cascade/Header header\nfloat64[3] position  # m\n"),
+            "{d}"
+        );
         assert_eq!(d.matches("MSG: cascade/Header\n").count(), 1, "{d}");
         assert!(d.contains("\nuint64 sequence\n"), "{d}");
         assert!(definition("Nope").is_err());

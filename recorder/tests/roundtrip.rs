@@ -50,7 +50,9 @@ fn every_sample_comes_back_bit_for_bit_with_its_metadata() {
         r.tick(k * 1_000_000).unwrap();
     }
     r.event("supervisor", "injected SIGKILL into logger");
-    let files = r.finish(&BTreeMap::from([("why".into(), "test".into())])).unwrap();
+    let files = r
+        .finish(&BTreeMap::from([("why".into(), "test".into())]))
+        .unwrap();
     assert_eq!(files, vec![dir.join("recording-000.mcap")]);
 
     let mut got = Vec::new();
@@ -126,7 +128,10 @@ fn a_second_recorder_in_the_same_folder_starts_the_next_segment() {
     drop((a, b));
     assert_eq!(
         read::segments(&dir).unwrap(),
-        vec![dir.join("recording-000.mcap"), dir.join("recording-001.mcap")]
+        vec![
+            dir.join("recording-000.mcap"),
+            dir.join("recording-001.mcap")
+        ]
     );
     std::fs::remove_dir_all(&dir).ok();
 }
