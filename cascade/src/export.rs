@@ -70,19 +70,24 @@ impl Book {
         put: impl FnOnce(&mut Record, T),
     ) {
         let i = protocol::topology::recorded_index(ch);
+        let invalid = s.check_values(&self.limits).is_err();
+        if !invalid && runtime::stage::is_evaluation(&s) {
+            return;
+        }
         let c = s.header().cycle;
         let cycle = (c <= self.last_cycle).then_some(c as usize);
+        // a corrupt sample is recorded where its cycle says (if it says one of this flight),
+        // counted, and kept out of the sequence bookkeeping
+        if invalid {
+            self.invalid[i] += 1;
+        }
         // a sample the recording holds twice (a restarted logger may get the latest again)
         if let Some(c) = cycle
             && self.have.get(c).is_some_and(|h| h & (1 << i) != 0)
         {
             return;
         }
-        // a corrupt sample is recorded where its cycle says (if it says one of this flight),
-        // counted, and kept out of the sequence bookkeeping
-        if s.check_values(&self.limits).is_err() {
-            self.invalid[i] += 1;
-        } else {
+        if !invalid {
             let mut gaps = runtime::Stats::default();
             gaps.track_sequence(&mut self.seqs[i], s.header().sequence);
             self.gaps[i] = self.gaps[i].saturating_add(gaps.dropped);

@@ -683,12 +683,17 @@ impl Book {
         }
     }
 
-    /// Books sample `s` of channel `ch`; what to say about it, if anything. An evaluation is
-    /// not booked (nor recorded: it is not a cycle).
-    fn take<T: Checked>(&mut self, ch: Channel, s: &T) -> Option<String> {
+    /// Books sample `s` of channel `ch`, unless it is a valid evaluation (not a cycle: neither
+    /// booked nor recorded; a corrupt sample is whatever its flags say). `Err`: skip it;
+    /// `Ok(what)`: record it, and say `what` if anything.
+    fn take<T: Checked>(&mut self, ch: Channel, s: &T) -> Result<Option<String>, ()> {
+        let checked = s.check_values(&self.limits);
+        if checked.is_ok() && is_evaluation(s) {
+            return Err(());
+        }
         let i = protocol::topology::recorded_index(ch);
         let mut said = None;
-        if let Err(e) = s.check_values(&self.limits) {
+        if let Err(e) = checked {
             self.invalid[i] += 1;
             said = Some(format!(
                 "invalid sample on {} (cycle {}): {}",
@@ -711,12 +716,12 @@ impl Book {
         }
         let c = s.header().cycle;
         if c > self.last_cycle {
-            return said;
+            return Ok(said);
         }
         let slot = &mut self.window[c as usize % WINDOW];
         if slot.0 != c {
             if slot.0 != u64::MAX && slot.0 > c {
-                return said; // older than the window
+                return Ok(said); // older than the window
             }
             *slot = (c, 0);
         }
@@ -726,7 +731,7 @@ impl Book {
                 self.complete += 1;
             }
         }
-        said
+        Ok(said)
     }
 
     /// Whether the flight's last cycle has its true state.
@@ -853,11 +858,10 @@ fn logger<X: Transport>(
         macro_rules! drain {
             ($rx:expr, $ch:expr) => {
                 while let Some(s) = $rx.try_next()? {
-                    if is_evaluation(&s) {
-                        continue;
-                    }
-                    if let Some(what) = book.take($ch, &s) {
-                        say(rec, me, what);
+                    match book.take($ch, &s) {
+                        Err(()) => continue,
+                        Ok(Some(what)) => say(rec, me, what),
+                        Ok(None) => {}
                     }
                     if $ch == Channel::Truth {
                         let fs = s.header().flags & flags::FAILSAFE != 0;
@@ -907,8 +911,10 @@ fn logger<X: Transport>(
         // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
         // per cycle): drain at every command, or the buffers overflow between polls
         p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
-            if !is_evaluation(c) {
-                book.take(Channel::Command, c);
+            if let Ok(what) = book.take(Channel::Command, c) {
+                if let Some(w) = what {
+                    eprintln!("logger: {w}");
+                }
                 if let Some(r) = rec.as_mut() {
                     r.record(Channel::Command, c);
                 }

@@ -199,7 +199,7 @@ fn render(domain: &str, up: Duration, rows: &[Row], truth: Option<&PlantSample>)
     );
     let _ = writeln!(
         s,
-        "{:<11} {:>7} {:>9} | {:>8} {:>8} {:>8} {:>8} | {:>8} {:>7} {:>8}  {}",
+        "{:<11} {:>7} {:>9} | {:>8} {:>8} {:>8} {:>8} | {:>8} {:>7} {:>8}  state",
         "stage",
         "pid",
         "rate Hz",
@@ -210,7 +210,6 @@ fn render(domain: &str, up: Duration, rows: &[Row], truth: Option<&PlantSample>)
         "overruns",
         "dropped",
         "rejected",
-        "state"
     );
     for r in rows {
         let Some(h) = r.beat else {

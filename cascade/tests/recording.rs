@@ -342,7 +342,7 @@ fn the_recordings_channels_schemas_and_counts_match_the_flight() {
         (c.clone(), counts.get(&c.id).copied().unwrap_or(0))
     };
     for e in &protocol::topology::GRAPH {
-        let (c, n) = by_topic(&format!("/{}", e.path));
+        let (c, n) = by_topic(&recorder::topic(e.channel));
         let schema = c.schema.as_ref().unwrap();
         assert_eq!(
             (

@@ -4,7 +4,7 @@
 //! owns no thread and reads no clock of its own, so a test drives it exactly.
 //!
 //! - **What is in a file.** One MCAP channel per wire channel (`/plant/truth`, … as
-//!   `protocol::topology::GRAPH` names them, `/heartbeat`), its messages the very bytes that
+//!   `protocol::topology::GRAPH` names them, see [`topic`]; `/heartbeat`), its messages the very bytes that
 //!   travelled, declared as ROS 1 messages ([`ros1`]: the bytes are their ROS 1 serialisation),
 //!   so Foxglove and PlotJuggler plot every field by name and a replay or an export gets them
 //!   back bit for bit. For the 3D panel, Foxglove's well-known `foxglove.PoseInFrame` (the
@@ -56,9 +56,10 @@ pub const META_START: &str = "cascade";
 /// Name of the metadata record written when a segment is closed.
 pub const META_END: &str = "cascade.end";
 
-/// The MCAP topic of a wire channel: `/` + its path in the graph.
+/// The MCAP topic of a wire channel: `/` + its path in the graph, `-` written `_`
+/// (`/outer_loop/setpoint`): a name every viewer's message-path syntax takes unquoted.
 pub fn topic(ch: Channel) -> String {
-    format!("/{}", protocol::topology::edge(ch).path)
+    format!("/{}", protocol::topology::edge(ch).path.replace('-', "_"))
 }
 
 /// The path of segment `n` in `dir`.
@@ -339,7 +340,7 @@ impl Recorder {
             s.as_bytes(),
         );
         self.samples += 1;
-        if h.cycle % self.view_every != 0 || self.stopped {
+        if !h.cycle.is_multiple_of(self.view_every) || self.stopped {
             return;
         }
         let bytes = s.as_bytes();

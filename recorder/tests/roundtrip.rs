@@ -71,7 +71,7 @@ fn every_sample_comes_back_bit_for_bit_with_its_metadata() {
     assert_eq!(seg.start["config_toml"], flight().config_toml);
     assert_eq!(seg.end.as_ref().unwrap()["why"], "test");
     assert_eq!(seg.messages["/plant/truth"], 2000);
-    assert_eq!(seg.messages["/inner-loop/command"], 2000);
+    assert_eq!(seg.messages["/inner_loop/command"], 2000);
     // 50 Hz views of a 1 kHz flight
     assert_eq!(seg.messages["/vehicle/pose"], 100);
     assert_eq!(seg.messages["/tf"], 100);
