@@ -43,6 +43,8 @@ struct Launch<'a> {
     out: &'a Path,
     faults: &'a [Fault],
     replay: Option<&'a Path>,
+    /// The logger's live view port.
+    live: Option<u16>,
 }
 
 impl Launch<'_> {
@@ -73,6 +75,9 @@ impl Launch<'_> {
         cmd.arg("--out").arg(self.out);
         if let Some(r) = self.replay.filter(|_| id == StageId::Plant) {
             cmd.arg("--replay").arg(r);
+        }
+        if let Some(port) = self.live.filter(|_| id == StageId::Logger) {
+            cmd.arg("--live").arg(port.to_string());
         }
         // the stage applies its own output faults; the supervisor sends the signals
         for f in self
@@ -602,6 +607,7 @@ pub fn fly(
     out: &Path,
     faults: &[Fault],
     replay: Option<&Path>,
+    live: Option<u16>,
 ) -> Result<()> {
     let cfg = load_config(config, duration)?;
     check_request(&cfg, lockstep, faults, replay)?;
@@ -646,6 +652,7 @@ pub fn fly(
             out,
             faults,
             replay,
+            live,
         },
         mon,
         procs: Vec::new(),

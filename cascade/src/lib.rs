@@ -8,6 +8,7 @@ pub mod export;
 pub mod fly;
 #[cfg(feature = "lmi")]
 pub mod gains_cli;
+pub mod live;
 pub mod pipeline;
 pub mod plot;
 pub mod sim;

@@ -58,6 +58,10 @@ enum Command {
         /// of the simulation: the estimator and controllers run on the same data again.
         #[arg(long, value_name = "FILE")]
         replay: Option<PathBuf>,
+        /// Stream the flight live to Foxglove: a WebSocket server on 127.0.0.1:PORT (default
+        /// 8765; open ws://127.0.0.1:PORT in Foxglove). Loopback only.
+        #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
+        live: Option<u16>,
     },
     /// Derive a flight's files (log.csv, samples.bin, timing.csv, summary.json, plots) from its
     /// recording: a folder of recording-NNN.mcap segments, or one segment file. `fly` does
@@ -294,6 +298,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             inject,
             replay,
+            live,
         } => cascade::fly::fly(
             &config,
             lockstep,
@@ -301,6 +306,7 @@ fn run(cli: Cli) -> Result<()> {
             &out,
             &inject,
             replay.as_deref(),
+            live,
         ),
         Command::Export { recording, out } => {
             let e = cascade::export::export(&recording, &out)?;

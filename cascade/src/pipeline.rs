@@ -824,7 +824,26 @@ fn logger<X: Transport>(
     };
     // a recording that cannot start or stops (a full disk) is said once; the vehicle flies on
     // and the logger goes on reading, so no stage ever waits on it
-    let mut rec = match recorder::Recorder::start(&out_dir, flight, clock.now_ns()) {
+    // the live view is fed what the recorder is (and goes on when the disk is full)
+    let live = match args.live.map(crate::live::Live::start).transpose() {
+        Ok(l) => l.map(std::rc::Rc::new),
+        Err(e) => bail!("{e}"),
+    };
+    if let Some(l) = &live {
+        eprintln!(
+            "logger: live view for Foxglove on ws://127.0.0.1:{} (Open connection → Foxglove WebSocket)",
+            l.port()
+        );
+    }
+    let started =
+        recorder::Recorder::start(&out_dir, flight, clock.now_ns()).map(|r| match &live {
+            Some(l) => {
+                let l = l.clone();
+                r.with_tee(Box::new(move |topic, t_ns, data| l.send(topic, t_ns, data)))
+            }
+            None => r,
+        });
+    let mut rec = match started {
         Ok(r) => {
             eprintln!(
                 "logger: recording to {}",

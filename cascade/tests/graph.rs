@@ -56,6 +56,8 @@ fn fly_in_threads(config: &Path, duration: f64, out: &Path) -> PathBuf {
             assert_eq!(stats.dropped, 0, "{}", id.name());
         }
     });
+    // the supervisor's part: the flight's files from the logger's recording
+    cascade::export::export(out, out).unwrap();
     out.to_path_buf()
 }
 

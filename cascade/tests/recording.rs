@@ -542,3 +542,90 @@ fn top_shows_every_stage_of_a_running_flight() {
     let _ = flight.wait();
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_live_view_streams_the_recorded_channels_to_a_foxglove_websocket_client() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("live");
+    let base = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
+    std::fs::write(dir.join("flight.toml"), base).unwrap();
+    let mut flight = cascade()
+        .arg("fly")
+        .arg("--config")
+        .arg(dir.join("flight.toml"))
+        .args(["--duration", "5", "--live", "0", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // the logger says where it listens (port 0: the kernel picked one)
+    let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
+    let mut port = None;
+    let mut line = String::new();
+    while port.is_none() {
+        line.clear();
+        assert!(
+            std::io::BufRead::read_line(&mut err, &mut line).unwrap() > 0,
+            "no live port"
+        );
+        port = line
+            .split("ws://127.0.0.1:")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|p| p.parse::<u16>().ok());
+    }
+    let drain = std::thread::spawn(move || {
+        let _ = std::io::Read::read_to_end(&mut err, &mut Vec::new());
+    });
+    // a client as Foxglove is one: the SDK's subprotocol, advertise, subscribe, message data
+    let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
+        "ws://127.0.0.1:{}",
+        port.unwrap()
+    ))
+    .unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tungstenite::connect(req).unwrap();
+    let mut truth_channel = None;
+    while truth_channel.is_none() {
+        if let tungstenite::Message::Text(t) = ws.read().unwrap() {
+            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "advertise" {
+                for c in v["channels"].as_array().unwrap() {
+                    if c["topic"] == "/plant/truth" {
+                        assert_eq!(c["encoding"], "ros1");
+                        assert_eq!(c["schemaName"], "cascade/PlantSample");
+                        truth_channel = c["id"].as_u64();
+                    }
+                }
+            }
+        }
+    }
+    let sub = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": truth_channel}]});
+    ws.send(tungstenite::Message::Text(sub.to_string().into()))
+        .unwrap();
+    let mut cycles = Vec::new();
+    while cycles.len() < 200 {
+        if let tungstenite::Message::Binary(b) = ws.read().unwrap() {
+            // opcode 1 (message data), subscription id, log time, the payload
+            assert_eq!(b[0], 1);
+            assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+            let payload = &b[13..];
+            assert_eq!(payload.len(), size_of::<PlantSample>());
+            let s = PlantSample::from_bytes(payload);
+            assert_eq!(
+                u64::from_le_bytes(b[5..13].try_into().unwrap()),
+                (s.header.t * 1e9).round() as u64,
+                "log time is flight time"
+            );
+            cycles.push(s.header.cycle);
+        }
+    }
+    // the live samples are the flight's, in order (a slow client may miss some)
+    assert!(cycles.windows(2).all(|w| w[1] > w[0]), "{cycles:?}");
+    drop(ws);
+    let _ = flight.wait();
+    drain.join().unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -106,15 +106,100 @@ impl std::fmt::Display for Stopped {
     }
 }
 
-/// The ids of a segment's MCAP channels.
-#[derive(Clone, Copy, Default)]
-struct Ids {
-    wire: [u16; GRAPH.len()],
-    pose: u16,
-    desired: u16,
-    tf: u16,
-    events: u16,
+/// What a topic carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// A wire channel's samples, as ROS 1 messages.
+    Wire(Channel),
+    /// The true pose, `foxglove.PoseInFrame`.
+    Pose,
+    /// The desired pose, `foxglove.PoseInFrame`.
+    DesiredPose,
+    /// `world` → `base_link`, `foxglove.FrameTransform`.
+    Transform,
+    /// The events, `cascade.Event`.
+    Events,
 }
+
+/// One topic of a recording (and of the live view): what it carries and how it is encoded.
+#[derive(Clone, Copy, Debug)]
+pub struct Topic {
+    /// What it carries.
+    pub kind: Kind,
+    /// MCAP message encoding.
+    pub encoding: &'static str,
+}
+
+impl Topic {
+    /// Its name.
+    pub fn topic(&self) -> String {
+        match self.kind {
+            Kind::Wire(ch) => topic(ch),
+            Kind::Pose => POSE_TOPIC.into(),
+            Kind::DesiredPose => DESIRED_POSE_TOPIC.into(),
+            Kind::Transform => TF_TOPIC.into(),
+            Kind::Events => EVENTS_TOPIC.into(),
+        }
+    }
+
+    /// Its schema: name, encoding, data.
+    pub fn schema(&self) -> (String, &'static str, String) {
+        match self.kind {
+            Kind::Wire(ch) => {
+                let sample = protocol::topology::edge(ch).sample;
+                (
+                    format!("{}/{sample}", ros1::PACKAGE),
+                    "ros1msg",
+                    ros1::definition(sample).expect("every wire type maps (tested)"),
+                )
+            }
+            Kind::Pose | Kind::DesiredPose => (
+                "foxglove.PoseInFrame".into(),
+                "jsonschema",
+                POSE_SCHEMA.clone(),
+            ),
+            Kind::Transform => (
+                "foxglove.FrameTransform".into(),
+                "jsonschema",
+                TF_SCHEMA.clone(),
+            ),
+            Kind::Events => ("cascade.Event".into(), "jsonschema", EVENT_SCHEMA.into()),
+        }
+    }
+}
+
+const fn topics() -> [Topic; GRAPH.len() + 4] {
+    let mut t = [Topic {
+        kind: Kind::Events,
+        encoding: "json",
+    }; GRAPH.len() + 4];
+    let mut i = 0;
+    while i < GRAPH.len() {
+        t[i] = Topic {
+            kind: Kind::Wire(GRAPH[i].channel),
+            encoding: "ros1",
+        };
+        i += 1;
+    }
+    t[GRAPH.len()].kind = Kind::Pose;
+    t[GRAPH.len() + 1].kind = Kind::DesiredPose;
+    t[GRAPH.len() + 2].kind = Kind::Transform;
+    t
+}
+
+/// Every topic, in this order: the wire channels (index = `Channel as usize`), the true
+/// pose, the desired pose, the transform, the events.
+pub const TOPICS: [Topic; GRAPH.len() + 4] = topics();
+const POSE: usize = GRAPH.len();
+const DESIRED: usize = GRAPH.len() + 1;
+const TRANSFORM: usize = GRAPH.len() + 2;
+const EVENTS: usize = GRAPH.len() + 3;
+
+/// Where each message also goes (the live view): topic index, log time, bytes.
+pub type Tee = Box<dyn FnMut(usize, u64, &[u8])>;
+
+/// The ids of a segment's MCAP channels, by topic index.
+type Ids = [u16; TOPICS.len()];
 
 /// An open segment.
 struct Segment {
@@ -145,6 +230,7 @@ pub struct Recorder {
     json: Vec<u8>,
     /// A write error not yet handed to the caller.
     pending_error: Option<Stopped>,
+    tee: Option<Tee>,
     /// Samples recorded over all segments.
     pub samples: u64,
     /// Segments written (closed or open).
@@ -179,11 +265,18 @@ impl Recorder {
             pending_t_ns: None,
             json: Vec::with_capacity(512),
             pending_error: None,
+            tee: None,
             samples: 0,
             segments: Vec::new(),
         };
         r.open(now_ns)?;
         Ok(r)
+    }
+
+    /// Also hands every message to `tee` (the live view), whether or not the file is written.
+    pub fn with_tee(mut self, tee: Tee) -> Self {
+        self.tee = Some(tee);
+        self
     }
 
     /// The file being written, if any.
@@ -241,46 +334,17 @@ impl Recorder {
         let mut w = opts
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(mcap_err)?;
-        let mut ids = Ids::default();
+        let mut ids: Ids = [0; TOPICS.len()];
         let none = BTreeMap::new();
-        for e in &GRAPH {
-            let def = ros1::definition(e.sample)?;
+        for (i, t) in TOPICS.iter().enumerate() {
+            let (name, encoding, data) = t.schema();
             let schema = w
-                .add_schema(
-                    &format!("{}/{}", ros1::PACKAGE, e.sample),
-                    "ros1msg",
-                    def.as_bytes(),
-                )
+                .add_schema(&name, encoding, data.as_bytes())
                 .map_err(mcap_err)?;
-            ids.wire[e.channel as usize] = w
-                .add_channel(schema, &topic(e.channel), "ros1", &none)
+            ids[i] = w
+                .add_channel(schema, &t.topic(), t.encoding, &none)
                 .map_err(mcap_err)?;
         }
-        let pose = w
-            .add_schema("foxglove.PoseInFrame", "jsonschema", POSE_SCHEMA.as_bytes())
-            .map_err(mcap_err)?;
-        ids.pose = w
-            .add_channel(pose, POSE_TOPIC, "json", &none)
-            .map_err(mcap_err)?;
-        ids.desired = w
-            .add_channel(pose, DESIRED_POSE_TOPIC, "json", &none)
-            .map_err(mcap_err)?;
-        let tf = w
-            .add_schema(
-                "foxglove.FrameTransform",
-                "jsonschema",
-                TF_SCHEMA.as_bytes(),
-            )
-            .map_err(mcap_err)?;
-        ids.tf = w
-            .add_channel(tf, TF_TOPIC, "json", &none)
-            .map_err(mcap_err)?;
-        let ev = w
-            .add_schema("cascade.Event", "jsonschema", EVENT_SCHEMA.as_bytes())
-            .map_err(mcap_err)?;
-        ids.events = w
-            .add_channel(ev, EVENTS_TOPIC, "json", &none)
-            .map_err(mcap_err)?;
         let meta = Metadata {
             name: META_START.into(),
             metadata: BTreeMap::from([
@@ -301,7 +365,10 @@ impl Recorder {
         Ok((w, ids))
     }
 
-    fn write(&mut self, channel: impl Fn(&Ids) -> u16, t_ns: u64, publish_ns: u64, data: &[u8]) {
+    fn write(&mut self, topic: usize, t_ns: u64, publish_ns: u64, data: &[u8]) {
+        if let Some(tee) = self.tee.as_mut() {
+            tee(topic, t_ns, data);
+        }
         if self.stopped {
             return;
         }
@@ -310,7 +377,7 @@ impl Recorder {
         };
         self.sequence = self.sequence.wrapping_add(1);
         let header = MessageHeader {
-            channel_id: channel(&seg.ids),
+            channel_id: seg.ids[topic],
             sequence: self.sequence,
             log_time: t_ns,
             publish_time: publish_ns,
@@ -333,14 +400,9 @@ impl Recorder {
         let h = *s.header();
         let t_ns = flight_ns(h.t);
         self.t_ns = self.t_ns.max(t_ns);
-        self.write(
-            |ids| ids.wire[ch as usize],
-            t_ns,
-            h.publish_time_ns,
-            s.as_bytes(),
-        );
+        self.write(ch as usize, t_ns, h.publish_time_ns, s.as_bytes());
         self.samples += 1;
-        if !h.cycle.is_multiple_of(self.view_every) || self.stopped {
+        if !h.cycle.is_multiple_of(self.view_every) {
             return;
         }
         let bytes = s.as_bytes();
@@ -348,35 +410,25 @@ impl Recorder {
             Channel::Truth => {
                 let p = PlantSample::from_bytes(bytes);
                 let [w, x, y, z] = p.quaternion;
-                self.view(
-                    |ids| ids.pose,
-                    t_ns,
-                    |j| pose_json(j, t_ns, p.position, [x, y, z, w]),
-                );
-                self.view(
-                    |ids| ids.tf,
-                    t_ns,
-                    |j| tf_json(j, t_ns, p.position, [x, y, z, w]),
-                );
+                self.view(POSE, t_ns, |j| pose_json(j, t_ns, p.position, [x, y, z, w]));
+                self.view(TRANSFORM, t_ns, |j| {
+                    tf_json(j, t_ns, p.position, [x, y, z, w])
+                });
             }
             Channel::Setpoint => {
                 let sp = AttitudeSetpoint::from_bytes(bytes);
                 let q = quaternion_zyx(sp.xi_d);
-                self.view(
-                    |ids| ids.desired,
-                    t_ns,
-                    |j| pose_json(j, t_ns, sp.position_d, q),
-                );
+                self.view(DESIRED, t_ns, |j| pose_json(j, t_ns, sp.position_d, q));
             }
             _ => {}
         }
     }
 
-    fn view(&mut self, channel: impl Fn(&Ids) -> u16, t_ns: u64, fill: impl FnOnce(&mut Vec<u8>)) {
+    fn view(&mut self, topic: usize, t_ns: u64, fill: impl FnOnce(&mut Vec<u8>)) {
         let mut j = std::mem::take(&mut self.json);
         j.clear();
         fill(&mut j);
-        self.write(channel, t_ns, t_ns, &j);
+        self.write(topic, t_ns, t_ns, &j);
         self.json = j;
     }
 
@@ -384,11 +436,9 @@ impl Recorder {
     pub fn event(&mut self, source: &str, what: &str) {
         let t_ns = self.t_ns;
         let v = serde_json::json!({ "t_s": t_ns as f64 * 1e-9, "source": source, "event": what });
-        self.view(
-            |ids| ids.events,
-            t_ns,
-            |j| serde_json::to_writer(j, &v).expect("to a Vec"),
-        );
+        self.view(EVENTS, t_ns, |j| {
+            serde_json::to_writer(j, &v).expect("to a Vec")
+        });
     }
 
     /// The write error that stopped the recording, once.

@@ -54,6 +54,10 @@ pub struct StageArgs {
     /// instead of simulating.
     #[arg(long, value_name = "FILE")]
     pub replay: Option<std::path::PathBuf>,
+    /// logger: also stream the recording live to Foxglove, a WebSocket server on
+    /// 127.0.0.1:PORT (0: any free port, printed).
+    #[arg(long, value_name = "PORT")]
+    pub live: Option<u16>,
 }
 
 /// Interval of the periodic heartbeat.
