@@ -79,6 +79,12 @@ impl Launch<'_> {
         if let Some(port) = self.live.filter(|_| id == StageId::Logger) {
             cmd.arg("--live").arg(port.to_string());
         }
+        if id == StageId::Logger {
+            // the recording says what the flight injects, and when
+            for f in self.faults {
+                cmd.arg("--flight-fault").arg(f.to_string());
+            }
+        }
         // the stage applies its own output faults; the supervisor sends the signals
         for f in self
             .faults
@@ -570,7 +576,13 @@ fn files_said(out: &Path, exported: &Result<crate::export::Exported>) -> String 
 }
 
 /// The flight's verdict, said as it is: interrupted, failsafe, failed stages, or success.
-fn verdict(f: &Flight, completed: bool, failsafe_at: Option<f64>, files: &str) -> Result<()> {
+/// `derived`: whether the flight's files were derived from its recording.
+fn verdict(
+    f: &Flight,
+    completed: bool,
+    failsafe_at: Option<f64>,
+    (files, derived): (&str, bool),
+) -> Result<()> {
     // a flight until stopped ends so; any other is cut short by it
     let completed = completed || f.launch.cfg.until_stopped();
     if !completed {
@@ -594,6 +606,9 @@ fn verdict(f: &Flight, completed: bool, failsafe_at: Option<f64>, files: &str) -
         if !p.status.is_some_and(|s| s.success()) {
             bail!("stage {} ended with {:?}; {files}", p.id.name(), p.status);
         }
+    }
+    if !derived {
+        bail!("the flight completed, but {files}");
     }
     println!("  {files}");
     Ok(())
@@ -683,7 +698,7 @@ pub fn fly(
     let files = files_said(out, &exported);
     let completed = result?;
     let failsafe_at = complete_summary(out, &f.stage_stats(), &f.events)?;
-    verdict(&f, completed, failsafe_at, &files)
+    verdict(&f, completed, failsafe_at, (&files, exported.is_ok()))
 }
 
 /// Sends the signal faults due at flight time `now` (s); `pending` holds the times still to

@@ -821,6 +821,7 @@ fn logger<X: Transport>(
         },
         last_cycle: book.last_cycle,
         rate_hz: cfg.controller.rate_hz,
+        injections: args.flight_faults.iter().map(|f| f.to_string()).collect(),
     };
     // a recording that cannot start or stops (a full disk) is said once; the vehicle flies on
     // and the logger goes on reading, so no stage ever waits on it

@@ -33,8 +33,7 @@ fn fly_in_threads(config: &Path, duration: f64, out: &Path) -> PathBuf {
         lockstep: true,
         duration: Some(duration),
         out: Some(out.to_path_buf()),
-        inject: Vec::new(),
-        replay: None,
+        ..Default::default()
     };
     std::thread::scope(|s| {
         let threads: Vec<_> = StageId::PROCESSES

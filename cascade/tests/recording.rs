@@ -314,6 +314,9 @@ fn a_restarted_logger_continues_in_a_new_segment_and_together_they_cover_the_fli
     );
     // no longer than the restart: the kill's loss (≤ 0.5 s) plus the new process's start
     assert!(gap_s < 2.0, "gap {gap_s} s ({restarted})");
+    // both segments say what the flight injected, and the second that the logger restarted
+    let info = recorder::read::read(&dir.join("recording-001.mcap"), |_| {}).unwrap();
+    assert_eq!(info.start["injections"], "kill:logger@2.5");
     let s = summary(&dir);
     assert_eq!(s["pipeline"]["recording"].as_array().unwrap().len(), 2);
     assert_eq!(
@@ -447,6 +450,11 @@ fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on()
         .find(|l| l.contains("recording stopped"))
         .unwrap_or_else(|| panic!("no report of the full disk: {err}"));
     assert!(stopped.contains("No space left on device"), "{stopped}");
+    // no room for the log either: the supervisor says so, and the command fails
+    assert!(
+        !o.status.success() && err.contains("but") && err.contains("no log could be derived"),
+        "{err}"
+    );
     // what it says it kept is what the file holds
     let kept: f64 = stopped
         .split("up to t = ")
@@ -485,31 +493,39 @@ fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on()
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The first word after `marker` on the flight's stderr (read line by line as it comes), and
+/// a thread that reads the rest (so the flight never blocks on a full pipe).
+fn said(flight: &mut Child, marker: &str) -> (String, std::thread::JoinHandle<()>) {
+    let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        let n = std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+        assert!(n > 0, "the flight never said {marker:?}");
+        if let Some(word) = line
+            .split(marker)
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+        {
+            let rest = std::thread::spawn(move || {
+                let _ = std::io::Read::read_to_end(&mut err, &mut Vec::new());
+            });
+            return (word.to_string(), rest);
+        }
+    }
+}
+
 #[test]
 fn top_shows_every_stage_of_a_running_flight() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("top");
     let mut flight = spawn(&dir, "6", "", &[]);
     // the supervisor says the flight's domain once every stage runs
-    let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
-    let mut domain = None;
-    let mut line = String::new();
-    while domain.is_none() {
-        line.clear();
-        assert!(
-            std::io::BufRead::read_line(&mut err, &mut line).unwrap() > 0,
-            "no domain"
-        );
-        domain = line
-            .split("running in domain ")
-            .nth(1)
-            .and_then(|r| r.split_whitespace().next())
-            .map(str::to_string);
-    }
+    let (domain, rest) = said(&mut flight, "running in domain ");
     std::thread::sleep(Duration::from_secs(1));
     let o = cascade()
         .args(["top", "--frames", "3", "--hz", "2", "--domain"])
-        .arg(domain.as_ref().unwrap())
+        .arg(&domain)
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
@@ -538,8 +554,8 @@ fn top_shows_every_stage_of_a_running_flight() {
             assert!(p50 > 0.0);
         }
     }
-    let _ = std::io::Read::read_to_end(&mut err, &mut Vec::new());
     let _ = flight.wait();
+    rest.join().unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -560,28 +576,11 @@ fn the_live_view_streams_the_recorded_channels_to_a_foxglove_websocket_client() 
         .spawn()
         .unwrap();
     // the logger says where it listens (port 0: the kernel picked one)
-    let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
-    let mut port = None;
-    let mut line = String::new();
-    while port.is_none() {
-        line.clear();
-        assert!(
-            std::io::BufRead::read_line(&mut err, &mut line).unwrap() > 0,
-            "no live port"
-        );
-        port = line
-            .split("ws://127.0.0.1:")
-            .nth(1)
-            .and_then(|r| r.split_whitespace().next())
-            .and_then(|p| p.parse::<u16>().ok());
-    }
-    let drain = std::thread::spawn(move || {
-        let _ = std::io::Read::read_to_end(&mut err, &mut Vec::new());
-    });
+    let (port, drain) = said(&mut flight, "ws://127.0.0.1:");
+    let port: u16 = port.parse().unwrap();
     // a client as Foxglove is one: the SDK's subprotocol, advertise, subscribe, message data
     let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
-        "ws://127.0.0.1:{}",
-        port.unwrap()
+        "ws://127.0.0.1:{port}"
     ))
     .unwrap();
     req.headers_mut()

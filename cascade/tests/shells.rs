@@ -43,9 +43,7 @@ fn args(path: &Path, name: &str) -> StageArgs {
         domain: domain(name),
         lockstep: false,
         duration: None,
-        out: None,
-        inject: Vec::new(),
-        replay: None,
+        ..Default::default()
     }
 }
 

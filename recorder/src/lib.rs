@@ -78,6 +78,8 @@ pub struct Flight {
     pub last_cycle: u64,
     /// Control rate, Hz.
     pub rate_hz: f64,
+    /// The faults the flight injects, in `--inject` form (`kill:logger@2.5`).
+    pub injections: Vec<String>,
 }
 
 /// The recording stopped: which file, why, and what it kept.
@@ -356,6 +358,7 @@ impl Recorder {
                 ("segment".into(), n.to_string()),
                 ("last_cycle".into(), flight.last_cycle.to_string()),
                 ("rate_hz".into(), flight.rate_hz.to_string()),
+                ("injections".into(), flight.injections.join(" ")),
                 ("config_toml".into(), flight.config_toml.clone()),
             ]),
         };

@@ -20,6 +20,7 @@ fn flight() -> Flight {
         mode: "realtime",
         last_cycle: u64::MAX,
         rate_hz: 1000.0,
+        injections: vec!["kill:logger@2.5".into()],
     }
 }
 
@@ -69,6 +70,7 @@ fn every_sample_comes_back_bit_for_bit_with_its_metadata() {
     assert!(seg.unfinished.is_none(), "{:?}", seg.unfinished);
     assert_eq!(seg.start["mode"], "realtime");
     assert_eq!(seg.start["config_toml"], flight().config_toml);
+    assert_eq!(seg.start["injections"], "kill:logger@2.5");
     assert_eq!(seg.end.as_ref().unwrap()["why"], "test");
     assert_eq!(seg.messages["/plant/truth"], 2000);
     assert_eq!(seg.messages["/inner_loop/command"], 2000);

@@ -28,7 +28,7 @@ pub use process::ProcessOptions;
 
 /// Arguments every stage process takes, from the supervisor (a replacement executable — a
 /// driver — gets the same, followed by its own `args` from the config).
-#[derive(clap::Args, Clone, Debug)]
+#[derive(clap::Args, Clone, Debug, Default)]
 pub struct StageArgs {
     /// Flight configuration (the supervisor passes the resolved one: synthesized gains as
     /// numbers, so that no stage needs the LMI solver).
@@ -58,6 +58,10 @@ pub struct StageArgs {
     /// 127.0.0.1:PORT (0: any free port, printed).
     #[arg(long, value_name = "PORT")]
     pub live: Option<u16>,
+    /// logger: a fault the flight injects (into any stage), to record with the flight;
+    /// repeatable.
+    #[arg(long = "flight-fault", value_name = "FAULT")]
+    pub flight_faults: Vec<inject::Fault>,
 }
 
 /// Interval of the periodic heartbeat.
