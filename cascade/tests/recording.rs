@@ -96,6 +96,26 @@ fn wait_flying(dir: &Path, flight: &Child, flying: Duration) {
     std::thread::sleep(flying);
 }
 
+/// A real-time flight of `duration` s in its own folder `name`, 3 s under way.
+fn flying(name: &str, duration: &str) -> (PathBuf, Child) {
+    let dir = tmp(name);
+    let flight = spawn(&dir, duration, "", &[]);
+    wait_flying(&dir, &flight, Duration::from_secs(3));
+    (dir, flight)
+}
+
+/// Says how the recording's last true state stands to the kill at `at` (the measured loss).
+fn report(what: &str, at: u64, t: &[(u64, u64)]) -> u64 {
+    let last = t.last().expect("a true state recorded").1;
+    eprintln!(
+        "kill -9 of {what}: the recording ends {:.1} ms {} the kill ({} cycles)",
+        (at as f64 - last as f64).abs() * 1e-6,
+        if last <= at { "before" } else { "after" },
+        t.len()
+    );
+    last
+}
+
 fn kill(pid: i32) {
     // SAFETY: a plain syscall; a negative pid is a process group.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
@@ -137,9 +157,7 @@ fn wait_exit(mut c: Child, within: Duration) -> std::process::Output {
 #[test]
 fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("logger");
-    let flight = spawn(&dir, "6", "", &[]);
-    wait_flying(&dir, &flight, Duration::from_secs(3));
+    let (dir, flight) = flying("logger", "6");
     let (logger, _) = children(flight.id())
         .into_iter()
         .find(|(_, c)| c.contains("stage logger"))
@@ -154,12 +172,7 @@ fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
         contiguous(&t) && t[0].0 == 0,
         "cycles missing before the kill"
     );
-    let last = t.last().unwrap().1;
-    eprintln!(
-        "kill -9 of the logger: the recording ends {:.1} ms before the kill ({} cycles)",
-        (at as f64 - last as f64) * 1e-6,
-        t.len()
-    );
+    let last = report("the logger", at, &t);
     assert!(last + LOSS_NS >= at, "lost {} ms", (at - last) / 1_000_000);
     // the logger was killed, not stopped: nothing after the kill
     assert!(last < at, "a sample after the kill");
@@ -188,9 +201,7 @@ fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
 #[test]
 fn kill_9_of_the_supervisor_leaves_a_closed_recording_that_exports() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("supervisor");
-    let flight = spawn(&dir, "30", "", &[]);
-    wait_flying(&dir, &flight, Duration::from_secs(3));
+    let (dir, flight) = flying("supervisor", "30");
     let pid = flight.id();
     let stages: Vec<u32> = children(pid).into_iter().map(|(p, _)| p).collect();
     let at = now_ns();
@@ -214,12 +225,7 @@ fn kill_9_of_the_supervisor_leaves_a_closed_recording_that_exports() {
     assert_eq!(info.end.unwrap()["ended"], "a signal");
     let t = truths(&seg);
     assert!(contiguous(&t) && t[0].0 == 0);
-    let last = t.last().unwrap().1;
-    eprintln!(
-        "kill -9 of the supervisor: the recording ends {:.1} ms after the kill ({} cycles)",
-        (last as f64 - at as f64) * 1e-6,
-        t.len()
-    );
+    let last = report("the supervisor", at, &t);
     assert!(last + LOSS_NS >= at);
     // nobody derived the log: `cascade export` does it from the recording
     assert!(!dir.join("log.csv").exists());
@@ -243,21 +249,14 @@ fn kill_9_of_the_supervisor_leaves_a_closed_recording_that_exports() {
 #[test]
 fn kill_9_of_the_whole_group_leaves_a_file_that_reads_up_to_the_last_chunk() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("group");
-    let flight = spawn(&dir, "30", "", &[]);
-    wait_flying(&dir, &flight, Duration::from_secs(3));
+    let (dir, flight) = flying("group", "30");
     let at = now_ns();
     kill(-(flight.id() as i32));
     let _ = wait_exit(flight, Duration::from_secs(5));
     let seg = dir.join("recording-000.mcap");
     let t = truths(&seg);
     assert!(contiguous(&t) && t[0].0 == 0);
-    let last = t.last().unwrap().1;
-    eprintln!(
-        "kill -9 of the group: the recording ends {:.1} ms before the kill ({} cycles)",
-        (at as f64 - last as f64) * 1e-6,
-        t.len()
-    );
+    let last = report("the group", at, &t);
     assert!(last + LOSS_NS >= at && last < at);
     let info = recorder::read::read(&seg, |_| {}).unwrap();
     assert!(info.unfinished.is_some() && info.end.is_none());
