@@ -16,6 +16,7 @@ use protocol::{
     ActuatorCommand, AttitudeSetpoint, Plain, PlantSample, SensorSample, StateEstimate,
 };
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// End-to-end and per-channel statistics of a pipeline flight (in `summary.json`).
@@ -61,6 +62,17 @@ struct Book {
 }
 
 impl Book {
+    fn new(cfg: &FlightConfig) -> Self {
+        Book {
+            have: Vec::new(),
+            seqs: [None; CHANNELS],
+            gaps: [0; CHANNELS],
+            invalid: [0; CHANNELS],
+            limits: cfg.limits(),
+            last_cycle: cfg.cycles(),
+        }
+    }
+
     /// Books sample `s` of channel `ch` into `records`.
     fn take<T: Checked + Plain>(
         &mut self,
@@ -114,14 +126,13 @@ pub struct Exported {
     pub cycles: usize,
 }
 
-/// The flight's config, as the recording's first segment holds it.
-fn flight_config(seg: &recorder::read::Segment) -> Result<FlightConfig> {
-    let text = seg
-        .start
+/// The flight's config, as the `cascade` metadata `start` of segment `path` holds it.
+fn flight_config(start: &BTreeMap<String, String>, path: &Path) -> Result<FlightConfig> {
+    let text = start
         .get("config_toml")
-        .with_context(|| format!("{}: the recording has no config", seg.path.display()))?;
-    FlightConfig::from_toml(text, &seg.path.display().to_string())
-        .map_err(|e| anyhow::anyhow!("the config in {}: {e}", seg.path.display()))
+        .with_context(|| format!("{}: the recording has no config", path.display()))?;
+    FlightConfig::from_toml(text, &path.display().to_string())
+        .map_err(|e| anyhow::anyhow!("the config in {}: {e}", path.display()))
 }
 
 /// Reads the recording `recording` (a segment file, or a folder of them) and writes the
@@ -140,30 +151,38 @@ pub fn export(recording: &Path, out: &Path) -> Result<Exported> {
     let mut book: Option<Book> = None;
     let mut cfg: Option<FlightConfig> = None;
     for path in &paths {
-        // the config comes from the first segment's metadata, read before its messages
-        let first = cfg.is_none();
-        let mut pending: Vec<(Channel, Vec<u8>)> = Vec::new();
-        let seg = recorder::read::read(path, |m| {
-            if let Some(ch) = m.channel.filter(|&c| c != Channel::Heartbeat) {
-                pending.push((ch, m.data.to_vec()));
+        // the config comes from the first segment's metadata, which precedes its messages
+        let mut failed: Option<anyhow::Error> = None;
+        let seg = recorder::read::read_each(path, |start, m| {
+            let Some(ch) = m.channel.filter(|&c| c != Channel::Heartbeat) else {
+                return;
+            };
+            if failed.is_some() {
+                return;
+            }
+            if book.is_none() {
+                match flight_config(start, path) {
+                    Ok(c) => {
+                        book = Some(Book::new(&c));
+                        cfg = Some(c);
+                    }
+                    Err(e) => return failed = Some(e),
+                }
+            }
+            let b = book.as_mut().expect("set above");
+            if let Err(e) = take(b, ch, m.data, &mut records) {
+                failed = Some(e);
             }
         })
         .map_err(|e| anyhow::anyhow!(e))?;
-        if first {
-            let c = flight_config(&seg)?;
-            book = Some(Book {
-                have: Vec::new(),
-                seqs: [None; CHANNELS],
-                gaps: [0; CHANNELS],
-                invalid: [0; CHANNELS],
-                limits: c.limits(),
-                last_cycle: c.cycles(),
-            });
-            cfg = Some(c);
+        if let Some(e) = failed {
+            return Err(e);
         }
-        let b = book.as_mut().expect("set from the first segment");
-        for (ch, data) in pending {
-            take(b, ch, &data, &mut records)?;
+        if cfg.is_none() {
+            // a first segment without a sample still says the flight's config
+            let c = flight_config(&seg.start, path)?;
+            book = Some(Book::new(&c));
+            cfg = Some(c);
         }
         segments.push(seg);
     }

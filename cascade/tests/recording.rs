@@ -6,7 +6,7 @@
 //! poll period; the bound: 0.5 s).
 
 use protocol::services::Channel;
-use protocol::{Plain, PlantSample};
+use protocol::{Plain, PlantSample, StageId};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
@@ -468,13 +468,7 @@ fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on()
         t.last()
     );
     // the vehicle flew on: every stage ran to the flight's end and exited normally
-    for stage in [
-        "plant-sim",
-        "estimator",
-        "outer-loop",
-        "inner-loop",
-        "logger",
-    ] {
+    for stage in StageId::PROCESSES.map(StageId::name) {
         let line = out
             .lines()
             .find(|l| l.trim_start().starts_with(stage))
@@ -531,13 +525,7 @@ fn top_shows_every_stage_of_a_running_flight() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let last = text.rsplit("cascade top").next().unwrap();
     assert!(last.contains("failsafe: off"), "{last}");
-    for stage in [
-        "plant-sim",
-        "estimator",
-        "outer-loop",
-        "inner-loop",
-        "logger",
-    ] {
+    for stage in StageId::PROCESSES.map(StageId::name) {
         let row: Vec<&str> = last
             .lines()
             .find(|l| l.starts_with(stage))

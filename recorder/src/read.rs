@@ -63,6 +63,15 @@ pub fn segments(path: &Path) -> std::io::Result<Vec<PathBuf>> {
 
 /// Reads segment `path`, handing every message to `on` in file order.
 pub fn read(path: &Path, mut on: impl FnMut(Message<'_>)) -> Result<Segment, String> {
+    read_each(path, |_, m| on(m))
+}
+
+/// [`read`], handing `on` each message with the segment's `cascade` metadata (written before
+/// its first message), so a reader can interpret the messages as they come.
+pub fn read_each(
+    path: &Path,
+    mut on: impl FnMut(&BTreeMap<String, String>, Message<'_>),
+) -> Result<Segment, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let mut seg = Segment {
         path: path.to_path_buf(),
@@ -91,13 +100,16 @@ pub fn read(path: &Path, mut on: impl FnMut(Message<'_>)) -> Result<Segment, Str
                     ));
                 };
                 *seg.messages.entry(topic.clone()).or_default() += 1;
-                on(Message {
-                    topic,
-                    channel: *channel,
-                    log_time: header.log_time,
-                    publish_time: header.publish_time,
-                    data: &data,
-                });
+                on(
+                    &seg.start,
+                    Message {
+                        topic,
+                        channel: *channel,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: &data,
+                    },
+                );
             }
             Ok(Record::Metadata(m)) if m.name == META_START => seg.start = m.metadata,
             Ok(Record::Metadata(m)) if m.name == META_END => seg.end = Some(m.metadata),
