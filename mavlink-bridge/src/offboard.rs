@@ -95,7 +95,8 @@ pub struct Offboard {
     /// Where it is.
     pub phase: Phase,
     /// Whether the bridge may start streaming once the vehicle is heard (true by default; the
-    /// bridge holds it false until it has read the vehicle's parameters it needs).
+    /// bridge holds it false until it has read the vehicle's parameters it needs and has a
+    /// setpoint to send, so that the streaming time counts setpoints really sent).
     pub ready: bool,
     timing: Timing,
     last_vehicle_ms: Option<u64>,

@@ -391,9 +391,12 @@ fn main() -> Result<()> {
                 hover_normalised: h,
             });
         }
-        // nothing streams before the pose flown on is heard
+        // nothing streams before the pose flown on is heard, and the stream's clock (PX4 takes
+        // offboard only after setpoints have streamed) starts with the first setpoint there is
+        // to send: an attitude setpoint from the outer loop, or the bridge's own trajectory
         let posed = args.pose == PoseSource::Estimate || vehicle.ground_truth.is_some();
-        link.ready = thrust.is_some() && posed;
+        let something_to_send = args.setpoint == SetpointKind::Position || newest.is_some();
+        link.ready = thrust.is_some() && posed && something_to_send;
         if !posed
             && let Some(t0) = first_heard_ms
             && now_ms > t0 + args.param_timeout_ms
