@@ -105,11 +105,11 @@ fn inconsistent_sections_are_refused() {
         "{e}"
     );
     // a law that does not exist: named, with the ones that do
-    let e = error_of(&default_text().replace("outer = \"quad_1level\"", "outer = \"se3\""));
+    let e = error_of(&default_text().replace("outer = \"quad_1level\"", "outer = \"lqr\""));
     assert!(
         e.contains("controller.outer")
-            && e.contains("se3")
-            && ["quad_1level", "octo_0level", "octo_1level"]
+            && e.contains("lqr")
+            && ["quad_1level", "se3", "octo_0level", "octo_1level"]
                 .iter()
                 .all(|n| e.contains(n)),
         "{e}"

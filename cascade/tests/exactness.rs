@@ -153,6 +153,23 @@ fn quadrotor_position_error_is_the_linear_ode_solution() {
 }
 
 #[test]
+fn the_se3_baselines_position_error_is_the_same_linear_ode_solution_on_the_attitude_reference() {
+    // Lee et al.'s f = F_d · R e₃ equals ‖F_d‖ once R = R_d, and the SO(3) loop with the exact
+    // Ω_d, Ω̇_d feed-forward keeps R = R_d from R(0) = R_d(0), Ω(0) = Ω_d(0): then the
+    // matched gains k_x = m K_p, k_v = m K_v give ë = −K_p e − K_v ė exactly, as the paper's
+    // law does
+    let mut cfg = config("quadrotor", "se3", "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
+    start_on_attitude_reference(&mut cfg, Vector3::zeros());
+    let dev = max_deviation(&cfg, &simulate(&cfg), false);
+    assert!(dev <= 1e-8, "se3: deviation {dev:e} m");
+    // off the attitude reference the projected thrust is not the paper's: the test sees it
+    let mut off = config("quadrotor", "se3", "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
+    start_on_attitude_reference(&mut off, Vector3::new(0.0, 0.2, -0.2));
+    let dev = max_deviation(&off, &simulate(&off), false);
+    assert!(dev > 1e-3, "se3 off the attitude reference: only {dev:e} m");
+}
+
+#[test]
 fn with_linear_drag_the_quadrotor_position_error_is_still_the_linear_ode_solution() {
     // drag of 0.8 N s/m on 2.335 kg: up to ~0.5 m/s² on this path, modelled by the law
     let drag = "linear_drag_n_s_m = 0.8";
@@ -179,9 +196,9 @@ fn with_linear_drag_the_quadrotor_position_error_is_still_the_linear_ode_solutio
 
 #[test]
 fn octorotor_position_errors_are_the_linear_ode_solution() {
-    for law in ["octo_0level", "octo_1level"] {
+    for law in ["octo_0level", "octo_1level", "octo_1level_printed"] {
         let mut cfg = config("octorotor", law, "[15.0, 20.0, 20.0]", "[5.0, 10.0, 10.0]");
-        if law == "octo_1level" {
+        if law != "octo_0level" {
             start_on_attitude_reference(&mut cfg, Vector3::zeros());
         }
         let log = simulate(&cfg);
@@ -192,11 +209,44 @@ fn octorotor_position_errors_are_the_linear_ode_solution() {
 }
 
 #[test]
+fn the_exact_octorotor_1level_law_keeps_x_and_y_exact_from_any_attitude() {
+    // x and y rows of (39) are exact at every instant in the exact reading: from an attitude
+    // off θ_d(0) the x, y errors still follow exp(At) e(0); the printed reading's do not
+    let deviation_xy = |law: &str| {
+        let mut cfg = config("octorotor", law, "[15.0, 20.0, 20.0]", "[5.0, 10.0, 10.0]");
+        start_on_attitude_reference(&mut cfg, Vector3::new(0.1, -0.3, 0.2));
+        let log = simulate(&cfg);
+        let a = cfg.gains.position.pd().closed_loop();
+        let err = |k: usize| {
+            let r = &log.records[k];
+            let t = r.plant.header.t;
+            let e = Vector3::from(r.setpoint.position_d) - Vector3::from(r.plant.position);
+            let e_dot = reference_velocity(&cfg, t) - Vector3::from(r.plant.velocity);
+            (t, SVector::<f64, 6>::from_iterator(e.iter().chain(e_dot.iter()).copied()))
+        };
+        let (_, x0) = err(0);
+        (0..log.records.len())
+            .map(|k| {
+                let (t, x) = err(k);
+                let d = x - (a * t).exp() * x0;
+                d[0].hypot(d[1])
+            })
+            .fold(0.0, f64::max)
+    };
+    let exact = deviation_xy("octo_1level");
+    let printed = deviation_xy("octo_1level_printed");
+    eprintln!("x, y deviation from exp(At) e0: exact {exact:e} m, printed {printed:e} m");
+    assert!(exact <= 1e-8, "exact reading: x, y deviate by {exact:e} m");
+    assert!(printed > 1e-3, "printed reading: x, y deviate by only {printed:e} m");
+}
+
+#[test]
 fn attitude_error_is_the_linear_ode_solution_from_any_start() {
     for (vehicle, law) in [
         ("quadrotor", "quad_1level"),
         ("octorotor", "octo_0level"),
         ("octorotor", "octo_1level"),
+        ("octorotor", "octo_1level_printed"),
     ] {
         let mut cfg = config(vehicle, law, "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
         start_on_attitude_reference(&mut cfg, Vector3::new(0.2, -0.3, 0.25));
@@ -210,7 +260,12 @@ fn attitude_error_is_the_linear_ode_solution_from_any_start() {
 
 #[test]
 fn desired_attitude_derivatives_match_finite_differences() {
-    for (vehicle, law) in [("quadrotor", "quad_1level"), ("octorotor", "octo_1level")] {
+    for (vehicle, law) in [
+        ("quadrotor", "quad_1level"),
+        ("quadrotor", "se3"),
+        ("octorotor", "octo_1level"),
+        ("octorotor", "octo_1level_printed"),
+    ] {
         let mut cfg = config(vehicle, law, "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
         cfg.controller.rate_hz = 10_000.0; // log every 0.1 ms
         cfg.simulation.duration_s = 4.0;

@@ -625,8 +625,9 @@ pub struct InitialConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Outer-loop law: the name of one of `outer_loop::LAWS` (`quad_1level`,
-    /// `octo_0level`, `octo_1level`).
+    /// Outer-loop law: the name of one of `outer_loop::LAWS` (`quad_1level`, `se3` (the
+    /// geometric baseline, with its SO(3) attitude loop), `octo_0level`, `octo_1level`,
+    /// `octo_1level_printed`). The law also picks the attitude inner loop.
     pub outer: String,
     /// Control rate, Hz (zero-order hold between evaluations).
     #[serde(default = "default_rate")]

@@ -5,17 +5,29 @@
 //! ë_ξ = −K_pξ e_ξ − K_vξ ė_ξ. The plant's generalised moments follow from (11):
 //! τ = C(ξ, ξ̇) ξ̇ + J(ξ) τ̃, the body torque from τ = W_nᵀ τ_b, and the rotor speeds from the
 //! vehicle's mixer (7)–(9).
+//!
+//! With [`AttitudeLaw::So3`] the stage runs the geometric attitude controller of Lee, Leok
+//! and McClamroch (2010) instead: e_R = ½ (R_dᵀ R − Rᵀ R_d)^∨, e_Ω = Ω − Rᵀ R_d Ω_d and
+//! τ_b = 𝓘 (−K_R e_R − K_Ω e_Ω) + Ω × 𝓘 Ω − 𝓘 (Ω̂ Rᵀ R_d Ω_d − Rᵀ R_d Ω̇_d), so that
+//! ė_Ω = −K_R e_R − K_Ω e_Ω; K_R, K_Ω are K_pξ, K_vξ reordered from (ψ, θ, φ) to the body axes
+//! (x, y, z) = (roll, pitch, yaw), which gives both laws the same linearisation at hover.
 
 use nalgebra::Vector3;
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, Header, MAX_ROTORS, StageId, StateEstimate, flags,
 };
-use vehicle::PdGains;
-use vehicle::kinematics::{coriolis_matrix, euler_rate_matrix, inertia_matrix};
+use nalgebra::Matrix3;
+use vehicle::kinematics::{
+    coriolis_matrix, euler_rate_matrix, euler_rate_matrix_partials, inertia_matrix, rotation,
+};
 use vehicle::mixer::Mixer;
+use vehicle::reduced::lagrangian_euler_accel;
+use vehicle::{AttitudeLaw, PdGains};
 
 /// Below this |cos θ| the Euler-rate matrix W_n is singular (gimbal lock).
 pub const MIN_COS_PITCH: f64 = 1e-6;
+/// A state's quaternion is used as the attitude when | ‖q‖² − 1 | is below this.
+pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-6;
 
 /// The inner-loop stage.
 #[derive(Clone, Debug)]
@@ -23,7 +35,36 @@ pub struct InnerLoop {
     gains: PdGains,
     inertia: [f64; 3],
     mixer: Option<Mixer>,
+    law: AttitudeLaw,
     sequence: u64,
+}
+
+/// The permutation between ξ = (ψ, θ, φ) order and body axes (x, y, z) = (φ, θ, ψ) at hover.
+fn xi_to_body_order(m: &Matrix3<f64>) -> Matrix3<f64> {
+    Matrix3::from_fn(|i, j| m[(2 - i, 2 - j)])
+}
+
+/// v̂ w = v × w: the skew matrix of `v`.
+fn hat(v: &Vector3<f64>) -> Matrix3<f64> {
+    v.cross_matrix()
+}
+
+/// The vector of a skew matrix (hat⁻¹).
+fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
+    Vector3::new(m[(2, 1)], m[(0, 2)], m[(1, 0)])
+}
+
+/// The SO(3) attitude and rate errors of Lee et al. (2010) for attitude `r`, body rate
+/// `omega`, desired attitude `rd` and body rate `omega_d`: (e_R, e_Ω).
+pub fn so3_errors(
+    r: &Matrix3<f64>,
+    omega: &Vector3<f64>,
+    rd: &Matrix3<f64>,
+    omega_d: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let e_r = vee(&(rd.transpose() * r - r.transpose() * rd)) * 0.5;
+    let e_w = omega - r.transpose() * rd * omega_d;
+    (e_r, e_w)
 }
 
 impl InnerLoop {
@@ -34,8 +75,49 @@ impl InnerLoop {
             gains,
             inertia,
             mixer,
+            law: AttitudeLaw::ComputedTorque,
             sequence: 0,
         }
+    }
+
+    /// The same stage running attitude law `law`.
+    pub fn with_law(mut self, law: AttitudeLaw) -> Self {
+        self.law = law;
+        self
+    }
+
+    /// The attitude law it runs.
+    pub fn law(&self) -> AttitudeLaw {
+        self.law
+    }
+
+    /// The geometric attitude law's body torque τ_b and the (e_R, e_Ω) it acts on, for
+    /// measured attitude `r`, ξ, ξ̇ and setpoint `sp` (R_d = R(ξ_d), Ω_d = W_n(ξ_d) ξ̇_d,
+    /// Ω̇_d = W_n(ξ_d) ξ̈_d + Ẇ_n ξ̇_d).
+    pub fn so3_torque(
+        &self,
+        r: &Matrix3<f64>,
+        xi: &Vector3<f64>,
+        xi_dot: &Vector3<f64>,
+        sp: &AttitudeSetpoint,
+    ) -> Vector3<f64> {
+        let (xi_d, xi_d_dot) = (Vector3::from(sp.xi_d), Vector3::from(sp.xi_d_dot));
+        let rd = rotation(&xi_d);
+        let wd = euler_rate_matrix(&xi_d);
+        let dw = euler_rate_matrix_partials(&xi_d);
+        let wd_dot = dw[0] * xi_d_dot[0] + dw[1] * xi_d_dot[1] + dw[2] * xi_d_dot[2];
+        let omega_d = wd * xi_d_dot;
+        let omega_d_dot = wd * Vector3::from(sp.xi_d_ddot) + wd_dot * xi_d_dot;
+        let omega = euler_rate_matrix(xi) * xi_dot;
+        let (e_r, e_w) = so3_errors(r, &omega, &rd, &omega_d);
+        let (k_r, k_w) = (
+            xi_to_body_order(&self.gains.kp),
+            xi_to_body_order(&self.gains.kv),
+        );
+        let i = Matrix3::from_diagonal(&Vector3::from(self.inertia));
+        let rt_rd = r.transpose() * rd;
+        i * (-k_r * e_r - k_w * e_w) + omega.cross(&(i * omega))
+            - i * (hat(&omega) * rt_rd * omega_d - rt_rd * omega_d_dot)
     }
 
     /// τ̃ of (21).
@@ -66,7 +148,36 @@ impl InnerLoop {
             fl |= flags::INVALID_INPUT;
         }
         let finite_state = xi.iter().chain(xi_dot.iter()).all(|x| x.is_finite());
-        let (tau, torque_body) = if finite_state {
+        let (tau, torque_body) = if finite_state && self.law == AttitudeLaw::So3 {
+            // the measured attitude from the quaternion (free of the Euler singularity) when
+            // it is one, else from ξ
+            let q = Vector3::new(state.quaternion[1], state.quaternion[2], state.quaternion[3]);
+            let norm2 = state.quaternion[0].powi(2) + q.norm_squared();
+            let r = if (norm2 - 1.0).abs() < QUATERNION_NORM_TOLERANCE {
+                vehicle::kinematics::quaternion(&state.quaternion)
+                    .to_rotation_matrix()
+                    .into_inner()
+            } else {
+                rotation(&xi)
+            };
+            let sp_ok = Vector3::from(sp.xi_d)
+                .iter()
+                .chain(&sp.xi_d_dot)
+                .chain(&sp.xi_d_ddot)
+                .all(|x| x.is_finite());
+            // (a setpoint that is not finite was flagged above: no angular acceleration)
+            let tb = if sp_ok {
+                self.so3_torque(&r, &xi, &xi_dot, sp)
+            } else {
+                Vector3::zeros()
+            };
+            let tau = euler_rate_matrix(&xi).transpose() * tb;
+            // τ̃ stays what the wire says: the ξ̈ this torque gives on the model (10)
+            tau_tilde = lagrangian_euler_accel(&self.inertia, &xi, &xi_dot, &tau)
+                .filter(|a| a.iter().all(|x| x.is_finite()))
+                .unwrap_or_else(Vector3::zeros);
+            (tau, tb)
+        } else if finite_state {
             // (11)
             let tau = coriolis_matrix(&self.inertia, &xi, &xi_dot) * xi_dot
                 + inertia_matrix(&self.inertia, &xi) * tau_tilde;
@@ -193,6 +304,86 @@ mod tests {
                     < 1e-12
             );
         }
+    }
+
+    #[test]
+    fn the_so3_law_brings_a_170_degree_error_home_as_the_damped_pendulum_it_makes() {
+        // R_d = I, Ω_d = 0, R(0) = exp(θ₀ n̂), Ω(0) = 0: with isotropic gains the law gives
+        // Ω̇ = −k_R sin θ n − k_Ω Ω whatever the inertia, so the body turns about n with
+        // θ̈ = −k_R sin θ − k_Ω θ̇ — a pendulum integrated here on its own as the truth
+        let (kr, kw) = (80.0, 40.0);
+        let il = InnerLoop::new(PdGains::diagonal([kr; 3], [kw; 3]), M100_INERTIA, None)
+            .with_law(AttitudeLaw::So3);
+        let n = nalgebra::Unit::new_normalize(Vector3::new(0.6, 0.0, 0.8));
+        let theta0 = 170f64.to_radians();
+        let inertia = Vector3::from(M100_INERTIA);
+        type X = nalgebra::SVector<f64, 7>; // q (i, j, k, w) and ω
+        let mut q = nalgebra::UnitQuaternion::from_axis_angle(&n, theta0);
+        let mut w = Vector3::zeros();
+        let mut euler = Vector3::zeros();
+        let torque = |q: &nalgebra::UnitQuaternion<f64>, w: &Vector3<f64>, near: &Vector3<f64>| {
+            let r = q.to_rotation_matrix().into_inner();
+            let xi = vehicle::kinematics::euler_of(&r, near);
+            let xi_dot = euler_rate_matrix(&xi).lu().solve(w).unwrap();
+            let s = StateEstimate {
+                euler: xi.into(),
+                euler_rates: xi_dot.into(),
+                quaternion: vehicle::kinematics::quaternion_array(q),
+                ..Default::default()
+            };
+            let c = il.evaluate(&s, &AttitudeSetpoint::default());
+            (Vector3::from(c.torque_body), xi)
+        };
+        let f = |q: &nalgebra::UnitQuaternion<f64>, w: &Vector3<f64>, near: &Vector3<f64>| {
+            let (tb, _) = torque(q, w, near);
+            let w_dot = (tb - w.cross(&inertia.component_mul(w))).component_div(&inertia);
+            let qd = q.quaternion() * nalgebra::Quaternion::new(0.0, w.x, w.y, w.z) * 0.5;
+            X::from_iterator(qd.coords.iter().chain(w_dot.iter()).copied())
+        };
+        let unpack = |x: &X| {
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                x[3], x[0], x[1], x[2],
+            ));
+            (q, Vector3::new(x[4], x[5], x[6]))
+        };
+        let pack = |q: &nalgebra::UnitQuaternion<f64>, w: &Vector3<f64>| {
+            X::from_iterator(q.coords.iter().chain(w.iter()).copied())
+        };
+        let pendulum = |s: (f64, f64)| (s.1, -kr * s.0.sin() - kw * s.1);
+        let (mut th, mut thd) = (theta0, 0.0);
+        let h = 1e-4;
+        let mut worst = 0.0f64;
+        for k in 0..80_000 {
+            // RK4 of the rigid body under the law, evaluated at every stage
+            let x = pack(&q, &w);
+            let g = |x: &X| {
+                let (q, w) = unpack(x);
+                f(&q, &w, &euler)
+            };
+            let k1 = g(&x);
+            let k2 = g(&(x + k1 * (h / 2.0)));
+            let k3 = g(&(x + k2 * (h / 2.0)));
+            let k4 = g(&(x + k3 * h));
+            (q, w) = unpack(&(x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)));
+            euler = torque(&q, &w, &euler).1;
+            // and of the pendulum
+            let p1 = pendulum((th, thd));
+            let p2 = pendulum((th + p1.0 * h / 2.0, thd + p1.1 * h / 2.0));
+            let p3 = pendulum((th + p2.0 * h / 2.0, thd + p2.1 * h / 2.0));
+            let p4 = pendulum((th + p3.0 * h, thd + p3.1 * h));
+            th += (p1.0 + 2.0 * p2.0 + 2.0 * p3.0 + p4.0) * h / 6.0;
+            thd += (p1.1 + 2.0 * p2.1 + 2.0 * p3.1 + p4.1) * h / 6.0;
+            // the attitude error angle and axis against the pendulum's
+            let angle = q.angle();
+            let axis = q.axis().map_or(n.into_inner(), |a| a.into_inner());
+            worst = worst.max((angle - th.abs()).abs());
+            if angle > 1e-3 {
+                assert!((axis - n.into_inner()).norm() < 1e-6, "t = {}: axis {axis}", k as f64 * h);
+            }
+        }
+        assert!(worst < 1e-8, "angle deviates from the pendulum by {worst:e} rad");
+        // and after 8 s it is home (the slow pole of s² + 40 s + 80 is −2.1/s)
+        assert!(q.angle() < 1e-5 && w.norm() < 1e-4, "{} rad left", q.angle());
     }
 
     #[test]

@@ -5,7 +5,9 @@
 //! computed-torque inner loop (21):
 //! - [`quad_1level`]: quadrotor, thrust (34) and θ_d, φ_d from (35);
 //! - [`octo_0level`]: octorotor, U from (40), attitude driven to 0 by (42);
-//! - [`octo_1level`]: octorotor, (43)–(44) with θ as fictitious input.
+//! - [`octo_1level`]: octorotor, (43)–(44) with θ as fictitious input;
+//! - [`se3`]: the geometric SE(3) tracking controller's position loop (Lee, Leok and
+//!   McClamroch 2010), the baseline the paper's laws are compared with.
 //!
 //! [`OuterLoop`] is the stage: a pure step from [`StateEstimate`] to [`AttitudeSetpoint`].
 
@@ -13,6 +15,7 @@ pub mod limits;
 pub mod octo_0level;
 pub mod octo_1level;
 pub mod quad_1level;
+pub mod se3;
 pub mod trajectory;
 
 use nalgebra::Vector3;
@@ -141,12 +144,20 @@ pub struct LawEntry {
     pub airframe: Airframe,
     /// Whether it models a linear drag exactly (else a config with drag is refused).
     pub models_drag: bool,
+    /// The attitude inner loop it flies with.
+    pub inner: vehicle::AttitudeLaw,
     /// Builds it.
     pub build: fn(&LawParams) -> Box<dyn Law>,
 }
 
 /// Every law, by the name a config gives.
-pub const LAWS: &[LawEntry] = &[quad_1level::ENTRY, octo_0level::ENTRY, octo_1level::ENTRY];
+pub const LAWS: &[LawEntry] = &[
+    quad_1level::ENTRY,
+    octo_0level::ENTRY,
+    octo_1level::ENTRY,
+    octo_1level::PRINTED,
+    se3::ENTRY,
+];
 
 /// The law called `name`.
 pub fn law_named(name: &str) -> Option<&'static LawEntry> {
@@ -278,7 +289,7 @@ mod tests {
             assert_eq!(law_named(entry.name).unwrap().name, entry.name);
             assert_eq!((entry.build)(&p).mass_g(), (1.5, 9.7), "{}", entry.name);
         }
-        assert!(law_named("se3").is_none());
+        assert!(law_named("lqr").is_none());
         // hovering on the reference, every law asks for its weight
         let k = Kinematic {
             eta: Vector3::new(0.0, 0.0, 1.0),
@@ -305,6 +316,7 @@ mod tests {
             g: 9.81,
             gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
             drag: 0.0,
+            thrust: quad_1level::ThrustRule::Norm,
         });
         let stage = OuterLoop::new(
             law,
@@ -334,6 +346,7 @@ mod tests {
             g: 9.81,
             gains: PdGains::diagonal([4.0, 4.0, 6.0], [4.0, 4.0, 5.0]),
             drag: 0.0,
+            thrust: quad_1level::ThrustRule::Norm,
         });
         let hover = Trajectory::Hover {
             position: Vector3::new(0.0, 0.0, 1.0),

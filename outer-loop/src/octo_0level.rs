@@ -30,6 +30,7 @@ pub const ENTRY: LawEntry = LawEntry {
     summary: "octorotor 0-level (40)/(42): level attitude, the whole force in the body frame",
     airframe: Airframe::Octorotor,
     models_drag: false,
+    inner: vehicle::AttitudeLaw::ComputedTorque,
     build: |p| {
         Box::new(Octo0Level {
             mass: p.mass,

@@ -1,11 +1,18 @@
 //! Octorotor 1-level cascade (43)–(44): pitch θ becomes the fictitious input of z.
 //!
-//! (43) chooses u_z = (m g + m θ + u_x sθ − u_y sφ cθ) / (cφ cθ) (misprint fixed: the paper
-//! prints sφ sθ), which turns the z-row of (39) into z̈ = θ. Renaming θ as θ_d, (44c) gives
-//! θ_d = v_z = z̈_d + (K_p e + K_v ė)_z, and (44a,b) are the x, y rows of
-//! R(ψ, θ_d, φ) U = m (v + g e₃), so (u_x, u_y) are the first two entries of
-//! m R(ψ, θ_d, φ)ᵀ (v + g e₃). ψ_d = φ_d = 0; θ̇_d = v̇_z and θ̈_d = v̈_z, with ë and e⃛ from
-//! the plant model (39) at the current state and input.
+//! The z-row of (39) is made z̈ = θ, and θ is steered by the inner loop to θ_d = v_z (44c),
+//! v = η̈_d + K_p e + K_v ė. Two readings of the force U = (u_x, u_y, u_z):
+//!
+//! - [`Reading::Exact`] (`octo_1level`): U = m R(ξ)ᵀ (v_x, v_y, θ + g) with the measured
+//!   ξ = (ψ, θ, φ) throughout, exactly like the 0-level law's U = m R(ξ)ᵀ (v + g e₃). Then
+//!   R(ξ) U / m − g e₃ = (v_x, v_y, θ): the x and y rows of (39) are ẍ = v_x, ÿ = v_y and the
+//!   z-row is z̈ = θ at every instant, not only once θ = θ_d. (43) is its z-row solved for u_z.
+//! - [`Reading::Printed`] (`octo_1level_printed`): u_z from (43) at the measured θ (misprint
+//!   fixed: the paper prints sφ sθ), but u_x, u_y from (44a,b) read at θ_d, the first two
+//!   entries of m R(ψ, θ_d, φ)ᵀ (v + g e₃): the x and y rows hold only once θ = θ_d.
+//!
+//! ψ_d = φ_d = 0. θ̇_d = v̇_z and θ̈_d = v̈_z, with ë and e⃛ from the plant model (39) at the
+//! current state and input, as for the other laws.
 
 use crate::limits::CommandLimits;
 use crate::trajectory::Reference;
@@ -17,8 +24,17 @@ use vehicle::jet::{Jet, Real, jet3};
 use vehicle::kinematics::{mat_vec, rotation_rows};
 use vehicle::reduced::octorotor_accel;
 
-/// Below this |cos φ cos θ| the division in (43) is singular.
+/// Below this |cos φ cos θ| the division in (43) is singular (printed reading only).
 pub const MIN_COS_PRODUCT: f64 = 1e-6;
+
+/// Which reading of (43)–(44) the law flies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reading {
+    /// U = m R(ξ)ᵀ (v_x, v_y, θ + g): every row of (39) exact at every instant.
+    Exact,
+    /// (43) for u_z at the measured θ, (44a,b) for u_x, u_y at θ_d.
+    Printed,
+}
 
 /// The octorotor 1-level law (43)–(44).
 #[derive(Clone, Copy, Debug)]
@@ -29,11 +45,27 @@ pub struct Octo1Level {
     pub g: f64,
     /// K_pη, K_vη of (44).
     pub gains: PdGains,
+    /// The reading of (43)–(44).
+    pub reading: Reading,
 }
 
-/// U = (u_x, u_y, u_z) of (43)–(44) for measured ξ = (ψ, θ, φ), fictitious input θ_d and
-/// w = v + g e₃, generic so that it also yields U̇ on jets. `None` where (43) is singular.
-pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3]) -> Option<[T; 3]> {
+/// U = m R(ξ)ᵀ (v_x, v_y, θ + g) for measured ξ and `v` = (v_x, v_y, ·): the exact reading,
+/// generic so that it also yields U̇ on jets. Never singular (R is a rotation).
+pub fn exact_body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], v: [T; 3]) -> [T; 3] {
+    let w = [v[0], v[1], xi[1] + T::constant(g)];
+    mat_vec(&rotation_rows(xi), w, true).map(|c| c * T::constant(mass))
+}
+
+/// U = (u_x, u_y, u_z) of the printed reading of (43)–(44) for measured ξ = (ψ, θ, φ),
+/// fictitious input θ_d and w = v + g e₃, generic so that it also yields U̇ on jets. `None`
+/// where (43) is singular.
+pub fn printed_body_force<T: Real>(
+    mass: f64,
+    g: f64,
+    xi: [T; 3],
+    theta_d: T,
+    w: [T; 3],
+) -> Option<[T; 3]> {
     let [psi, theta, phi] = xi;
     let m = T::constant(mass);
     let rd = rotation_rows([psi, theta_d, phi]);
@@ -50,19 +82,33 @@ pub fn body_force<T: Real>(mass: f64, g: f64, xi: [T; 3], theta_d: T, w: [T; 3])
     Some([ux, uy, uz])
 }
 
+fn build(p: &crate::LawParams, reading: Reading) -> Box<dyn Law> {
+    Box::new(Octo1Level {
+        mass: p.mass,
+        g: p.g,
+        gains: p.gains,
+        reading,
+    })
+}
+
 /// `controller.outer = "octo_1level"`.
 pub const ENTRY: LawEntry = LawEntry {
     name: "octo_1level",
-    summary: "octorotor 1-level (43)-(44): the pitch angle as the input of the z channel",
+    summary: "octorotor 1-level (43)-(44), exact: U = m R(xi)^T (v_x, v_y, theta + g), the pitch angle as the input of the z channel",
     airframe: Airframe::Octorotor,
     models_drag: false,
-    build: |p| {
-        Box::new(Octo1Level {
-            mass: p.mass,
-            g: p.g,
-            gains: p.gains,
-        })
-    },
+    inner: vehicle::AttitudeLaw::ComputedTorque,
+    build: |p| build(p, Reading::Exact),
+};
+
+/// `controller.outer = "octo_1level_printed"`.
+pub const PRINTED: LawEntry = LawEntry {
+    name: "octo_1level_printed",
+    summary: "octorotor 1-level (43)-(44) as printed: u_x, u_y at theta_d, exact only once theta = theta_d",
+    airframe: Airframe::Octorotor,
+    models_drag: false,
+    inner: vehicle::AttitudeLaw::ComputedTorque,
+    build: |p| build(p, Reading::Printed),
 };
 
 impl Law for Octo1Level {
@@ -83,7 +129,11 @@ impl Law for Octo1Level {
         if let Some(a) = tilt_cut {
             v0.z = a.copysign(v0.z);
         }
-        let out = self.solve(k, r, v0, tilt_cut.is_some());
+        let held = tilt_cut.is_some();
+        let out = match self.reading {
+            Reading::Exact => self.solve_exact(k, r, v0, held),
+            Reading::Printed => self.solve_printed(k, r, v0, held),
+        };
         let mut out = LawOutput {
             flags: out.flags | tilt_cut.map_or(0, |_| flags::TILT_SATURATED),
             ..out
@@ -101,16 +151,37 @@ impl Law for Octo1Level {
 }
 
 impl Octo1Level {
-    /// (43)–(44) for the outer input v0 (θ_d = v0_z); `held`: θ_d is clamped, its
+    /// The exact reading for the outer input v0 (θ_d = v0_z); `held`: θ_d is clamped, its
     /// derivatives are zero.
-    fn solve(&self, k: &Kinematic, r: &Reference, v0: Vector3<f64>, held: bool) -> LawOutput {
+    fn solve_exact(&self, k: &Kinematic, r: &Reference, v0: Vector3<f64>, held: bool) -> LawOutput {
         let (m, g) = (self.mass, self.g);
-        let PdGains { kp, kv } = self.gains;
-        let e_dot = r.pos[1] - k.eta_dot;
+        let xi = [k.xi[0], k.xi[1], k.xi[2]];
+        let u0 = exact_body_force(m, g, xi, v0.into());
+        // η̈ from the model (39): (v_x, v_y, θ)
+        let eta_ddot = Vector3::from(octorotor_accel(m, g, xi, u0));
+        // U̇ on first-order jets: ξ measured with ξ̇, v designed with v̇
+        let derivatives = |v1: Vector3<f64>| {
+            let xi_j = jet3(xi, k.xi_dot.into(), [0.0; 3]);
+            let v_j = jet3(v0.into(), v1.into(), [0.0; 3]);
+            let u_j = exact_body_force(m, g, xi_j, v_j);
+            Vector3::from(octorotor_accel(m, g, xi_j, u_j).map(|a| a.d))
+        };
+        self.output(r, k, v0, eta_ddot, derivatives, held, u0.into())
+    }
+
+    /// The printed reading for the outer input v0 (θ_d = v0_z); `held` as above.
+    fn solve_printed(
+        &self,
+        k: &Kinematic,
+        r: &Reference,
+        v0: Vector3<f64>,
+        held: bool,
+    ) -> LawOutput {
+        let (m, g) = (self.mass, self.g);
         let w0 = v0 + Vector3::z() * g;
         let theta_d = v0.z; // (44c)
         let xi = [k.xi[0], k.xi[1], k.xi[2]];
-        let Some(u0) = body_force(m, g, xi, theta_d, w0.into()) else {
+        let Some(u0) = printed_body_force(m, g, xi, theta_d, w0.into()) else {
             // (43) singular: fall back to the exact solution at θ = θ_d, flagged.
             let u = m
                 * nalgebra::Matrix3::from_fn(|i, j| rotation_rows([xi[0], theta_d, xi[2]])[j][i])
@@ -127,27 +198,46 @@ impl Octo1Level {
             };
         };
         let eta_ddot = Vector3::from(octorotor_accel(m, g, xi, u0));
+        // U̇ from the same formula on first-order jets (ψ, θ, φ measured; θ_d, w designed)
+        let derivatives = |v1: Vector3<f64>| {
+            let xi_j = jet3(xi, k.xi_dot.into(), [0.0; 3]);
+            let w_j = jet3(w0.into(), v1.into(), [0.0; 3]);
+            let u_j = printed_body_force(m, g, xi_j, Jet::new(theta_d, v1.z, 0.0), w_j)
+                .unwrap_or([Jet::default(); 3]);
+            Vector3::from(octorotor_accel(m, g, xi_j, u_j).map(|a| a.d))
+        };
+        self.output(r, k, v0, eta_ddot, derivatives, held, u0.into())
+    }
+
+    /// θ_d = v_z with θ̇_d = v̇_z, θ̈_d = v̈_z: v̇ = η⃛_d + K_p ė + K_v ë and
+    /// v̈ = η⁗_d + K_p ë + K_v e⃛, with ë = η̈_d − η̈ and e⃛ = η⃛_d − η⃛ from the model (`eta_ddot`,
+    /// and `jerk` of v̇).
+    fn output(
+        &self,
+        r: &Reference,
+        k: &Kinematic,
+        v0: Vector3<f64>,
+        eta_ddot: Vector3<f64>,
+        jerk: impl Fn(Vector3<f64>) -> Vector3<f64>,
+        held: bool,
+        u: Vector3<f64>,
+    ) -> LawOutput {
+        let PdGains { kp, kv } = self.gains;
+        let e_dot = r.pos[1] - k.eta_dot;
         let e_ddot = r.pos[2] - eta_ddot;
         let mut v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
         if held {
             v1.z = 0.0;
         }
-        // U̇ from the same formula on first-order jets (ψ, θ, φ measured; θ_d, w designed)
-        let xi_j = jet3(xi, k.xi_dot.into(), [0.0; 3]);
-        let w_j = jet3(w0.into(), v1.into(), [0.0; 3]);
-        let u_j = body_force(m, g, xi_j, Jet::new(theta_d, v1.z, 0.0), w_j)
-            .unwrap_or([Jet::default(); 3]);
-        let jerk = octorotor_accel(m, g, xi_j, u_j).map(|a| a.d);
-        let e_dddot = r.pos[3] - Vector3::from(jerk);
+        let e_dddot = r.pos[3] - jerk(v1);
         let mut v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
         if held {
             v2.z = 0.0;
         }
-        let u = Vector3::from(u0);
         LawOutput {
             xi_d: [
                 Jet::constant(0.0),
-                Jet::new(theta_d, v1.z, v2.z),
+                Jet::new(v0.z, v1.z, v2.z),
                 Jet::constant(0.0),
             ],
             thrust: u.z,
@@ -179,7 +269,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn closed_forms_satisfy_43_44_for_random_inputs() {
+    fn printed_closed_forms_satisfy_43_44_for_random_inputs() {
         let mut s = 5u64;
         let mut r = move || {
             s ^= s << 13;
@@ -192,7 +282,7 @@ mod tests {
             let xi = [r() * 3.0, r() * 1.2, r() * 1.2];
             let w = [r() * 10.0, r() * 10.0, r() * 10.0 + g];
             let theta_d = w[2] - g;
-            let [ux, uy, uz] = body_force(m, g, xi, theta_d, w).unwrap();
+            let [ux, uy, uz] = printed_body_force(m, g, xi, theta_d, w).unwrap();
             let [psi, theta, phi] = xi;
             let (sps, cps) = psi.sin_cos();
             let (sth, cth) = theta.sin_cos();
@@ -217,11 +307,58 @@ mod tests {
     }
 
     #[test]
-    fn singular_pitch_is_flagged_and_finite() {
+    fn the_exact_reading_makes_every_row_of_39_exact_on_random_states() {
+        let mut s = 17u64;
+        let mut r = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let (m, g) = (2.335, 9.81);
+        let gains = PdGains {
+            kp: nalgebra::Matrix3::new(15.0, 2.0, 0.0, -1.0, 20.0, 3.0, 0.5, 0.0, 20.0),
+            kv: nalgebra::Matrix3::new(5.0, 0.0, 1.0, 0.0, 10.0, 0.0, -1.0, 0.5, 10.0),
+        };
         let law = Octo1Level {
+            mass: m,
+            g,
+            gains,
+            reading: Reading::Exact,
+        };
+        let mut worst = 0.0f64;
+        for _ in 0..10_000 {
+            let k = Kinematic {
+                eta: Vector3::new(r(), r(), r()) * 3.0,
+                eta_dot: Vector3::new(r(), r(), r()) * 3.0,
+                // any attitude: the exact reading has no singularity
+                xi: Vector3::new(r() * 3.0, r() * 1.5, r() * 3.0),
+                xi_dot: Vector3::new(r(), r(), r()) * 2.0,
+            };
+            let mut re = Reference::default();
+            for p in re.pos.iter_mut() {
+                *p = Vector3::new(r(), r(), r()) * 3.0;
+            }
+            let out = law.evaluate(&k, &re);
+            assert_eq!(out.flags & flags::SINGULAR, 0);
+            let v = re.pos[2] + gains.kp * (re.pos[0] - k.eta) + gains.kv * (re.pos[1] - k.eta_dot);
+            // (39) under U: ẍ = v_x, ÿ = v_y, z̈ = θ (the measured pitch), and θ_d = v_z (44c)
+            let a = Vector3::from(octorotor_accel(m, g, k.xi.into(), out.force_body.into()));
+            let want = Vector3::new(v.x, v.y, k.xi[1]);
+            worst = worst.max((a - want).norm() / (1.0 + want.norm()));
+            assert_eq!(out.xi_d[1].v, v.z);
+            assert_eq!((out.xi_d[0], out.xi_d[2]), (Jet::constant(0.0), Jet::constant(0.0)));
+        }
+        assert!(worst < 1e-12, "relative residual {worst:e}");
+    }
+
+    #[test]
+    fn singular_pitch_is_flagged_and_finite_in_the_printed_reading_only() {
+        let mut law = Octo1Level {
             mass: 2.335,
             g: 9.81,
             gains: PdGains::diagonal([1.0; 3], [1.0; 3]),
+            reading: Reading::Printed,
         };
         let k = Kinematic {
             xi: Vector3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0),
@@ -229,5 +366,8 @@ mod tests {
         };
         let out = law.evaluate(&k, &Reference::default());
         assert!(out.flags & flags::SINGULAR != 0 && out.is_finite());
+        law.reading = Reading::Exact;
+        let out = law.evaluate(&k, &Reference::default());
+        assert!(out.flags & flags::SINGULAR == 0 && out.is_finite());
     }
 }

@@ -33,6 +33,19 @@ pub struct Quad1Level {
     /// Linear drag over mass c/m, 1/s: the model is m η̈ = u b₃ − m g e₃ − c η̇, and the law
     /// asks (u/m) b₃ = v + g e₃ + (c/m) η̇, still exact (0: the paper's model).
     pub drag: f64,
+    /// How the thrust follows from w.
+    pub thrust: ThrustRule,
+}
+
+/// The thrust for the specific force w asked.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ThrustRule {
+    /// u = m‖w‖ (34): the whole demand along b₃(ξ_d), whatever the attitude flown.
+    #[default]
+    Norm,
+    /// f = m w · b₃(ξ), w projected on the body axis flown (Lee, Leok and McClamroch 2010):
+    /// the thrust grows as the attitude reaches b₃(ξ_d).
+    Projected,
 }
 
 /// Thrust u and desired attitude angles (with derivatives) for specific force `w` (jets) and
@@ -60,12 +73,14 @@ pub const ENTRY: LawEntry = LawEntry {
     summary: "quadrotor 1-level (34)-(35): thrust along body z, the attitude from the specific force",
     airframe: Airframe::Quadrotor,
     models_drag: true,
+    inner: vehicle::AttitudeLaw::ComputedTorque,
     build: |p| {
         Box::new(Quad1Level {
             mass: p.mass,
             g: p.g,
             gains: p.gains,
             drag: p.linear_drag / p.mass,
+            thrust: ThrustRule::Norm,
         })
     },
 };
@@ -98,16 +113,30 @@ impl Law for Quad1Level {
         // the thrust flown: m‖w‖ of the exact law, or for the cut-back w at the attitude flown
         let b3z = xi_jet[1].cos() * xi_jet[2].cos();
         let limited = cut(jet3(w0.into(), [0.0; 3], [0.0; 3]));
-        let u0 = limited.map_or(m * norm, |a| m * flown_thrust(&a.w, b3z).v);
+        // w · b₃(ξ) on jets (the projected rule)
+        let b3 = vehicle::kinematics::thrust_axis(xi_jet);
+        let along = |w: &[Jet; 3]| w[0] * b3[0] + w[1] * b3[1] + w[2] * b3[2];
+        let projected = self.thrust == ThrustRule::Projected;
+        let u0 = match (projected, limited) {
+            (true, None) => m * w0.dot(&Vector3::new(b3[0].v, b3[1].v, b3[2].v)),
+            (true, Some(a)) => m * along(&a.w).v,
+            (false, None) => m * norm,
+            (false, Some(a)) => m * flown_thrust(&a.w, b3z).v,
+        };
         // order of NOTES.md: v → u → ë → v̇ → u̇ → e⃛ → v̈
         let eta_ddot = with_drag(Vector3::from(quadrotor_accel(m, g, xi, u0)), -k.eta_dot);
         let e_ddot = r.pos[2] - eta_ddot;
         let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
         let w1 = with_drag(v1, eta_ddot);
         // the same regime as u0 (it is chosen on the values, which are w0's)
-        let u1 = match limited.and_then(|_| cut(jet3(w0.into(), w1.into(), [0.0; 3]))) {
-            None => m * w0.dot(&w1) / norm,
-            Some(a) => m * flown_thrust(&a.w, b3z).d,
+        let u1 = match (
+            projected,
+            limited.and_then(|_| cut(jet3(w0.into(), w1.into(), [0.0; 3]))),
+        ) {
+            (true, None) => m * along(&jet3(w0.into(), w1.into(), [0.0; 3])).d,
+            (true, Some(a)) => m * along(&a.w).d,
+            (false, None) => m * w0.dot(&w1) / norm,
+            (false, Some(a)) => m * flown_thrust(&a.w, b3z).d,
         };
         let jerk = quadrotor_accel(m, g, xi_jet, Jet::new(u0, u1, 0.0)).map(|a| a.d);
         let jerk = with_drag(Vector3::from(jerk), -eta_ddot);
@@ -124,8 +153,13 @@ impl Law for Quad1Level {
             Some((u, theta, phi)) if u.is_finite() && theta.is_finite() && phi.is_finite() => {
                 let theta = nearest_copy(theta, k.xi[1]);
                 let phi = nearest_copy(phi, k.xi[2]);
-                // limited: the thrust for the attitude flown (u0), else the exact m‖w‖
-                let u = if limit_flags == 0 { u.v } else { u0 };
+                // limited or projected: the thrust for the attitude flown (u0), else the exact
+                // m‖w‖
+                let u = if limit_flags == 0 && !projected {
+                    u.v
+                } else {
+                    u0
+                };
                 LawOutput {
                     xi_d: [psi, theta, phi],
                     thrust: u,
@@ -204,6 +238,7 @@ mod tests {
             g: 9.81,
             gains: PdGains::diagonal([0.0; 3], [0.0; 3]),
             drag: 0.0,
+            thrust: ThrustRule::Norm,
         };
         let k = Kinematic::default();
         // reference acceleration −g e₃: free fall, w = 0

@@ -25,5 +25,17 @@ pub mod params;
 pub mod reduced;
 
 pub use gains::PdGains;
+
+/// The attitude inner loop a position law is paired with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum AttitudeLaw {
+    /// The paper's computed torque on the Euler angles (21) with the input change (11):
+    /// ë_ξ = −K_pξ e_ξ − K_vξ ė_ξ exactly.
+    #[default]
+    ComputedTorque,
+    /// The geometric tracking controller on SO(3) of Lee, Leok and McClamroch (2010): the
+    /// attitude error e_R = ½ (R_dᵀ R − Rᵀ R_d)^∨ and rate error e_Ω = Ω − Rᵀ R_d Ω_d.
+    So3,
+}
 pub use jet::{Jet, Real};
 pub use params::{RotorLayout, RotorParams, VehicleParams};
