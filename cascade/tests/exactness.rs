@@ -158,12 +158,22 @@ fn the_se3_baselines_position_error_is_the_same_linear_ode_solution_on_the_attit
     // Ω_d, Ω̇_d feed-forward keeps R = R_d from R(0) = R_d(0), Ω(0) = Ω_d(0): then the
     // matched gains k_x = m K_p, k_v = m K_v give ë = −K_p e − K_v ė exactly, as the paper's
     // law does
-    let mut cfg = config("quadrotor", "se3", "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
+    let mut cfg = config(
+        "quadrotor",
+        "se3",
+        "[20.0, 20.0, 30.0]",
+        "[10.0, 10.0, 28.0]",
+    );
     start_on_attitude_reference(&mut cfg, Vector3::zeros());
     let dev = max_deviation(&cfg, &simulate(&cfg), false);
     assert!(dev <= 1e-8, "se3: deviation {dev:e} m");
     // off the attitude reference the projected thrust is not the paper's: the test sees it
-    let mut off = config("quadrotor", "se3", "[20.0, 20.0, 30.0]", "[10.0, 10.0, 28.0]");
+    let mut off = config(
+        "quadrotor",
+        "se3",
+        "[20.0, 20.0, 30.0]",
+        "[10.0, 10.0, 28.0]",
+    );
     start_on_attitude_reference(&mut off, Vector3::new(0.0, 0.2, -0.2));
     let dev = max_deviation(&off, &simulate(&off), false);
     assert!(dev > 1e-3, "se3 off the attitude reference: only {dev:e} m");
@@ -222,7 +232,10 @@ fn the_exact_octorotor_1level_law_keeps_x_and_y_exact_from_any_attitude() {
             let t = r.plant.header.t;
             let e = Vector3::from(r.setpoint.position_d) - Vector3::from(r.plant.position);
             let e_dot = reference_velocity(&cfg, t) - Vector3::from(r.plant.velocity);
-            (t, SVector::<f64, 6>::from_iterator(e.iter().chain(e_dot.iter()).copied()))
+            (
+                t,
+                SVector::<f64, 6>::from_iterator(e.iter().chain(e_dot.iter()).copied()),
+            )
         };
         let (_, x0) = err(0);
         (0..log.records.len())
@@ -237,7 +250,10 @@ fn the_exact_octorotor_1level_law_keeps_x_and_y_exact_from_any_attitude() {
     let printed = deviation_xy("octo_1level_printed");
     eprintln!("x, y deviation from exp(At) e0: exact {exact:e} m, printed {printed:e} m");
     assert!(exact <= 1e-8, "exact reading: x, y deviate by {exact:e} m");
-    assert!(printed > 1e-3, "printed reading: x, y deviate by only {printed:e} m");
+    assert!(
+        printed > 1e-3,
+        "printed reading: x, y deviate by only {printed:e} m"
+    );
 }
 
 #[test]

@@ -279,8 +279,7 @@ impl FlightConfig {
                     max_tilt_rad: self.controller.max_tilt_deg.map(f64::to_radians),
                     max_thrust_n: self.controller.max_thrust_n,
                 }),
-            inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer)
-                .with_law(entry.inner),
+            inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer).with_law(entry.inner),
         }
     }
 }

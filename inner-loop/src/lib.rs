@@ -12,11 +12,11 @@
 //! ė_Ω = −K_R e_R − K_Ω e_Ω; K_R, K_Ω are K_pξ, K_vξ reordered from (ψ, θ, φ) to the body axes
 //! (x, y, z) = (roll, pitch, yaw), which gives both laws the same linearisation at hover.
 
+use nalgebra::Matrix3;
 use nalgebra::Vector3;
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, Header, MAX_ROTORS, StageId, StateEstimate, flags,
 };
-use nalgebra::Matrix3;
 use vehicle::kinematics::{
     coriolis_matrix, euler_rate_matrix, euler_rate_matrix_partials, inertia_matrix, rotation,
 };
@@ -151,7 +151,11 @@ impl InnerLoop {
         let (tau, torque_body) = if finite_state && self.law == AttitudeLaw::So3 {
             // the measured attitude from the quaternion (free of the Euler singularity) when
             // it is one, else from ξ
-            let q = Vector3::new(state.quaternion[1], state.quaternion[2], state.quaternion[3]);
+            let q = Vector3::new(
+                state.quaternion[1],
+                state.quaternion[2],
+                state.quaternion[3],
+            );
             let norm2 = state.quaternion[0].powi(2) + q.norm_squared();
             let r = if (norm2 - 1.0).abs() < QUATERNION_NORM_TOLERANCE {
                 vehicle::kinematics::quaternion(&state.quaternion)
@@ -378,12 +382,23 @@ mod tests {
             let axis = q.axis().map_or(n.into_inner(), |a| a.into_inner());
             worst = worst.max((angle - th.abs()).abs());
             if angle > 1e-3 {
-                assert!((axis - n.into_inner()).norm() < 1e-6, "t = {}: axis {axis}", k as f64 * h);
+                assert!(
+                    (axis - n.into_inner()).norm() < 1e-6,
+                    "t = {}: axis {axis}",
+                    k as f64 * h
+                );
             }
         }
-        assert!(worst < 1e-8, "angle deviates from the pendulum by {worst:e} rad");
+        assert!(
+            worst < 1e-8,
+            "angle deviates from the pendulum by {worst:e} rad"
+        );
         // and after 8 s it is home (the slow pole of s² + 40 s + 80 is −2.1/s)
-        assert!(q.angle() < 1e-5 && w.norm() < 1e-4, "{} rad left", q.angle());
+        assert!(
+            q.angle() < 1e-5 && w.norm() < 1e-4,
+            "{} rad left",
+            q.angle()
+        );
     }
 
     #[test]

@@ -347,7 +347,10 @@ mod tests {
             let want = Vector3::new(v.x, v.y, k.xi[1]);
             worst = worst.max((a - want).norm() / (1.0 + want.norm()));
             assert_eq!(out.xi_d[1].v, v.z);
-            assert_eq!((out.xi_d[0], out.xi_d[2]), (Jet::constant(0.0), Jet::constant(0.0)));
+            assert_eq!(
+                (out.xi_d[0], out.xi_d[2]),
+                (Jet::constant(0.0), Jet::constant(0.0))
+            );
         }
         assert!(worst < 1e-12, "relative residual {worst:e}");
     }

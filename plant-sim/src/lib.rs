@@ -15,7 +15,7 @@ use nalgebra::{SVector, Vector3};
 use protocol::{ActuatorCommand, PlantSample, SensorSample};
 
 pub use reduced::{ReducedKind, ReducedPlant};
-pub use rigid_body::RigidBodyPlant;
+pub use rigid_body::{Disturbance, RigidBodyPlant, RotorLoss, Wind};
 pub use sensors::{SensorParams, Sensors};
 
 /// What an ideal IMU reads: body angular rate and specific force, the mean over the

@@ -5,10 +5,18 @@
 //! ṗ = v, v̇ = R(q) F_b / m − g e₃, q̇ = ½ q ⊗ (0, ω), 𝓘 ω̇ = τ_b − ω × 𝓘 ω,
 //! ẇ_i = (sat(w_cmd,i) − w_i) / T_m. Neglected: rotor gyroscopic torques, drag, ground.
 //! Euler angles are published unwrapped (continuous in time) for the controllers.
+//!
+//! A [`Disturbance`] adds what the controllers' model does not know (the robustness
+//! campaign's uncertainties): a centre of mass off the rotors' centre (τ_b − c × F_b about
+//! the CoM), wind acting through a linear drag on the air-relative velocity, c_w (v_w − v),
+//! with first-order Gauss–Markov gusts, and a rotor that loses part of its thrust.
 
 use crate::{ImuMean, ImuTruth, InitialState, rk4};
 use nalgebra::{Quaternion, SVector, UnitQuaternion, Vector3};
 use protocol::{ActuatorCommand, Header, MAX_ROTORS, PlantSample, StageId};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
 use vehicle::kinematics::euler_rate_matrix;
 use vehicle::mixer::Mixer;
 use vehicle::params::VehicleParams;
@@ -20,6 +28,81 @@ const V: usize = 3;
 const Q: usize = 6;
 const W: usize = 10;
 const ROT: usize = 13;
+
+/// Wind on the airframe: a world-frame force c_w (v_w − v), v_w = mean + gust. Each gust axis
+/// is a first-order Gauss–Markov process of standard deviation σ and correlation time T
+/// (the Dryden longitudinal spectrum's shape, T = L/V), advanced exactly per integration
+/// step: g ← a g + σ √(1 − a²) n, a = e^(−h/T), held over the step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Wind {
+    /// Mean wind velocity, world frame, m/s.
+    pub mean_m_s: [f64; 3],
+    /// Gust standard deviation per axis, m/s.
+    pub gust_sigma_m_s: f64,
+    /// Gust correlation time T, s.
+    pub gust_time_s: f64,
+    /// Drag coefficient c_w the wind acts through, N·s/m.
+    pub drag_n_s_m: f64,
+    /// Seed of the gusts.
+    pub seed: u64,
+}
+
+/// A rotor that loses part of its thrust (a damaged propeller: it spins as commanded, its
+/// force and moment, both ∝ w², drop to `thrust_fraction`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RotorLoss {
+    /// Which rotor (mixer order).
+    pub rotor: usize,
+    /// Thrust left, 0 … 1.
+    pub thrust_fraction: f64,
+    /// From this time on, s.
+    pub at_s: f64,
+}
+
+/// What the plant does that the controllers' model does not know.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Disturbance {
+    /// Centre of mass from the rotors' centre, body axes, m.
+    pub com_offset_m: [f64; 3],
+    /// Wind, if any.
+    pub wind: Option<Wind>,
+    /// A rotor losing thrust, if any.
+    pub rotor_loss: Option<RotorLoss>,
+}
+
+/// The gust process of a [`Wind`].
+#[derive(Clone, Debug)]
+struct Gust {
+    wind: Wind,
+    rng: Pcg64Mcg,
+    value: Vector3<f64>,
+}
+
+impl Gust {
+    fn new(wind: Wind) -> Self {
+        let mut rng = Pcg64Mcg::seed_from_u64(wind.seed);
+        // start in the stationary distribution
+        let value = Vector3::from_fn(|_, _| wind.gust_sigma_m_s * normal(&mut rng));
+        Self { wind, rng, value }
+    }
+
+    /// The wind velocity now, m/s.
+    fn velocity(&self) -> Vector3<f64> {
+        Vector3::from(self.wind.mean_m_s) + self.value
+    }
+
+    fn advance(&mut self, h: f64) {
+        let a = (-h / self.wind.gust_time_s).exp();
+        let s = self.wind.gust_sigma_m_s * (1.0 - a * a).sqrt();
+        for i in 0..3 {
+            self.value[i] = a * self.value[i] + s * normal(&mut self.rng);
+        }
+    }
+}
+
+fn normal(rng: &mut Pcg64Mcg) -> f64 {
+    StandardNormal.sample(rng)
+}
 
 /// The rigid-body plant.
 #[derive(Clone, Debug)]
@@ -33,6 +116,8 @@ pub struct RigidBodyPlant {
     /// The command of the last step (ideal motors follow it).
     last: ActuatorCommand,
     imu: ImuMean,
+    disturbance: Disturbance,
+    gust: Option<Gust>,
 }
 
 pub use vehicle::kinematics::euler_of;
@@ -63,17 +148,51 @@ impl RigidBodyPlant {
             euler: xi,
             last: ActuatorCommand::default(),
             imu: ImuMean::default(),
+            disturbance: Disturbance::default(),
+            gust: None,
         }
+    }
+
+    /// The same plant under `d`.
+    pub fn with_disturbance(mut self, d: Disturbance) -> Self {
+        self.gust = d.wind.map(Gust::new);
+        self.disturbance = d;
+        self
+    }
+
+    /// The wind's force on the body moving at `v` (world frame), N.
+    fn wind_force(&self, v: &Vector3<f64>) -> Vector3<f64> {
+        self.gust
+            .as_ref()
+            .map_or_else(Vector3::zeros, |g| (g.velocity() - v) * g.wind.drag_n_s_m)
+    }
+
+    /// The rotors' wrench about the centre of mass for speeds `w` at time `t`.
+    fn rotor_wrench(&self, w: &[f64; MAX_ROTORS], t: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let mut w = *w;
+        if let Some(l) = self.disturbance.rotor_loss
+            && t >= l.at_s
+            && l.rotor < self.mixer.count()
+        {
+            // force and moment ∝ w²
+            w[l.rotor] *= l.thrust_fraction.sqrt();
+        }
+        let (f, tau) = self.mixer.wrench(&w);
+        let c = Vector3::from(self.disturbance.com_offset_m);
+        (f, tau - c.cross(&f))
     }
 
     /// Body rate ω and specific force of state `x` under `cmd`: what an accelerometer reads,
     /// the rotors' force and the drag (when configured) over the mass, in the body frame.
     fn imu_of(&self, x: &State, cmd: &ActuatorCommand) -> (Vector3<f64>, Vector3<f64>) {
-        let (mut f, _) = self.mixer.wrench(&self.rotor_speeds(x, cmd));
+        let (mut f, _) = self.rotor_wrench(&self.rotor_speeds(x, cmd), self.t);
         let c = self.params.linear_drag;
+        let v: Vector3<f64> = x.fixed_rows::<3>(V).into();
         if c != 0.0 {
-            let v: Vector3<f64> = x.fixed_rows::<3>(V).into();
             f -= Self::quaternion(x).inverse() * v * c;
+        }
+        if self.gust.is_some() {
+            f += Self::quaternion(x).inverse() * self.wind_force(&v);
         }
         (x.fixed_rows::<3>(W).into(), f / self.params.mass)
     }
@@ -115,6 +234,9 @@ impl RigidBodyPlant {
         let mut acc = q * force_b / p.mass - Vector3::z() * p.g;
         if p.linear_drag != 0.0 {
             acc -= v * (p.linear_drag / p.mass);
+        }
+        if self.gust.is_some() {
+            acc += self.wind_force(&v) / p.mass;
         }
         let iw = inertia.component_mul(&w);
         let w_dot = (torque_b - w.cross(&iw)).component_div(&inertia);
@@ -164,8 +286,8 @@ impl RigidBodyPlant {
         w
     }
 
-    fn derivative(&self, x: &State, cmd: &ActuatorCommand) -> State {
-        let (f, t) = self.mixer.wrench(&self.rotor_speeds(x, cmd));
+    fn derivative(&self, x: &State, cmd: &ActuatorCommand, t: f64) -> State {
+        let (f, t) = self.rotor_wrench(&self.rotor_speeds(x, cmd), t);
         self.dynamics(x, &f, &t, &cmd.rotor_speeds)
     }
 
@@ -214,7 +336,7 @@ impl RigidBodyPlant {
         let mut last = self.last;
         let mut x = rk4(self.t, &self.x, h, |t, x| {
             last = control(&self.sample_of(x, t, cycle));
-            self.derivative(x, &last)
+            self.derivative(x, &last, t)
         });
         if self.params.rotors.time_constant_s <= 0.0 {
             let w = self.rotor_speeds(&x, &last);
@@ -226,6 +348,9 @@ impl RigidBodyPlant {
         self.last = last;
         let (gyro, accel) = self.imu_of(&self.x, &last);
         self.imu.add(h, gyro, accel);
+        if let Some(g) = &mut self.gust {
+            g.advance(h);
+        }
     }
 
     /// Accepts the state after a step of size `h`: renormalises the quaternion and updates
@@ -311,6 +436,113 @@ mod tests {
             s.euler
         );
         assert!((Vector3::from(s.euler_rates) - xd_l).norm() < 1e-8);
+    }
+
+    /// A level M100 at rest at 2 m under `d`, its rotors at hover speed; the body rate and
+    /// velocity after `steps` steps of 1e-5 s.
+    fn hovering_under(d: Disturbance, steps: usize) -> (RigidBodyPlant, f64) {
+        let params = VehicleParams::m100(RotorLayout::QuadX);
+        let init = InitialState {
+            position: [0.0, 0.0, 2.0],
+            ..Default::default()
+        };
+        let mut p = RigidBodyPlant::new(params, &init).with_disturbance(d);
+        let hover = p
+            .mixer()
+            .allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
+        let cmd = ActuatorCommand {
+            rotor_speeds: hover.speeds,
+            ..Default::default()
+        };
+        let h = 1e-5;
+        for _ in 0..steps {
+            p.advance(h, 0, &mut |_| cmd);
+        }
+        (p, h * steps as f64)
+    }
+
+    #[test]
+    fn a_centre_of_mass_offset_turns_the_hover_thrust_into_a_torque() {
+        // about the CoM the thrust F = m g e₃ has the moment −c × F: ω̇ = 𝓘⁻¹ (−c × F) at rest
+        let c = Vector3::new(0.02, -0.03, 0.01);
+        let (p, t) = hovering_under(
+            Disturbance {
+                com_offset_m: c.into(),
+                ..Default::default()
+            },
+            100,
+        );
+        let params = VehicleParams::m100(RotorLayout::QuadX);
+        let f = Vector3::new(0.0, 0.0, params.weight());
+        let want = (-c.cross(&f)).component_div(&Vector3::from(params.inertia)) * t;
+        let got = Vector3::from(p.sample(0).body_rates);
+        assert!((got - want).norm() < 1e-3 * want.norm(), "{got} vs {want}");
+    }
+
+    #[test]
+    fn wind_pushes_with_its_drag_and_a_lost_rotor_drops_its_share() {
+        let wind = Wind {
+            mean_m_s: [4.0, -2.0, 0.0],
+            gust_sigma_m_s: 0.0,
+            gust_time_s: 1.0,
+            drag_n_s_m: 0.5,
+            seed: 1,
+        };
+        let (p, t) = hovering_under(
+            Disturbance {
+                wind: Some(wind),
+                ..Default::default()
+            },
+            100,
+        );
+        let m = VehicleParams::m100(RotorLayout::QuadX).mass;
+        let v = Vector3::from(p.sample(0).velocity);
+        let want = Vector3::new(4.0, -2.0, 0.0) * (0.5 / m * t);
+        assert!((v - want).norm() < 1e-3 * want.norm(), "{v} vs {want}");
+        // rotor 0 at half thrust: the total drops by 1/8 of the weight on four rotors
+        let (p, t) = hovering_under(
+            Disturbance {
+                rotor_loss: Some(RotorLoss {
+                    rotor: 0,
+                    thrust_fraction: 0.5,
+                    at_s: 0.0,
+                }),
+                ..Default::default()
+            },
+            100,
+        );
+        let vz = p.sample(0).velocity[2];
+        let want = -9.81 / 8.0 * t;
+        assert!((vz - want).abs() < 1e-3 * want.abs(), "{vz} vs {want}");
+    }
+
+    #[test]
+    fn gusts_have_their_variance_and_correlation_time() {
+        let wind = Wind {
+            mean_m_s: [0.0; 3],
+            gust_sigma_m_s: 1.5,
+            gust_time_s: 0.5,
+            drag_n_s_m: 0.3,
+            seed: 7,
+        };
+        let mut g = Gust::new(wind);
+        let h = 0.01;
+        let lag = (wind.gust_time_s / h) as usize;
+        let n = 400_000;
+        let mut x = Vec::with_capacity(n);
+        for _ in 0..n {
+            x.push(g.value[0]);
+            g.advance(h);
+        }
+        let var = x.iter().map(|v| v * v).sum::<f64>() / n as f64;
+        let cov = (0..n - lag).map(|k| x[k] * x[k + lag]).sum::<f64>() / (n - lag) as f64;
+        // ~8000 correlation times: a few per cent of sampling error
+        assert!((var.sqrt() / 1.5 - 1.0).abs() < 0.05, "σ {}", var.sqrt());
+        assert!(
+            (cov / var - (-1f64).exp()).abs() < 0.05,
+            "ρ(T) {}",
+            cov / var
+        );
     }
 
     #[test]
