@@ -3,6 +3,7 @@
 //! here they are called in order within one process and hand their samples over by value.
 
 pub mod bench_cli;
+pub mod campaign;
 pub mod csv;
 pub mod export;
 pub mod fly;

@@ -63,6 +63,25 @@ enum Command {
         #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
         live: Option<u16>,
     },
+    /// A seeded Monte Carlo robustness campaign: every run's draw of the declared
+    /// uncertainties flown by every controller, in parallel over the cores (docs/campaign.md).
+    Campaign {
+        /// Campaign file (TOML): the nominal flight, the controllers, the uncertainties.
+        #[arg(long, default_value = "configs/campaign.toml")]
+        config: PathBuf,
+        /// Output folder: campaign.json, campaign.md (the table) and the plots.
+        #[arg(long, default_value = "out/campaign")]
+        out: PathBuf,
+        /// Runs (draws), overriding the file's.
+        #[arg(long)]
+        runs: Option<usize>,
+        /// Seed, overriding the file's.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+    },
     /// Derive a flight's files (log.csv, samples.bin, timing.csv, summary.json, plots) from its
     /// recording: a folder of recording-NNN.mcap segments, or one segment file. `fly` does
     /// this at the end of every flight; after a crash, run it on what was recorded.
@@ -332,6 +351,13 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Campaign {
+            config,
+            out,
+            runs,
+            seed,
+            no_plots,
+        } => campaign(&config, &out, runs, seed, no_plots),
         Command::Top { domain, hz, frames } => cascade::top::top(domain.as_deref(), hz, frames),
         Command::Stage { stage, args } => {
             let id = match stage {
@@ -384,4 +410,67 @@ fn gains(g: GainsCommand) -> Result<()> {
 #[cfg(not(feature = "lmi"))]
 fn gains(_: GainsCommand) -> Result<()> {
     Err(gains::GainsError::NoSolver.into())
+}
+
+fn campaign(
+    config: &std::path::Path,
+    out: &std::path::Path,
+    runs: Option<usize>,
+    seed: Option<u64>,
+    no_plots: bool,
+) -> Result<()> {
+    use cascade::campaign::{self, CampaignFile};
+    let (mut c, cfg) = CampaignFile::load(config)?;
+    if let Some(n) = runs {
+        anyhow::ensure!(n >= 1, "--runs 0: allowed >= 1");
+        c.campaign.runs = n;
+    }
+    if let Some(s) = seed {
+        c.campaign.seed = s;
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let flights = (c.campaign.runs * c.campaign.controllers.len()) as u64;
+    println!(
+        "campaign {}: {} runs x {} controllers ({}), {} s each, seed {}, on {} threads",
+        config.display(),
+        c.campaign.runs,
+        c.campaign.controllers.len(),
+        c.campaign.controllers.join(", "),
+        c.campaign.duration_s,
+        c.campaign.seed,
+        rayon::current_num_threads()
+    );
+    let bar = indicatif::ProgressBar::new(flights).with_style(
+        indicatif::ProgressStyle::with_template(
+            "  {bar:40} {pos}/{len} flights, {elapsed} elapsed, eta {eta}",
+        )
+        .expect("a valid template"),
+    );
+    let start = std::time::Instant::now();
+    let report = campaign::run(&c, &cfg, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let wall = start.elapsed().as_secs_f64();
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(out.join("campaign.json"), json + "\n")?;
+    let table = campaign::table(&report);
+    let md = format!(
+        "# Campaign {}\n\n{} runs per controller, seed {}, {} s flights, errors over [{}, {}] s; {flights} flights in {wall:.0} s on {} threads.\n\n{table}",
+        config.display(),
+        c.campaign.runs,
+        c.campaign.seed,
+        c.campaign.duration_s,
+        c.campaign.window_s[0],
+        c.campaign.window_s[1],
+        rayon::current_num_threads()
+    );
+    std::fs::write(out.join("campaign.md"), md)?;
+    print!("{table}");
+    println!("  {flights} flights in {wall:.1} s");
+    let mut files = vec!["campaign.json", "campaign.md"];
+    if !no_plots {
+        cascade::plot::campaign(&report, out).map_err(|e| anyhow::anyhow!("plots: {e}"))?;
+        files.extend(["campaign_rms_cdf.png", "campaign_vs_uncertainty.png"]);
+    }
+    println!("  wrote {}/{{{}}}", out.display(), files.join(", "));
+    Ok(())
 }

@@ -330,3 +330,103 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
     root.present()?;
     Ok(())
 }
+
+/// The campaign's plots in `dir`: campaign_rms_cdf.png (the distribution of the RMS error
+/// per controller, log axis) and campaign_vs_uncertainty.png (the RMS error of every run
+/// against each drawn uncertainty, per controller). Diverged runs are left out (counted in
+/// the table).
+pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
+    register_fonts();
+    let names: Vec<&str> = r
+        .summary
+        .iter()
+        .map(|c| c.controller.as_str())
+        .collect();
+    let rms = |j: usize| -> Vec<(f64, &crate::campaign::Run)> {
+        r.runs
+            .iter()
+            .filter(|run| !run.results[j].1.diverged())
+            .map(|run| (run.results[j].1.rms_error_m.max(1e-9), run))
+            .collect()
+    };
+    let all: Vec<f64> = (0..names.len())
+        .flat_map(|j| rms(j).into_iter().map(|x| x.0))
+        .collect();
+    let lo = all.iter().copied().fold(f64::INFINITY, f64::min).min(1e-3);
+    let hi = all.iter().copied().fold(0.0, f64::max).max(lo * 10.0);
+    let (lo, hi) = (lo / 1.5, hi * 1.5);
+
+    let path = dir.join("campaign_rms_cdf.png");
+    let root = BitMapBackend::new(&path, (1000, 650)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("RMS tracking error over {} runs", r.runs.len()),
+            ("sans-serif", 20),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((lo..hi).log_scale(), 0.0..1.0)?;
+    chart
+        .configure_mesh()
+        .x_desc("RMS |e| [m]")
+        .y_desc("fraction of runs below")
+        .draw()?;
+    for (j, name) in names.iter().enumerate() {
+        let mut v: Vec<f64> = rms(j).into_iter().map(|x| x.0).collect();
+        v.sort_by(f64::total_cmp);
+        let n = r.runs.len() as f64;
+        let c = PALETTE[j % PALETTE.len()];
+        chart
+            .draw_series(LineSeries::new(
+                v.iter()
+                    .enumerate()
+                    .map(|(i, x)| (*x, (i + 1) as f64 / n)),
+                c.stroke_width(2),
+            ))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+
+    let path = dir.join("campaign_vs_uncertainty.png");
+    let root = BitMapBackend::new(&path, (1500, 1200)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let axes = crate::campaign::Draw::default().axes().map(|a| a.0);
+    for (k, area) in root.split_evenly((3, 3)).iter().enumerate() {
+        let xs: Vec<f64> = r.runs.iter().map(|run| run.parameters.axes()[k].1).collect();
+        let (xlo, xhi) = range(&[("", xs)]);
+        let mut chart = ChartBuilder::on(area)
+            .caption(axes[k], ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(55)
+            .build_cartesian_2d(xlo..xhi, (lo..hi).log_scale())?;
+        chart.configure_mesh().y_desc("RMS |e| [m]").draw()?;
+        for (j, name) in names.iter().enumerate() {
+            let c = PALETTE[j % PALETTE.len()];
+            chart
+                .draw_series(rms(j).into_iter().map(|(e, run)| {
+                    Circle::new((run.parameters.axes()[k].1, e), 2, c.mix(0.6).filled())
+                }))?
+                .label(*name)
+                .legend(move |(x, y)| Circle::new((x + 9, y), 3, c.filled()));
+        }
+        if k == 0 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}

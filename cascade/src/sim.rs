@@ -73,9 +73,26 @@ pub fn simulate(cfg: &FlightConfig) -> FlightLog {
 pub fn simulate_stages(
     cfg: &FlightConfig,
     stages: Stages,
+    observe: impl FnMut(&Record, &Stages),
+) -> FlightLog {
+    simulate_delayed(cfg, stages, 0, observe)
+}
+
+/// [`simulate_stages`] with the commands reaching the rotors `delay_cycles` control periods
+/// late (a transport or ESC latency the controllers do not know; the first command is held
+/// until the delayed ones arrive). Zero-order hold only.
+pub fn simulate_delayed(
+    cfg: &FlightConfig,
+    stages: Stages,
+    delay_cycles: usize,
     mut observe: impl FnMut(&Record, &Stages),
 ) -> FlightLog {
+    assert!(
+        delay_cycles == 0 || !cfg.controller.continuous,
+        "a command delay needs the zero-order hold"
+    );
     let mut st = stages;
+    let mut queue = std::collections::VecDeque::with_capacity(delay_cycles + 1);
     let cycles = cfg.cycles();
     let schedule = cfg.schedule();
     let h = schedule.step_s();
@@ -117,7 +134,13 @@ pub fn simulate_stages(
                 });
             }
         } else {
-            schedule.hold(&mut st.plant, k, &command);
+            queue.push_back(command);
+            let applied = if queue.len() > delay_cycles {
+                queue.pop_front().expect("not empty")
+            } else {
+                queue[0]
+            };
+            schedule.hold(&mut st.plant, k, &applied);
         }
     }
     FlightLog { records, rotors }

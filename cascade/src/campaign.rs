@@ -1,0 +1,606 @@
+//! The robustness campaign: a seeded Monte Carlo over the uncertainties a campaign file
+//! declares, every run flown by every controller on the same draw (paired), in the in-process
+//! simulator on the rigid-body plant with the flight's limits.
+//!
+//! The controllers keep the nominal model of the flight config; the draw changes only what
+//! they do not know: the plant's mass, inertia, rotor constants and motor lag, a centre of mass
+//! offset, wind with gusts, a rotor losing thrust, the sensors' noise (the filter stays tuned to
+//! the nominal noise) and a command delay. Run i draws from its own generator seeded by
+//! (seed, i), so a campaign is the same whatever the thread count or order.
+
+use crate::sim::simulate_delayed;
+use crate::summary::summarize;
+use anyhow::{Context, Result, bail, ensure};
+use config::{FlightConfig, PlantModel};
+use plant_sim::{Disturbance, Plant, RotorLoss, Wind};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardUniform};
+use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A campaign file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignFile {
+    /// What is flown, and how often.
+    pub campaign: CampaignSection,
+    /// What varies between runs; an absent entry does not vary.
+    #[serde(default)]
+    pub uncertainty: Uncertainty,
+}
+
+/// `[campaign]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignSection {
+    /// The nominal flight config, relative to the campaign file (rigid-body plant).
+    pub flight: PathBuf,
+    /// The controllers compared: `controller.outer` names (each flies every run).
+    pub controllers: Vec<String>,
+    /// Runs (draws); `--runs` overrides it.
+    pub runs: usize,
+    /// Seed of the draws; `--seed` overrides it.
+    pub seed: u64,
+    /// Flight duration, s.
+    pub duration_s: f64,
+    /// The window of the error statistics, s.
+    pub window_s: [f64; 2],
+}
+
+/// `[uncertainty]`: the ranges drawn from, uniformly. Percentages are ± about the nominal.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Uncertainty {
+    /// Plant mass, ± %.
+    pub mass_pct: Option<f64>,
+    /// Plant principal inertia, each axis ± %.
+    pub inertia_pct: Option<f64>,
+    /// Rotor thrust and moment coefficients (together, one propeller), ± %.
+    pub rotor_constant_pct: Option<f64>,
+    /// Centre of mass offset, each body axis within ± this, m.
+    pub com_offset_m: Option<f64>,
+    /// Motor time constant range, s.
+    pub rotor_time_constant_s: Option<[f64; 2]>,
+    /// Mean horizontal wind speed range, m/s (direction uniform).
+    pub wind_m_s: Option<[f64; 2]>,
+    /// Gust standard deviation per axis, m/s (with `wind_m_s`).
+    pub gust_sigma_m_s: Option<f64>,
+    /// Gust correlation time, s.
+    #[serde(default = "default_gust_time")]
+    pub gust_time_s: f64,
+    /// The drag coefficient the wind acts through, N·s/m.
+    #[serde(default = "default_wind_drag")]
+    pub wind_drag_n_s_m: f64,
+    /// Scale of the sensors' white noise (gyro, accelerometer, fixes) range.
+    pub sensor_noise_scale: Option<[f64; 2]>,
+    /// Extra command delay range, whole control periods.
+    pub delay_cycles: Option<[usize; 2]>,
+    /// Probability that a rotor loses thrust in a run.
+    pub rotor_loss_probability: Option<f64>,
+    /// Thrust left on the failing rotor, range.
+    #[serde(default = "default_loss_fraction")]
+    pub rotor_loss_fraction: [f64; 2],
+    /// When it fails, range, s.
+    #[serde(default = "default_loss_at")]
+    pub rotor_loss_at_s: [f64; 2],
+}
+
+fn default_gust_time() -> f64 {
+    2.0
+}
+fn default_wind_drag() -> f64 {
+    0.4
+}
+fn default_loss_fraction() -> [f64; 2] {
+    [0.7, 0.9]
+}
+fn default_loss_at() -> [f64; 2] {
+    [5.0, 15.0]
+}
+
+/// One run's draw: what the plant is, against the nominal.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Draw {
+    /// Plant mass / nominal − 1, %.
+    pub mass_pct: f64,
+    /// Plant inertia / nominal − 1 per axis, %.
+    pub inertia_pct: [f64; 3],
+    /// Rotor constants / nominal − 1, %.
+    pub rotor_constant_pct: f64,
+    /// Centre of mass offset, body axes, m.
+    pub com_offset_m: [f64; 3],
+    /// Motor time constant, s.
+    pub rotor_time_constant_s: f64,
+    /// Mean wind, world frame, m/s.
+    pub wind_m_s: [f64; 3],
+    /// Gust standard deviation, m/s.
+    pub gust_sigma_m_s: f64,
+    /// Sensor noise scale.
+    pub sensor_noise_scale: f64,
+    /// Extra command delay, control periods.
+    pub delay_cycles: usize,
+    /// The failing rotor, its thrust left and the time, if one fails.
+    pub rotor_loss: Option<(usize, f64, f64)>,
+    /// Seed of the gusts and of the sensors' noise.
+    pub noise_seed: u64,
+}
+
+impl Draw {
+    /// The scalar uncertainties by name, for the plots against each (|wind| as a speed).
+    pub fn axes(&self) -> [(&'static str, f64); 9] {
+        let w = self.wind_m_s;
+        [
+            ("mass mismatch [%]", self.mass_pct),
+            (
+                "inertia mismatch, mean [%]",
+                self.inertia_pct.iter().sum::<f64>() / 3.0,
+            ),
+            ("rotor constant mismatch [%]", self.rotor_constant_pct),
+            (
+                "centre of mass offset [mm]",
+                1e3 * nalgebra::Vector3::from(self.com_offset_m).norm(),
+            ),
+            ("motor time constant [ms]", 1e3 * self.rotor_time_constant_s),
+            ("mean wind [m/s]", w[0].hypot(w[1])),
+            ("sensor noise scale", self.sensor_noise_scale),
+            ("extra delay [cycles]", self.delay_cycles as f64),
+            (
+                "thrust left on a failing rotor",
+                self.rotor_loss.map_or(1.0, |l| l.1),
+            ),
+        ]
+    }
+}
+
+/// What a controller did on one run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    /// RMS ‖e‖ over the window, m.
+    pub rms_error_m: f64,
+    /// Max ‖e‖ over the window, m.
+    pub max_error_m: f64,
+    /// Max tilt over the flight, deg.
+    pub max_tilt_deg: f64,
+    /// Cycles with a rotor at a speed limit.
+    pub saturated_cycles: usize,
+    /// Peak thrust, N.
+    pub peak_thrust_n: f64,
+    /// When the flight diverged, if it did (s).
+    pub diverged_at_s: Option<f64>,
+}
+
+impl Outcome {
+    /// Diverged, or not finite.
+    pub fn diverged(&self) -> bool {
+        self.diverged_at_s.is_some() || !self.rms_error_m.is_finite()
+    }
+}
+
+/// One run: its draw and each controller's outcome (in the campaign's order).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Run {
+    /// Run number.
+    pub run: usize,
+    /// The draw.
+    pub parameters: Draw,
+    /// Per controller.
+    pub results: Vec<(String, Outcome)>,
+}
+
+/// Per controller over all runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControllerStats {
+    /// The controller.
+    pub controller: String,
+    /// Runs that diverged.
+    pub diverged: usize,
+    /// RMS error percentiles over the runs that did not: p50, p90, p99, max (m).
+    pub rms_error_m: [f64; 4],
+    /// Max error percentiles likewise (m).
+    pub max_error_m: [f64; 4],
+    /// Max tilt p50, p99 (deg).
+    pub max_tilt_deg: [f64; 2],
+    /// Peak thrust p50, p99 (N).
+    pub peak_thrust_n: [f64; 2],
+    /// Runs with any saturated cycle.
+    pub saturated_runs: usize,
+    /// Runs where it had the lowest RMS error of all controllers.
+    pub best_on: usize,
+}
+
+/// campaign.json: the same bytes for the same campaign file, runs and seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// The campaign as flown (with `--runs`, `--seed` applied).
+    pub campaign: CampaignFile,
+    /// The nominal flight config, resolved.
+    pub flight_config: String,
+    /// Per controller.
+    pub summary: Vec<ControllerStats>,
+    /// Every run.
+    pub runs: Vec<Run>,
+}
+
+impl CampaignFile {
+    /// Reads and checks a campaign file.
+    pub fn load(path: &Path) -> Result<(Self, FlightConfig)> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the campaign {}", path.display()))?;
+        let c: CampaignFile =
+            toml::from_str(&text).with_context(|| format!("in {}", path.display()))?;
+        let flight = path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(&c.campaign.flight);
+        let cfg = FlightConfig::load(&flight)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("campaign.flight = {}", c.campaign.flight.display()))?;
+        c.check(&cfg)?;
+        Ok((c, cfg))
+    }
+
+    fn check(&self, cfg: &FlightConfig) -> Result<()> {
+        let c = &self.campaign;
+        ensure!(
+            cfg.plant.model == PlantModel::RigidBody,
+            "campaign.flight: plant.model must be \"rigid_body\" (the uncertainties act on rotors and a rigid body)"
+        );
+        ensure!(
+            !cfg.controller.continuous,
+            "campaign.flight: controller.continuous must be false (the campaign flies the 1 kHz hold)"
+        );
+        ensure!(
+            !c.controllers.is_empty(),
+            "campaign.controllers is empty: name at least one law"
+        );
+        for name in &c.controllers {
+            let mut probe = cfg.clone();
+            probe.controller.outer = name.clone();
+            if let Err(e) = probe.outer_law() {
+                bail!("campaign.controllers: {e}");
+            }
+            let entry = probe.outer_law().expect("checked");
+            ensure!(
+                cfg.vehicle.linear_drag_n_s_m == 0.0 || entry.models_drag,
+                "campaign.controllers: {name} does not model the flight's vehicle.linear_drag_n_s_m"
+            );
+        }
+        ensure!(
+            c.duration_s.is_finite() && c.duration_s > 0.0 && c.duration_s <= 3600.0,
+            "campaign.duration_s = {}: allowed 0 < duration_s <= 3600",
+            c.duration_s
+        );
+        let [a, b] = c.window_s;
+        ensure!(
+            0.0 <= a && a < b && b <= c.duration_s,
+            "campaign.window_s = [{a}, {b}]: allowed 0 <= start < end <= duration_s ({})",
+            c.duration_s
+        );
+        ensure!(c.runs >= 1, "campaign.runs = 0: allowed >= 1");
+        let u = &self.uncertainty;
+        let pct = |name: &str, v: Option<f64>| -> Result<()> {
+            if let Some(v) = v {
+                ensure!(
+                    (0.0..90.0).contains(&v),
+                    "uncertainty.{name} = {v}: allowed 0 <= {name} < 90 (%)"
+                );
+            }
+            Ok(())
+        };
+        pct("mass_pct", u.mass_pct)?;
+        pct("inertia_pct", u.inertia_pct)?;
+        pct("rotor_constant_pct", u.rotor_constant_pct)?;
+        let range = |name: &str, r: Option<[f64; 2]>, lo: f64, hi: f64| -> Result<()> {
+            if let Some([a, b]) = r {
+                ensure!(
+                    lo <= a && a <= b && b <= hi,
+                    "uncertainty.{name} = [{a}, {b}]: allowed {lo} <= low <= high <= {hi}"
+                );
+            }
+            Ok(())
+        };
+        range("rotor_time_constant_s", u.rotor_time_constant_s, 0.0, 1.0)?;
+        range("wind_m_s", u.wind_m_s, 0.0, 30.0)?;
+        range("sensor_noise_scale", u.sensor_noise_scale, 0.0, 100.0)?;
+        range("rotor_loss_fraction", Some(u.rotor_loss_fraction), 0.0, 1.0)?;
+        range("rotor_loss_at_s", Some(u.rotor_loss_at_s), 0.0, c.duration_s)?;
+        if let Some([a, b]) = u.delay_cycles {
+            ensure!(
+                a <= b && b <= 100,
+                "uncertainty.delay_cycles = [{a}, {b}]: allowed 0 <= low <= high <= 100"
+            );
+        }
+        if let Some(p) = u.rotor_loss_probability {
+            ensure!(
+                (0.0..=1.0).contains(&p),
+                "uncertainty.rotor_loss_probability = {p}: allowed 0 ..= 1"
+            );
+        }
+        for (name, v) in [
+            ("com_offset_m", u.com_offset_m.unwrap_or(0.0)),
+            ("gust_sigma_m_s", u.gust_sigma_m_s.unwrap_or(0.0)),
+            ("wind_drag_n_s_m", u.wind_drag_n_s_m),
+        ] {
+            ensure!(
+                v.is_finite() && v >= 0.0,
+                "uncertainty.{name} = {v}: allowed a finite value >= 0"
+            );
+        }
+        ensure!(
+            u.gust_time_s.is_finite() && u.gust_time_s > 0.0,
+            "uncertainty.gust_time_s = {}: allowed > 0",
+            u.gust_time_s
+        );
+        Ok(())
+    }
+}
+
+/// Uniform in [a, b].
+fn uniform(rng: &mut Pcg64Mcg, a: f64, b: f64) -> f64 {
+    let u: f64 = StandardUniform.sample(rng);
+    a + (b - a) * u
+}
+
+impl Uncertainty {
+    /// Run `run`'s draw for a vehicle of `rotors` rotors and nominal motor lag `lag_s`.
+    pub fn draw(&self, seed: u64, run: usize, rotors: usize, lag_s: f64) -> Draw {
+        // one generator per run: (seed, run) → the same draw in any order
+        let mut rng = Pcg64Mcg::seed_from_u64(
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (run as u64).wrapping_add(1),
+        );
+        let r = &mut rng;
+        // every draw is taken whether used or not, so adding one uncertainty leaves the others
+        let sym = |r: &mut Pcg64Mcg, half: Option<f64>| {
+            let u = uniform(r, -1.0, 1.0);
+            half.map_or(0.0, |h| h * u)
+        };
+        let mass_pct = sym(r, self.mass_pct);
+        let inertia_pct = [0; 3].map(|_| sym(r, self.inertia_pct));
+        let rotor_constant_pct = sym(r, self.rotor_constant_pct);
+        let com_offset_m = [0; 3].map(|_| sym(r, self.com_offset_m));
+        let u = uniform(r, 0.0, 1.0);
+        let rotor_time_constant_s = self
+            .rotor_time_constant_s
+            .map_or(lag_s, |[a, b]| a + (b - a) * u);
+        let (speed, heading) = (uniform(r, 0.0, 1.0), uniform(r, 0.0, std::f64::consts::TAU));
+        let wind_m_s = self.wind_m_s.map_or([0.0; 3], |[a, b]| {
+            let v = a + (b - a) * speed;
+            [v * heading.cos(), v * heading.sin(), 0.0]
+        });
+        let u = uniform(r, 0.0, 1.0);
+        let sensor_noise_scale = self.sensor_noise_scale.map_or(1.0, |[a, b]| a + (b - a) * u);
+        let u = uniform(r, 0.0, 1.0);
+        let delay_cycles = self.delay_cycles.map_or(0, |[a, b]| {
+            (a + ((b - a + 1) as f64 * u).floor() as usize).min(b)
+        });
+        let (p, which, frac, at) = (
+            uniform(r, 0.0, 1.0),
+            uniform(r, 0.0, 1.0),
+            uniform(r, 0.0, 1.0),
+            uniform(r, 0.0, 1.0),
+        );
+        let rotor_loss = self
+            .rotor_loss_probability
+            .filter(|prob| p < *prob && rotors > 0)
+            .map(|_| {
+                let [f0, f1] = self.rotor_loss_fraction;
+                let [t0, t1] = self.rotor_loss_at_s;
+                (
+                    ((which * rotors as f64) as usize).min(rotors - 1),
+                    f0 + (f1 - f0) * frac,
+                    t0 + (t1 - t0) * at,
+                )
+            });
+        let noise_seed = rand_distr::Distribution::<u64>::sample(&StandardUniform, r);
+        Draw {
+            mass_pct,
+            inertia_pct,
+            rotor_constant_pct,
+            com_offset_m,
+            rotor_time_constant_s,
+            wind_m_s,
+            gust_sigma_m_s: if self.wind_m_s.is_some() {
+                self.gust_sigma_m_s.unwrap_or(0.0)
+            } else {
+                0.0
+            },
+            sensor_noise_scale,
+            delay_cycles,
+            rotor_loss,
+            noise_seed,
+        }
+    }
+}
+
+/// Flies `controller` on `draw` from the nominal `cfg` (duration and window set).
+pub fn fly(cfg: &FlightConfig, controller: &str, draw: &Draw, u: &Uncertainty) -> Outcome {
+    let mut nominal = cfg.clone();
+    nominal.controller.outer = controller.to_string();
+    // the plant and its sensors as drawn; the controllers and the filter as nominal
+    let mut truth = nominal.clone();
+    let v = &mut truth.vehicle;
+    let pct = |x: f64, p: f64| x * (1.0 + p / 100.0);
+    v.mass_kg = pct(v.mass_kg, draw.mass_pct);
+    for (i, p) in v.inertia_kg_m2.iter_mut().zip(draw.inertia_pct) {
+        *i = pct(*i, p);
+    }
+    let mut rotors = truth.vehicle_params().rotors;
+    rotors.thrust_coefficient = pct(rotors.thrust_coefficient, draw.rotor_constant_pct);
+    rotors.moment_coefficient = pct(rotors.moment_coefficient, draw.rotor_constant_pct);
+    rotors.time_constant_s = draw.rotor_time_constant_s;
+    truth.vehicle.rotors = Some(rotors);
+    let s = &mut truth.sensors;
+    s.seed = draw.noise_seed;
+    let k = draw.sensor_noise_scale;
+    s.gyro.noise_density *= k;
+    s.accel.noise_density *= k;
+    s.fix.position_sigma_m *= k;
+    if let Some(a) = &mut s.fix.attitude_sigma_rad {
+        *a *= k;
+    }
+    let disturbance = Disturbance {
+        com_offset_m: draw.com_offset_m,
+        wind: (draw.wind_m_s != [0.0; 3] || draw.gust_sigma_m_s > 0.0).then_some(Wind {
+            mean_m_s: draw.wind_m_s,
+            gust_sigma_m_s: draw.gust_sigma_m_s,
+            gust_time_s: u.gust_time_s,
+            drag_n_s_m: u.wind_drag_n_s_m,
+            seed: draw.noise_seed ^ 0x5EED,
+        }),
+        rotor_loss: draw.rotor_loss.map(|(rotor, thrust_fraction, at_s)| RotorLoss {
+            rotor,
+            thrust_fraction,
+            at_s,
+        }),
+    };
+    let drawn = truth.build();
+    let mut stages = nominal.build();
+    stages.plant = match drawn.plant {
+        Plant::RigidBody(p) => Plant::RigidBody(Box::new(p.with_disturbance(disturbance))),
+        other => other,
+    };
+    stages.sensors = drawn.sensors;
+    let log = simulate_delayed(&nominal, stages, draw.delay_cycles, |_, _| {});
+    let s = summarize(controller, &nominal, &log);
+    Outcome {
+        rms_error_m: s.rms_position_error_m,
+        max_error_m: s.max_position_error_m,
+        max_tilt_deg: s.max_tilt_deg,
+        saturated_cycles: s.rotors.map_or(0, |r| r.saturated_cycles),
+        peak_thrust_n: s.peak_thrust_n,
+        diverged_at_s: s.diverged_at_s,
+    }
+}
+
+/// The p-quantile (0 … 1) of sorted `v` (nearest rank); NaN when empty.
+fn quantile(v: &[f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
+/// Runs the campaign (`runs`, `seed` as given), `progress` called after each flight.
+pub fn run(
+    c: &CampaignFile,
+    cfg: &FlightConfig,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Report> {
+    let mut cfg = cfg.clone();
+    cfg.simulation.duration_s = c.campaign.duration_s;
+    cfg.summary.window_s = c.campaign.window_s;
+    let p = cfg.vehicle_params();
+    let (rotors, lag) = (p.rotors.layout.count(), p.rotors.time_constant_s);
+    let u = &c.uncertainty;
+    let names = &c.campaign.controllers;
+    let draws: Vec<Draw> = (0..c.campaign.runs)
+        .map(|i| u.draw(c.campaign.seed, i, rotors, lag))
+        .collect();
+    let flights: Vec<(usize, usize)> = (0..draws.len())
+        .flat_map(|i| (0..names.len()).map(move |j| (i, j)))
+        .collect();
+    let outcomes: Vec<Outcome> = flights
+        .par_iter()
+        .map(|&(i, j)| {
+            let o = fly(&cfg, &names[j], &draws[i], u);
+            progress();
+            o
+        })
+        .collect();
+    let runs: Vec<Run> = draws
+        .into_iter()
+        .enumerate()
+        .map(|(i, d)| Run {
+            run: i,
+            parameters: d,
+            results: (0..names.len())
+                .map(|j| (names[j].clone(), outcomes[i * names.len() + j].clone()))
+                .collect(),
+        })
+        .collect();
+    let summary = names
+        .iter()
+        .enumerate()
+        .map(|(j, name)| {
+            let ok: Vec<&Outcome> = runs
+                .iter()
+                .map(|r| &r.results[j].1)
+                .filter(|o| !o.diverged())
+                .collect();
+            let sorted = |f: fn(&Outcome) -> f64| {
+                let mut v: Vec<f64> = ok.iter().map(|o| f(o)).collect();
+                v.sort_by(f64::total_cmp);
+                v
+            };
+            let (rms, max, tilt, thrust) = (
+                sorted(|o| o.rms_error_m),
+                sorted(|o| o.max_error_m),
+                sorted(|o| o.max_tilt_deg),
+                sorted(|o| o.peak_thrust_n),
+            );
+            let q4 = |v: &[f64]| [0.5, 0.9, 0.99, 1.0].map(|p| quantile(v, p));
+            let q2 = |v: &[f64]| [0.5, 0.99].map(|p| quantile(v, p));
+            ControllerStats {
+                controller: name.clone(),
+                diverged: runs.len() - ok.len(),
+                rms_error_m: q4(&rms),
+                max_error_m: q4(&max),
+                max_tilt_deg: q2(&tilt),
+                peak_thrust_n: q2(&thrust),
+                saturated_runs: ok.iter().filter(|o| o.saturated_cycles > 0).count(),
+                best_on: runs
+                    .iter()
+                    .filter(|r| {
+                        let score = |o: &Outcome| {
+                            if o.diverged() {
+                                f64::INFINITY
+                            } else {
+                                o.rms_error_m
+                            }
+                        };
+                        let mine = score(&r.results[j].1);
+                        r.results.iter().all(|(_, o)| mine <= score(o))
+                    })
+                    .count(),
+            }
+        })
+        .collect();
+    Ok(Report {
+        campaign: c.clone(),
+        flight_config: toml::to_string(&cfg).context("writing the resolved flight config")?,
+        summary,
+        runs,
+    })
+}
+
+/// The summary table (Markdown).
+pub fn table(r: &Report) -> String {
+    let mut s = String::from(
+        "| controller | diverged | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | best on |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let n = r.runs.len();
+    for c in &r.summary {
+        let mm = |x: f64| 1e3 * x;
+        s += &format!(
+            "| {} | {} of {n} | {:.2} / {:.2} / {:.2} / {:.2} | {:.2} / {:.2} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {} of {n} |\n",
+            c.controller,
+            c.diverged,
+            mm(c.rms_error_m[0]),
+            mm(c.rms_error_m[1]),
+            mm(c.rms_error_m[2]),
+            mm(c.rms_error_m[3]),
+            mm(c.max_error_m[0]),
+            mm(c.max_error_m[2]),
+            c.max_tilt_deg[0],
+            c.max_tilt_deg[1],
+            c.peak_thrust_n[0],
+            c.peak_thrust_n[1],
+            c.saturated_runs,
+            c.best_on,
+        );
+    }
+    s
+}
