@@ -37,8 +37,16 @@ pub struct CampaignFile {
 pub struct CampaignSection {
     /// The nominal flight config, relative to the campaign file (rigid-body plant).
     pub flight: PathBuf,
-    /// The controllers compared: `controller.outer` names (each flies every run).
+    /// The controllers compared (each flies every run): `controller.outer` names, with
+    /// `+integral` for integral action of gain `integral_ki` and `+observer` for an
+    /// acceleration-error observer of bandwidth `observer_rad_s` (e.g. `se3+observer`).
     pub controllers: Vec<String>,
+    /// K_i (diagonal, 1/s³) of the `+integral` controllers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub integral_ki: Option<[f64; 3]>,
+    /// The bandwidth of the `+observer` controllers' observer, rad/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observer_rad_s: Option<f64>,
     /// Runs (draws); `--runs` overrides it.
     pub runs: usize,
     /// Seed of the draws; `--seed` overrides it.
@@ -256,16 +264,10 @@ impl CampaignFile {
             "campaign.controllers is empty: name at least one law"
         );
         for name in &c.controllers {
-            let mut probe = cfg.clone();
-            probe.controller.outer = name.clone();
-            if let Err(e) = probe.outer_law() {
-                bail!("campaign.controllers: {e}");
+            let probe = self.flight_of(cfg, name)?;
+            if let Err(e) = probe.validate() {
+                bail!("campaign.controllers: {name}: {e}");
             }
-            let entry = probe.outer_law().expect("checked");
-            ensure!(
-                cfg.vehicle.linear_drag_n_s_m == 0.0 || entry.models_drag,
-                "campaign.controllers: {name} does not model the flight's vehicle.linear_drag_n_s_m"
-            );
         }
         ensure!(
             c.duration_s.is_finite() && c.duration_s > 0.0 && c.duration_s <= 3600.0,
@@ -305,7 +307,12 @@ impl CampaignFile {
         range("wind_m_s", u.wind_m_s, 0.0, 30.0)?;
         range("sensor_noise_scale", u.sensor_noise_scale, 0.0, 100.0)?;
         range("rotor_loss_fraction", Some(u.rotor_loss_fraction), 0.0, 1.0)?;
-        range("rotor_loss_at_s", Some(u.rotor_loss_at_s), 0.0, c.duration_s)?;
+        range(
+            "rotor_loss_at_s",
+            Some(u.rotor_loss_at_s),
+            0.0,
+            c.duration_s,
+        )?;
         if let Some([a, b]) = u.delay_cycles {
             ensure!(
                 a <= b && b <= 100,
@@ -334,6 +341,41 @@ impl CampaignFile {
             u.gust_time_s
         );
         Ok(())
+    }
+}
+
+impl CampaignFile {
+    /// The nominal flight `cfg` flown by controller `name` (`LAW` or `LAW+integral`).
+    pub fn flight_of(&self, cfg: &FlightConfig, name: &str) -> Result<FlightConfig> {
+        let mut f = cfg.clone();
+        let mut parts = name.split('+');
+        f.controller.outer = parts.next().unwrap_or_default().to_string();
+        f.gains.position.ki = None;
+        f.controller.disturbance_observer_rad_s = None;
+        for addition in parts {
+            match addition {
+                "integral" => {
+                    let Some(ki) = self.campaign.integral_ki else {
+                        bail!(
+                            "campaign.controllers: {name} needs campaign.integral_ki (the diagonal of K_i)"
+                        );
+                    };
+                    f.gains.position.ki = Some(config::Gain::Diagonal(ki));
+                }
+                "observer" => {
+                    let Some(l) = self.campaign.observer_rad_s else {
+                        bail!(
+                            "campaign.controllers: {name} needs campaign.observer_rad_s (its bandwidth)"
+                        );
+                    };
+                    f.controller.disturbance_observer_rad_s = Some(l);
+                }
+                other => bail!(
+                    "campaign.controllers: {name}: unknown addition +{other} (allowed: +integral, +observer)"
+                ),
+            }
+        }
+        Ok(f)
     }
 }
 
@@ -370,7 +412,9 @@ impl Uncertainty {
             [v * heading.cos(), v * heading.sin(), 0.0]
         });
         let u = uniform(r, 0.0, 1.0);
-        let sensor_noise_scale = self.sensor_noise_scale.map_or(1.0, |[a, b]| a + (b - a) * u);
+        let sensor_noise_scale = self
+            .sensor_noise_scale
+            .map_or(1.0, |[a, b]| a + (b - a) * u);
         let u = uniform(r, 0.0, 1.0);
         let delay_cycles = self.delay_cycles.map_or(0, |[a, b]| {
             (a + ((b - a + 1) as f64 * u).floor() as usize).min(b)
@@ -414,10 +458,10 @@ impl Uncertainty {
     }
 }
 
-/// Flies `controller` on `draw` from the nominal `cfg` (duration and window set).
-pub fn fly(cfg: &FlightConfig, controller: &str, draw: &Draw, u: &Uncertainty) -> Outcome {
-    let mut nominal = cfg.clone();
-    nominal.controller.outer = controller.to_string();
+/// Flies `nominal` (the flight config of one controller, duration and window set) on `draw`.
+pub fn fly(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> Outcome {
+    let nominal = nominal.clone();
+    let controller = nominal.controller.outer.clone();
     // the plant and its sensors as drawn; the controllers and the filter as nominal
     let mut truth = nominal.clone();
     let v = &mut truth.vehicle;
@@ -449,11 +493,13 @@ pub fn fly(cfg: &FlightConfig, controller: &str, draw: &Draw, u: &Uncertainty) -
             drag_n_s_m: u.wind_drag_n_s_m,
             seed: draw.noise_seed ^ 0x5EED,
         }),
-        rotor_loss: draw.rotor_loss.map(|(rotor, thrust_fraction, at_s)| RotorLoss {
-            rotor,
-            thrust_fraction,
-            at_s,
-        }),
+        rotor_loss: draw
+            .rotor_loss
+            .map(|(rotor, thrust_fraction, at_s)| RotorLoss {
+                rotor,
+                thrust_fraction,
+                at_s,
+            }),
     };
     let drawn = truth.build();
     let mut stages = nominal.build();
@@ -463,7 +509,7 @@ pub fn fly(cfg: &FlightConfig, controller: &str, draw: &Draw, u: &Uncertainty) -
     };
     stages.sensors = drawn.sensors;
     let log = simulate_delayed(&nominal, stages, draw.delay_cycles, |_, _| {});
-    let s = summarize(controller, &nominal, &log);
+    let s = summarize(&controller, &nominal, &log);
     Outcome {
         rms_error_m: s.rms_position_error_m,
         max_error_m: s.max_position_error_m,
@@ -484,11 +530,7 @@ fn quantile(v: &[f64], p: f64) -> f64 {
 }
 
 /// Runs the campaign (`runs`, `seed` as given), `progress` called after each flight.
-pub fn run(
-    c: &CampaignFile,
-    cfg: &FlightConfig,
-    progress: &(dyn Fn() + Sync),
-) -> Result<Report> {
+pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -> Result<Report> {
     let mut cfg = cfg.clone();
     cfg.simulation.duration_s = c.campaign.duration_s;
     cfg.summary.window_s = c.campaign.window_s;
@@ -502,10 +544,14 @@ pub fn run(
     let flights: Vec<(usize, usize)> = (0..draws.len())
         .flat_map(|i| (0..names.len()).map(move |j| (i, j)))
         .collect();
+    let configs = names
+        .iter()
+        .map(|n| c.flight_of(&cfg, n))
+        .collect::<Result<Vec<_>>>()?;
     let outcomes: Vec<Outcome> = flights
         .par_iter()
         .map(|&(i, j)| {
-            let o = fly(&cfg, &names[j], &draws[i], u);
+            let o = fly(&configs[j], &draws[i], u);
             progress();
             o
         })

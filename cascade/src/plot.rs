@@ -337,11 +337,7 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
 /// the table).
 pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
     register_fonts();
-    let names: Vec<&str> = r
-        .summary
-        .iter()
-        .map(|c| c.controller.as_str())
-        .collect();
+    let names: Vec<&str> = r.summary.iter().map(|c| c.controller.as_str()).collect();
     let rms = |j: usize| -> Vec<(f64, &crate::campaign::Run)> {
         r.runs
             .iter()
@@ -380,9 +376,7 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
         let c = PALETTE[j % PALETTE.len()];
         chart
             .draw_series(LineSeries::new(
-                v.iter()
-                    .enumerate()
-                    .map(|(i, x)| (*x, (i + 1) as f64 / n)),
+                v.iter().enumerate().map(|(i, x)| (*x, (i + 1) as f64 / n)),
                 c.stroke_width(2),
             ))?
             .label(*name)
@@ -401,7 +395,11 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
     root.fill(&WHITE)?;
     let axes = crate::campaign::Draw::default().axes().map(|a| a.0);
     for (k, area) in root.split_evenly((3, 3)).iter().enumerate() {
-        let xs: Vec<f64> = r.runs.iter().map(|run| run.parameters.axes()[k].1).collect();
+        let xs: Vec<f64> = r
+            .runs
+            .iter()
+            .map(|run| run.parameters.axes()[k].1)
+            .collect();
         let (xlo, xhi) = range(&[("", xs)]);
         let mut chart = ChartBuilder::on(area)
             .caption(axes[k], ("sans-serif", 16))

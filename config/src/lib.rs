@@ -274,11 +274,21 @@ impl FlightConfig {
                 EstimatorKind::Truth => Estimator::Truth(PassThrough::new()),
                 EstimatorKind::Eskf => Estimator::Eskf(Box::new(Eskf::new(self.eskf_params()))),
             },
-            outer: OuterLoop::new(law, self.trajectory.build(), self.trajectory.yaw_rad())
-                .with_limits(outer_loop::CommandLimits {
-                    max_tilt_rad: self.controller.max_tilt_deg.map(f64::to_radians),
-                    max_thrust_n: self.controller.max_thrust_n,
-                }),
+            outer: {
+                let o = OuterLoop::new(law, self.trajectory.build(), self.trajectory.yaw_rad())
+                    .with_limits(outer_loop::CommandLimits {
+                        max_tilt_rad: self.controller.max_tilt_deg.map(f64::to_radians),
+                        max_thrust_n: self.controller.max_thrust_n,
+                    });
+                let o = match &self.gains.position.ki {
+                    Some(ki) => o.with_integral(ki.matrix()),
+                    None => o,
+                };
+                match self.controller.disturbance_observer_rad_s {
+                    Some(l) => o.with_observer(l),
+                    None => o,
+                }
+            },
             inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer).with_law(entry.inner),
         }
     }
@@ -390,6 +400,7 @@ impl GainPair {
         Self {
             kp: Some(kp),
             kv: Some(kv),
+            ki: None,
             synthesize: None,
             resolved: Some(PdGains {
                 kp: kp.matrix(),

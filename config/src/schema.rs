@@ -644,7 +644,17 @@ pub struct ControllerConfig {
     /// `THRUST_SATURATED` when it acts. Refused below the hover thrust m g.
     #[serde(default)]
     pub max_thrust_n: Option<f64>,
+    /// An acceleration-error observer of this bandwidth, rad/s, in the outer loop
+    /// (`outer_loop::Observer`: it estimates what the vehicle accelerates beyond the law's
+    /// model and subtracts it; zero on the nominal model). Absent: none. Needs the
+    /// zero-order hold.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance_observer_rad_s: Option<f64>,
 }
+
+/// The most bandwidth an observer may have against the control rate (rad/s per Hz): a tenth
+/// of the rate keeps its one-period delay small.
+pub const MAX_OBSERVER_BANDWIDTH_PER_HZ: f64 = 0.1;
 
 fn default_rate() -> f64 {
     1000.0
@@ -686,6 +696,11 @@ pub struct GainPair {
     /// K_v.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kv: Option<Gain>,
+    /// K_i, position loop only: integral action on the position error (`outer_loop::Integral`;
+    /// the error then obeys e⃛ = −K_v ë − K_p ė − K_i e on the nominal model). Needs the
+    /// zero-order hold (`controller.continuous = false`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ki: Option<Gain>,
     /// Specifications for Theorem 1 synthesis (Remark 2) instead of `kp`/`kv`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub synthesize: Option<gains::Spec>,

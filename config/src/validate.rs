@@ -35,6 +35,39 @@ fn finite(field: &str, v: &[f64]) -> R {
     }
 }
 
+/// K_i with K_p, K_v: finite, and the third-order error dynamics
+/// e⃛ = −K_v ë − K_p ė − K_i e stable.
+fn integral(field: &str, g: &GainPair, ki: &nalgebra::Matrix3<f64>) -> R {
+    finite(&format!("{field}.ki"), ki.as_slice())?;
+    let pd = g.pd();
+    let mut a = nalgebra::SMatrix::<f64, 9, 9>::zeros();
+    let i3 = nalgebra::Matrix3::identity();
+    a.fixed_view_mut::<3, 3>(0, 3).copy_from(&i3);
+    a.fixed_view_mut::<3, 3>(3, 6).copy_from(&i3);
+    a.fixed_view_mut::<3, 3>(6, 0).copy_from(&(-ki));
+    a.fixed_view_mut::<3, 3>(6, 3).copy_from(&(-pd.kp));
+    a.fixed_view_mut::<3, 3>(6, 6).copy_from(&(-pd.kv));
+    let largest = nalgebra::Schur::try_new(a, f64::EPSILON, 100_000)
+        .map(|s| {
+            s.complex_eigenvalues()
+                .iter()
+                .map(|c| c.re)
+                .fold(f64::NEG_INFINITY, f64::max)
+        })
+        .unwrap_or(f64::NAN);
+    if largest < 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(
+            format!("{field}.ki"),
+            format!("{:?}", ki.as_slice()),
+            format!(
+                "with kp and kv the error dynamics e''' = -Kv e'' - Kp e' - Ki e must be stable (per axis 0 < ki < kp kv); largest Re = {largest:.4}"
+            ),
+        ))
+    }
+}
+
 fn gains(field: &str, g: &GainPair) -> R {
     let Some(pd) = g.resolved else {
         return Err(ConfigError::invalid(
@@ -197,6 +230,17 @@ impl FlightConfig {
                 ));
             }
         }
+        if let Some(l) = c.disturbance_observer_rad_s {
+            let max = crate::schema::MAX_OBSERVER_BANDWIDTH_PER_HZ * c.rate_hz;
+            range("controller.disturbance_observer_rad_s", l, 0.0, max, false)?;
+            if c.continuous {
+                return Err(ConfigError::invalid(
+                    "controller.disturbance_observer_rad_s",
+                    l,
+                    "the observer advances once per control cycle: it needs controller.continuous = false",
+                ));
+            }
+        }
         let ratio = 1.0 / (c.rate_hz * p.step_s);
         if ratio < 0.999_999 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ConfigError::invalid(
@@ -246,6 +290,23 @@ impl FlightConfig {
 
         gains("gains.position", &self.gains.position)?;
         gains("gains.attitude", &self.gains.attitude)?;
+        if self.gains.attitude.ki.is_some() {
+            return Err(ConfigError::invalid(
+                "gains.attitude.ki",
+                "given",
+                "integral action is for the position loop only (gains.position.ki)",
+            ));
+        }
+        if let Some(ki) = &self.gains.position.ki {
+            integral("gains.position", &self.gains.position, &ki.matrix())?;
+            if self.controller.continuous {
+                return Err(ConfigError::invalid(
+                    "gains.position.ki",
+                    "given",
+                    "the integral advances once per control cycle: it needs controller.continuous = false",
+                ));
+            }
+        }
 
         Ok(())
     }

@@ -96,6 +96,13 @@ pub trait Law: std::fmt::Debug + Send + Sync {
     /// ([`limits`]).
     fn evaluate_limited(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput;
 
+    /// The acceleration the law's model gives the vehicle at `k` under body force
+    /// `force_body`: R(ξ) U / m − g e₃ (a law that models more, such as drag, says so).
+    fn model_accel(&self, k: &Kinematic, force_body: &Vector3<f64>) -> Vector3<f64> {
+        let (m, g) = self.mass_g();
+        vehicle::kinematics::rotation(&k.xi) * force_body / m - Vector3::z() * g
+    }
+
     /// The exact law, no limits (the paper's).
     fn evaluate(&self, k: &Kinematic, r: &Reference) -> LawOutput {
         self.evaluate_limited(k, r, &CommandLimits::default())
@@ -173,7 +180,46 @@ pub struct OuterLoop {
     yaw: f64,
     sequence: u64,
     limits: CommandLimits,
+    integral: Option<Integral>,
+    observer: Option<Observer>,
 }
+
+/// An acceleration-error observer: what the vehicle's acceleration does beyond what the law's
+/// command gives on the model (a mass or thrust error, wind, a weak rotor), estimated from the
+/// estimate's velocity and subtracted from v. With ζ the velocity the model predicts,
+/// ζ̇ = a_model + d̂ and d̂ = L (η̇ − ζ), so d̂̇ = L (d − d̂): d̂ is the true disturbance d through
+/// a first-order low-pass of bandwidth L. The laws add a = −d̂ to v and d̂ to their model's η̈
+/// (ȧ, ä and ḋ̂ taken as 0: d̂ is slow against the attitude loop), so that ξ̇_d, ξ̈_d settle when
+/// the vehicle does. On the nominal model d = 0 and d̂ stays 0: the law is exact as before. ‖d̂‖ stays within [`MAX_INTEGRAL_ACCEL`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observer {
+    /// Bandwidth L, rad/s.
+    pub bandwidth: f64,
+    /// The disturbance estimate d̂, m/s².
+    pub d_hat: Vector3<f64>,
+    zeta: Vector3<f64>,
+    a_model: Vector3<f64>,
+    last_t: Option<f64>,
+}
+
+/// Integral action on the position error: z = ∫e dt, and the laws add a = K_i z (with
+/// ȧ = K_i e, ä = K_i ė) to v, so that on the nominal model the error obeys the linear
+/// e⃛ = −K_v ë − K_p ė − K_i e exactly (stable iff the Routh–Hurwitz conditions hold; for
+/// diagonal gains k_v k_p > k_i > 0 per axis). z advances once per cycle, not while a command
+/// limit acts or the input is invalid (no wind-up), and ‖K_i z‖ stays within
+/// [`MAX_INTEGRAL_ACCEL`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Integral {
+    /// K_i, 1/s³.
+    pub ki: nalgebra::Matrix3<f64>,
+    /// z = ∫e dt, m·s.
+    pub z: Vector3<f64>,
+    last_t: Option<f64>,
+}
+
+/// The most acceleration the integral may ask, m/s² (about 0.3 g: a 30 % mass error or a
+/// strong wind).
+pub const MAX_INTEGRAL_ACCEL: f64 = 3.0;
 
 impl OuterLoop {
     /// A stage flying `trajectory` at constant yaw `yaw` with `law`.
@@ -184,7 +230,42 @@ impl OuterLoop {
             yaw,
             sequence: 0,
             limits: CommandLimits::default(),
+            integral: None,
+            observer: None,
         }
+    }
+
+    /// The same stage with an acceleration-error observer of bandwidth `bandwidth` rad/s
+    /// ([`Observer`]).
+    pub fn with_observer(mut self, bandwidth: f64) -> Self {
+        self.observer = Some(Observer {
+            bandwidth,
+            d_hat: Vector3::zeros(),
+            zeta: Vector3::zeros(),
+            a_model: Vector3::zeros(),
+            last_t: None,
+        });
+        self
+    }
+
+    /// The observer's state, if the stage has one.
+    pub fn observer(&self) -> Option<&Observer> {
+        self.observer.as_ref()
+    }
+
+    /// The same stage with integral action of gain `ki` ([`Integral`]).
+    pub fn with_integral(mut self, ki: nalgebra::Matrix3<f64>) -> Self {
+        self.integral = Some(Integral {
+            ki,
+            z: Vector3::zeros(),
+            last_t: None,
+        });
+        self
+    }
+
+    /// The integral action's state, if the stage has one.
+    pub fn integral(&self) -> Option<&Integral> {
+        self.integral.as_ref()
     }
 
     /// The same stage, never commanding beyond `limits`.
@@ -202,8 +283,19 @@ impl OuterLoop {
     /// calls it inside the integrator).
     pub fn evaluate(&self, state: &StateEstimate) -> AttitudeSetpoint {
         let t = state.header.t;
-        let r = self.reference(t);
+        let mut r = self.reference(t);
         let k = Kinematic::from(state);
+        if let Some(i) = &self.integral {
+            r.feedback = [
+                i.ki * i.z,
+                i.ki * (r.pos[0] - k.eta),
+                i.ki * (r.pos[1] - k.eta_dot),
+            ];
+        }
+        if let Some(o) = &self.observer {
+            r.feedback[0] -= o.d_hat;
+            r.accel_error = o.d_hat;
+        }
         let (mut out, invalid) = if k.is_finite() && t.is_finite() {
             (self.law.evaluate_limited(&k, &r, &self.limits), false)
         } else {
@@ -244,6 +336,43 @@ impl OuterLoop {
     pub fn step(&mut self, state: &StateEstimate) -> AttitudeSetpoint {
         let out = self.evaluate(state);
         self.sequence += 1;
+        if let Some(i) = &mut self.integral {
+            let t = state.header.t;
+            let held = flags::TILT_SATURATED | flags::THRUST_SATURATED | flags::INVALID_INPUT;
+            let e = Vector3::from(out.position_error);
+            if let Some(last) = i.last_t
+                && out.header.flags & held == 0
+                && t > last
+                && e.iter().all(|x| x.is_finite())
+            {
+                i.z += e * (t - last);
+                let a = (i.ki * i.z).norm();
+                if a > MAX_INTEGRAL_ACCEL {
+                    i.z *= MAX_INTEGRAL_ACCEL / a;
+                }
+            }
+            i.last_t = Some(t);
+        }
+        if let Some(o) = &mut self.observer {
+            let k = Kinematic::from(state);
+            if k.is_finite() && state.header.t.is_finite() {
+                let t = state.header.t;
+                match o.last_t {
+                    // the model's acceleration under the command held over the last period
+                    Some(last) if t > last => o.zeta += (o.a_model + o.d_hat) * (t - last),
+                    Some(_) => {}
+                    None => o.zeta = k.eta_dot,
+                }
+                o.d_hat = (k.eta_dot - o.zeta) * o.bandwidth;
+                if o.d_hat.norm() > MAX_INTEGRAL_ACCEL {
+                    o.d_hat *= MAX_INTEGRAL_ACCEL / o.d_hat.norm();
+                    // keep ζ consistent with the clamped estimate
+                    o.zeta = k.eta_dot - o.d_hat / o.bandwidth;
+                }
+                o.a_model = self.law.model_accel(&k, &Vector3::from(out.force_body));
+                o.last_t = Some(t);
+            }
+        }
         out
     }
 

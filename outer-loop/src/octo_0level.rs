@@ -50,7 +50,7 @@ impl Law for Octo0Level {
     /// ([`crate::limits`]); inside the limit, bit for bit the exact law.
     fn evaluate_limited(&self, k: &Kinematic, r: &Reference, limits: &CommandLimits) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
-        let v = r.pos[2] + kp * (r.pos[0] - k.eta) + kv * (r.pos[1] - k.eta_dot);
+        let v = r.pos[2] + kp * (r.pos[0] - k.eta) + kv * (r.pos[1] - k.eta_dot) + r.feedback[0];
         let w = v + Vector3::z() * self.g;
         let limits = limits.thrust_only();
         let cut = limits.allocate(self.mass, self.g, w.map(Jet::constant).into());

@@ -124,7 +124,7 @@ impl Law for Octo1Level {
         let PdGains { kp, kv } = self.gains;
         let e = r.pos[0] - k.eta;
         let e_dot = r.pos[1] - k.eta_dot;
-        let mut v0 = r.pos[2] + kp * e + kv * e_dot;
+        let mut v0 = r.pos[2] + kp * e + kv * e_dot + r.feedback[0];
         let tilt_cut = limits.max_tilt_rad.filter(|a| v0.z.abs() > *a);
         if let Some(a) = tilt_cut {
             v0.z = a.copysign(v0.z);
@@ -224,13 +224,13 @@ impl Octo1Level {
     ) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let e_dot = r.pos[1] - k.eta_dot;
-        let e_ddot = r.pos[2] - eta_ddot;
-        let mut v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
+        let e_ddot = r.pos[2] - eta_ddot - r.accel_error;
+        let mut v1 = r.pos[3] + kp * e_dot + kv * e_ddot + r.feedback[1];
         if held {
             v1.z = 0.0;
         }
         let e_dddot = r.pos[3] - jerk(v1);
-        let mut v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
+        let mut v2 = r.pos[4] + kp * e_ddot + kv * e_dddot + r.feedback[2];
         if held {
             v2.z = 0.0;
         }

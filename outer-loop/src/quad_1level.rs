@@ -90,6 +90,13 @@ impl Law for Quad1Level {
         (self.mass, self.g)
     }
 
+    /// (28) with the linear drag the law models.
+    fn model_accel(&self, k: &Kinematic, force_body: &Vector3<f64>) -> Vector3<f64> {
+        vehicle::kinematics::rotation(&k.xi) * force_body / self.mass
+            - Vector3::z() * self.g
+            - k.eta_dot * self.drag
+    }
+
     /// Evaluates the law at state `k` and reference `r` within `limits`: bit for bit the
     /// exact law while w is within them, else the attitude and thrust of the specific force
     /// cut back altitude first ([`crate::limits`]), with the exact derivatives of that.
@@ -98,7 +105,7 @@ impl Law for Quad1Level {
         let PdGains { kp, kv } = self.gains;
         let e = r.pos[0] - k.eta;
         let e_dot = r.pos[1] - k.eta_dot;
-        let v0 = r.pos[2] + kp * e + kv * e_dot;
+        let v0 = r.pos[2] + kp * e + kv * e_dot + r.feedback[0];
         let d = self.drag;
         // the drag's share of w and of its derivatives (no arithmetic without drag: the
         // paper's law bit for bit)
@@ -124,9 +131,10 @@ impl Law for Quad1Level {
             (false, Some(a)) => m * flown_thrust(&a.w, b3z).v,
         };
         // order of NOTES.md: v → u → ë → v̇ → u̇ → e⃛ → v̈
-        let eta_ddot = with_drag(Vector3::from(quadrotor_accel(m, g, xi, u0)), -k.eta_dot);
+        let eta_ddot =
+            with_drag(Vector3::from(quadrotor_accel(m, g, xi, u0)), -k.eta_dot) + r.accel_error;
         let e_ddot = r.pos[2] - eta_ddot;
-        let v1 = r.pos[3] + kp * e_dot + kv * e_ddot;
+        let v1 = r.pos[3] + kp * e_dot + kv * e_ddot + r.feedback[1];
         let w1 = with_drag(v1, eta_ddot);
         // the same regime as u0 (it is chosen on the values, which are w0's)
         let u1 = match (
@@ -141,7 +149,7 @@ impl Law for Quad1Level {
         let jerk = quadrotor_accel(m, g, xi_jet, Jet::new(u0, u1, 0.0)).map(|a| a.d);
         let jerk = with_drag(Vector3::from(jerk), -eta_ddot);
         let e_dddot = r.pos[3] - jerk;
-        let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot;
+        let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot + r.feedback[2];
         let w2 = with_drag(v2, jerk);
         let w = jet3(w0.into(), w1.into(), w2.into());
         let (w, limit_flags) = match cut(w) {

@@ -10,6 +10,14 @@ pub struct Reference {
     pub pos: [Vector3<f64>; 5],
     /// [ψ_d, ψ̇_d, ψ̈_d].
     pub yaw: [f64; 3],
+    /// A term a added to every law's v = η̈_d + K_p e + K_v ė, with ȧ and ä for the exact
+    /// ξ̇_d, ξ̈_d: the position loop's integral action a = K_i ∫e (zero without one).
+    pub feedback: [Vector3<f64>; 3],
+    /// What the vehicle accelerates beyond the law's model, m/s²: the laws add it to the
+    /// model's η̈ where they need ë and e⃛ for ξ̇_d, ξ̈_d (an observer's estimate d̂; zero
+    /// without one). A model that misses a steady force otherwise feeds the inner loop a
+    /// ξ̇_d that never settles.
+    pub accel_error: Vector3<f64>,
 }
 
 /// sin(ω t) and cos(ω t) terms of a sum of sinusoids: `sin · sin(ω t) + cos · cos(ω t)`.
@@ -188,6 +196,8 @@ impl Trajectory {
         Reference {
             pos,
             yaw: [yaw, 0.0, 0.0],
+            feedback: [Vector3::zeros(); 3],
+            accel_error: Vector3::zeros(),
         }
     }
 }
