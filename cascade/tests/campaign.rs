@@ -1,0 +1,142 @@
+//! The robustness campaign: reproducible from its seed, and the uncertainties it draws reach
+//! the plant as their closed forms say (steady hover offsets under a mass error and a wind),
+//! which integral action and the acceleration-error observer remove.
+
+use cascade::campaign::{self, CampaignFile, Draw, Uncertainty};
+use config::{FlightConfig, TrajectoryConfig};
+use std::path::Path;
+
+fn root() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+/// The shipped campaign, cut to `runs` short flights.
+fn shipped(runs: usize, seed: u64) -> (CampaignFile, FlightConfig) {
+    let (mut c, cfg) = CampaignFile::load(&root().join("configs/campaign.toml")).unwrap();
+    c.campaign.runs = runs;
+    c.campaign.seed = seed;
+    c.campaign.duration_s = 3.0;
+    c.campaign.window_s = [1.0, 3.0];
+    c.uncertainty.rotor_loss_at_s = [1.0, 2.0];
+    (c, cfg)
+}
+
+#[test]
+fn a_campaign_is_the_same_from_the_same_seed_and_another_from_another() {
+    let (c, cfg) = shipped(3, 11);
+    let json =
+        |c: &CampaignFile| serde_json::to_string(&campaign::run(c, &cfg, &|| {}).unwrap()).unwrap();
+    let (a, b) = (json(&c), json(&c));
+    assert_eq!(a, b, "same campaign file and seed, different campaign.json");
+    let (other, _) = shipped(3, 12);
+    assert_ne!(a, json(&other), "another seed drew the same runs");
+    // every run flown by every controller, each with its own outcome
+    let r: campaign::Report = serde_json::from_str(&a).unwrap();
+    assert_eq!(r.runs.len(), 3);
+    assert!(
+        r.runs
+            .iter()
+            .all(|run| run.results.len() == c.campaign.controllers.len())
+    );
+    // a run's draw does not depend on how many runs there are
+    let (five, _) = shipped(5, 11);
+    let r5 = campaign::run(&five, &cfg, &|| {}).unwrap();
+    assert_eq!(r5.runs[..3], r.runs[..]);
+}
+
+#[test]
+fn draws_stay_within_the_declared_ranges() {
+    let (c, _) = shipped(1, 3);
+    let u = &c.uncertainty;
+    for run in 0..500 {
+        let d = u.draw(3, run, 4, 0.035);
+        assert!(d.mass_pct.abs() <= u.mass_pct.unwrap());
+        assert!(
+            d.inertia_pct
+                .iter()
+                .all(|p| p.abs() <= u.inertia_pct.unwrap())
+        );
+        let [a, b] = u.rotor_time_constant_s.unwrap();
+        assert!((a..=b).contains(&d.rotor_time_constant_s));
+        let [a, b] = u.wind_m_s.unwrap();
+        assert!((a..=b + 1e-12).contains(&d.wind_m_s[0].hypot(d.wind_m_s[1])));
+        let [a, b] = u.delay_cycles.unwrap();
+        assert!((a..=b).contains(&d.delay_cycles));
+        if let Some((rotor, left, at)) = d.rotor_loss {
+            assert!(rotor < 4);
+            assert!((u.rotor_loss_fraction[0]..=u.rotor_loss_fraction[1]).contains(&left));
+            assert!((u.rotor_loss_at_s[0]..=u.rotor_loss_at_s[1]).contains(&at));
+        }
+    }
+}
+
+/// The default vehicle hovering at (0, 0, 2) m, controller `name` (with the shipped
+/// campaign's K_i and observer), under `draw`: the RMS error over [20, 25] s.
+fn hover_error(name: &str, draw: &Draw) -> f64 {
+    let (c, mut cfg) = shipped(1, 1);
+    cfg.trajectory = TrajectoryConfig::Hover {
+        position_m: [0.0, 0.0, 2.0],
+        yaw_rad: 0.0,
+    };
+    cfg.plant.initial.position_m = [0.0, 0.0, 2.0];
+    cfg.estimator.kind = config::EstimatorKind::Truth;
+    cfg.simulation.duration_s = 25.0;
+    cfg.summary.window_s = [20.0, 25.0];
+    let flight = c.flight_of(&cfg, name).unwrap();
+    let u = Uncertainty {
+        wind_drag_n_s_m: 0.4,
+        ..Default::default()
+    };
+    campaign::fly(&flight, draw, &u).rms_error_m
+}
+
+#[test]
+fn a_mass_error_and_a_wind_leave_the_closed_form_hover_offsets_which_integral_and_observer_remove()
+{
+    let cfg = FlightConfig::load(&root().join("configs/default.toml")).unwrap();
+    let (m, g) = (cfg.vehicle.mass_kg, cfg.vehicle.gravity_m_s2);
+    let kp = cfg.gains.position.pd().kp;
+    let nominal = Draw {
+        rotor_time_constant_s: 0.035,
+        sensor_noise_scale: 1.0,
+        ..Default::default()
+    };
+    // 20 % heavier than the model: (m̂/m)(g + k_p,z e_z) = g, so e_z = g (m/m̂ − 1) / k_p,z
+    let heavy = Draw {
+        mass_pct: 20.0,
+        ..nominal.clone()
+    };
+    let want = g * 0.2 / kp[(2, 2)];
+    // a 5 m/s wind along x through c = 0.4 N s/m, d = c v_w / m: the model, blind to it,
+    // believes the vehicle tilted against it accelerates by −d, so its exact derivatives ask
+    // θ̇_d = K_v d / g and θ̈_d = K_p d / g for ever; the attitude loop then holds
+    // θ_d − θ = −(K_vξ K_v + K_p) d / (g K_pξ), and the hover offset is not d / K_p but
+    // e_x = (d / K_p) (1 + (K_vξ K_v + K_p) / K_pξ): model-based exactness made it 41 % worse
+    let windy = Draw {
+        wind_m_s: [5.0, 0.0, 0.0],
+        ..nominal.clone()
+    };
+    let att = cfg.gains.attitude.pd();
+    let (kp_xi, kv_xi) = (att.kp[(1, 1)], att.kv[(1, 1)]);
+    let (kpx, kvx) = (kp[(0, 0)], cfg.gains.position.pd().kv[(0, 0)]);
+    let want_wind = 0.4 * 5.0 / m / kpx * (1.0 + (kv_xi * kvx + kpx) / kp_xi);
+    for law in ["quad_1level", "se3"] {
+        let e = hover_error(law, &heavy);
+        assert!(
+            (e / want - 1.0).abs() < 0.01,
+            "{law}: {e} m, closed form {want} m"
+        );
+        let e = hover_error(law, &windy);
+        assert!(
+            (e / want_wind - 1.0).abs() < 0.01,
+            "{law}: {e} m, closed form {want_wind} m"
+        );
+        for fix in ["+integral", "+observer"] {
+            let name = format!("{law}{fix}");
+            for (what, d) in [("mass", &heavy), ("wind", &windy)] {
+                let e = hover_error(&name, d);
+                assert!(e < 1e-3, "{name} under the {what} error: {e} m");
+            }
+        }
+    }
+}
