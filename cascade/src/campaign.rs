@@ -175,14 +175,30 @@ pub struct Outcome {
     pub saturated_cycles: usize,
     /// Peak thrust, N.
     pub peak_thrust_n: f64,
-    /// When the flight diverged, if it did (s).
+    /// When the flight diverged (non-finite), if it did (s).
     pub diverged_at_s: Option<f64>,
+    /// Lost control ([`Outcome::is_lost`]).
+    pub lost: bool,
 }
 
+/// A run whose vehicle tilts this far has lost control (it is upside down), deg.
+pub const LOST_TILT_DEG: f64 = 90.0;
+/// A run whose error in the window exceeds this has lost its path, m.
+pub const LOST_ERROR_M: f64 = 5.0;
+
 impl Outcome {
-    /// Diverged, or not finite.
-    pub fn diverged(&self) -> bool {
-        self.diverged_at_s.is_some() || !self.rms_error_m.is_finite()
+    /// Lost control, as recorded.
+    pub fn lost(&self) -> bool {
+        self.lost
+    }
+
+    /// Lost control: not finite, diverged, upside down ([`LOST_TILT_DEG`]) or off the path
+    /// by more than [`LOST_ERROR_M`].
+    pub fn is_lost(&self) -> bool {
+        self.diverged_at_s.is_some()
+            || !self.rms_error_m.is_finite()
+            || self.max_tilt_deg >= LOST_TILT_DEG
+            || self.max_error_m > LOST_ERROR_M
     }
 }
 
@@ -202,8 +218,8 @@ pub struct Run {
 pub struct ControllerStats {
     /// The controller.
     pub controller: String,
-    /// Runs that diverged.
-    pub diverged: usize,
+    /// Runs that lost control ([`Outcome::lost`]).
+    pub lost: usize,
     /// RMS error percentiles over the runs that did not: p50, p90, p99, max (m).
     pub rms_error_m: [f64; 4],
     /// Max error percentiles likewise (m).
@@ -212,7 +228,7 @@ pub struct ControllerStats {
     pub max_tilt_deg: [f64; 2],
     /// Peak thrust p50, p99 (N).
     pub peak_thrust_n: [f64; 2],
-    /// Runs with any saturated cycle.
+    /// Runs with any saturated cycle (of those that kept control).
     pub saturated_runs: usize,
     /// Runs where it had the lowest RMS error of all controllers.
     pub best_on: usize,
@@ -510,13 +526,18 @@ pub fn fly(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> Outcome {
     stages.sensors = drawn.sensors;
     let log = simulate_delayed(&nominal, stages, draw.delay_cycles, |_, _| {});
     let s = summarize(&controller, &nominal, &log);
-    Outcome {
+    let o = Outcome {
         rms_error_m: s.rms_position_error_m,
         max_error_m: s.max_position_error_m,
         max_tilt_deg: s.max_tilt_deg,
         saturated_cycles: s.rotors.map_or(0, |r| r.saturated_cycles),
         peak_thrust_n: s.peak_thrust_n,
         diverged_at_s: s.diverged_at_s,
+        lost: false,
+    };
+    Outcome {
+        lost: o.is_lost(),
+        ..o
     }
 }
 
@@ -574,7 +595,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
             let ok: Vec<&Outcome> = runs
                 .iter()
                 .map(|r| &r.results[j].1)
-                .filter(|o| !o.diverged())
+                .filter(|o| !o.lost())
                 .collect();
             let sorted = |f: fn(&Outcome) -> f64| {
                 let mut v: Vec<f64> = ok.iter().map(|o| f(o)).collect();
@@ -591,7 +612,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
             let q2 = |v: &[f64]| [0.5, 0.99].map(|p| quantile(v, p));
             ControllerStats {
                 controller: name.clone(),
-                diverged: runs.len() - ok.len(),
+                lost: runs.len() - ok.len(),
                 rms_error_m: q4(&rms),
                 max_error_m: q4(&max),
                 max_tilt_deg: q2(&tilt),
@@ -601,7 +622,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
                     .iter()
                     .filter(|r| {
                         let score = |o: &Outcome| {
-                            if o.diverged() {
+                            if o.lost() {
                                 f64::INFINITY
                             } else {
                                 o.rms_error_m
@@ -625,7 +646,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
 /// The summary table (Markdown).
 pub fn table(r: &Report) -> String {
     let mut s = String::from(
-        "| controller | diverged | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | best on |\n|---|---|---|---|---|---|---|---|\n",
+        "| controller | lost control | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | best on |\n|---|---|---|---|---|---|---|---|\n",
     );
     let n = r.runs.len();
     for c in &r.summary {
@@ -633,7 +654,7 @@ pub fn table(r: &Report) -> String {
         s += &format!(
             "| {} | {} of {n} | {:.2} / {:.2} / {:.2} / {:.2} | {:.2} / {:.2} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {} of {n} |\n",
             c.controller,
-            c.diverged,
+            c.lost,
             mm(c.rms_error_m[0]),
             mm(c.rms_error_m[1]),
             mm(c.rms_error_m[2]),

@@ -332,24 +332,43 @@ pub fn write_all(log: &FlightLog, dir: &Path, case: &str) -> Res {
 }
 
 /// The campaign's plots in `dir`: campaign_rms_cdf.png (the distribution of the RMS error
-/// per controller, log axis) and campaign_vs_uncertainty.png (the RMS error of every run
-/// against each drawn uncertainty, per controller). Diverged runs are left out (counted in
-/// the table).
+/// per controller, log axis; runs that lost control never count as below) and
+/// campaign_vs_uncertainty.png (the RMS error of every run against each drawn uncertainty, per
+/// controller; a run that lost control is drawn as a cross at the top).
 pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
     register_fonts();
+    // one colour per controller (a campaign compares up to eight)
+    const COLOURS: [RGBColor; 8] = [
+        ACTUAL,
+        DESIRED,
+        RGBColor(0, 140, 60),
+        RGBColor(120, 60, 160),
+        RGBColor(230, 150, 0),
+        RGBColor(0, 170, 190),
+        RGBColor(120, 120, 120),
+        RGBColor(200, 0, 150),
+    ];
     let names: Vec<&str> = r.summary.iter().map(|c| c.controller.as_str()).collect();
     let rms = |j: usize| -> Vec<(f64, &crate::campaign::Run)> {
         r.runs
             .iter()
-            .filter(|run| !run.results[j].1.diverged())
+            .filter(|run| !run.results[j].1.lost())
             .map(|run| (run.results[j].1.rms_error_m.max(1e-9), run))
             .collect()
     };
+    let lost = |j: usize| r.runs.iter().filter(move |run| run.results[j].1.lost());
     let all: Vec<f64> = (0..names.len())
         .flat_map(|j| rms(j).into_iter().map(|x| x.0))
         .collect();
-    let lo = all.iter().copied().fold(f64::INFINITY, f64::min).min(1e-3);
-    let hi = all.iter().copied().fold(0.0, f64::max).max(lo * 10.0);
+    let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
+    let lo = if lo.is_finite() { lo } else { 1e-3 };
+    // up to the largest error a run that kept control may have
+    let hi = all
+        .iter()
+        .copied()
+        .fold(0.0, f64::max)
+        .max(lo * 10.0)
+        .min(crate::campaign::LOST_ERROR_M);
     let (lo, hi) = (lo / 1.5, hi * 1.5);
 
     let path = dir.join("campaign_rms_cdf.png");
@@ -357,7 +376,10 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("RMS tracking error over {} runs", r.runs.len()),
+            format!(
+                "RMS tracking error over {} runs (lost control: never below)",
+                r.runs.len()
+            ),
             ("sans-serif", 20),
         )
         .margin(12)
@@ -373,7 +395,7 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
         let mut v: Vec<f64> = rms(j).into_iter().map(|x| x.0).collect();
         v.sort_by(f64::total_cmp);
         let n = r.runs.len() as f64;
-        let c = PALETTE[j % PALETTE.len()];
+        let c = COLOURS[j % COLOURS.len()];
         chart
             .draw_series(LineSeries::new(
                 v.iter().enumerate().map(|(i, x)| (*x, (i + 1) as f64 / n)),
@@ -409,13 +431,16 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
             .build_cartesian_2d(xlo..xhi, (lo..hi).log_scale())?;
         chart.configure_mesh().y_desc("RMS |e| [m]").draw()?;
         for (j, name) in names.iter().enumerate() {
-            let c = PALETTE[j % PALETTE.len()];
+            let c = COLOURS[j % COLOURS.len()];
             chart
                 .draw_series(rms(j).into_iter().map(|(e, run)| {
                     Circle::new((run.parameters.axes()[k].1, e), 2, c.mix(0.6).filled())
                 }))?
                 .label(*name)
                 .legend(move |(x, y)| Circle::new((x + 9, y), 3, c.filled()));
+            chart.draw_series(
+                lost(j).map(|run| Cross::new((run.parameters.axes()[k].1, hi / 1.2), 4, c)),
+            )?;
         }
         if k == 0 {
             chart

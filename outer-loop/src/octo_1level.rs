@@ -166,7 +166,7 @@ impl Octo1Level {
             let u_j = exact_body_force(m, g, xi_j, v_j);
             Vector3::from(octorotor_accel(m, g, xi_j, u_j).map(|a| a.d))
         };
-        self.output(r, k, v0, eta_ddot, derivatives, held, u0.into())
+        self.output(r, k, (v0, held), (u0.into(), eta_ddot), derivatives)
     }
 
     /// The printed reading for the outer input v0 (θ_d = v0_z); `held` as above.
@@ -206,21 +206,19 @@ impl Octo1Level {
                 .unwrap_or([Jet::default(); 3]);
             Vector3::from(octorotor_accel(m, g, xi_j, u_j).map(|a| a.d))
         };
-        self.output(r, k, v0, eta_ddot, derivatives, held, u0.into())
+        self.output(r, k, (v0, held), (u0.into(), eta_ddot), derivatives)
     }
 
     /// θ_d = v_z with θ̇_d = v̇_z, θ̈_d = v̈_z: v̇ = η⃛_d + K_p ė + K_v ë and
-    /// v̈ = η⁗_d + K_p ë + K_v e⃛, with ë = η̈_d − η̈ and e⃛ = η⃛_d − η⃛ from the model (`eta_ddot`,
-    /// and `jerk` of v̇).
+    /// v̈ = η⁗_d + K_p ë + K_v e⃛, with ë = η̈_d − η̈ and e⃛ = η⃛_d − η⃛ from the model (η̈ under
+    /// the force U, and `jerk` of v̇); `held`: θ_d is clamped.
     fn output(
         &self,
         r: &Reference,
         k: &Kinematic,
-        v0: Vector3<f64>,
-        eta_ddot: Vector3<f64>,
+        (v0, held): (Vector3<f64>, bool),
+        (u, eta_ddot): (Vector3<f64>, Vector3<f64>),
         jerk: impl Fn(Vector3<f64>) -> Vector3<f64>,
-        held: bool,
-        u: Vector3<f64>,
     ) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let e_dot = r.pos[1] - k.eta_dot;

@@ -300,7 +300,8 @@ pub struct AttitudeSetpoint {
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
-    /// τ̃ of (21), the new input of (11): ξ̈ = τ̃, rad/s².
+    /// τ̃, the new input of (11): ξ̈ = τ̃, rad/s² ((21) for the computed torque; for the SO(3)
+    /// law the ξ̈ its torque gives on (10)).
     pub tau_tilde: [f64; 3],
     /// Generalised moments τ = C ξ̇ + J τ̃ (11), N·m.
     pub tau: [f64; 3],
