@@ -109,6 +109,18 @@ pub trait Law: std::fmt::Debug + Send + Sync {
     }
 }
 
+/// A xorshift generator of uniform numbers in [-1, 1) for the laws' randomised tests.
+#[cfg(test)]
+pub(crate) fn test_rng(seed: u64) -> impl FnMut() -> f64 {
+    let mut s = seed;
+    move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    }
+}
+
 /// The copy a + 2πk nearest to `near` (keeps θ_d continuous: NOTES.md).
 pub fn nearest_copy(a: Jet, near: f64) -> Jet {
     if !near.is_finite() {

@@ -80,13 +80,7 @@ mod tests {
 
     #[test]
     fn closed_form_satisfies_40_for_random_inputs() {
-        let mut s = 99u64;
-        let mut r = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut r = crate::test_rng(99);
         let gains = PdGains::diagonal([20.0, 15.0, 30.0], [10.0, 5.0, 28.0]);
         let law = Octo0Level {
             mass: 2.335,

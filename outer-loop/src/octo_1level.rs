@@ -268,13 +268,7 @@ mod tests {
 
     #[test]
     fn printed_closed_forms_satisfy_43_44_for_random_inputs() {
-        let mut s = 5u64;
-        let mut r = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut r = crate::test_rng(5);
         let (m, g) = (2.335, 9.81);
         for _ in 0..10_000 {
             let xi = [r() * 3.0, r() * 1.2, r() * 1.2];
@@ -306,13 +300,7 @@ mod tests {
 
     #[test]
     fn the_exact_reading_makes_every_row_of_39_exact_on_random_states() {
-        let mut s = 17u64;
-        let mut r = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut r = crate::test_rng(17);
         let (m, g) = (2.335, 9.81);
         let gains = PdGains {
             kp: nalgebra::Matrix3::new(15.0, 2.0, 0.0, -1.0, 20.0, 3.0, 0.5, 0.0, 20.0),

@@ -202,16 +202,7 @@ mod tests {
     use super::*;
     use vehicle::kinematics::thrust_axis;
 
-    /// xorshift in [-1, 1)
-    pub fn rng(seed: u64) -> impl FnMut() -> f64 {
-        let mut s = seed;
-        move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        }
-    }
+    use crate::test_rng as rng;
 
     #[test]
     fn closed_forms_satisfy_30_34_35_for_random_inputs() {
