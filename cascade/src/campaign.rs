@@ -230,7 +230,8 @@ pub struct ControllerStats {
     pub peak_thrust_n: [f64; 2],
     /// Runs with any saturated cycle (of those that kept control).
     pub saturated_runs: usize,
-    /// Runs where it had the lowest RMS error of all controllers.
+    /// Runs where it kept control with the lowest RMS error of all controllers (a tie counts
+    /// for each).
     pub best_on: usize,
 }
 
@@ -629,7 +630,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
                             }
                         };
                         let mine = score(&r.results[j].1);
-                        r.results.iter().all(|(_, o)| mine <= score(o))
+                        mine.is_finite() && r.results.iter().all(|(_, o)| mine <= score(o))
                     })
                     .count(),
             }
