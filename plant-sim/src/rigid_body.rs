@@ -438,6 +438,17 @@ mod tests {
         assert!((Vector3::from(s.euler_rates) - xd_l).norm() < 1e-8);
     }
 
+    /// The rotor speeds that hold `params`' weight with no torque.
+    fn hover_command(p: &RigidBodyPlant, params: &VehicleParams) -> ActuatorCommand {
+        let hover = p
+            .mixer()
+            .allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
+        ActuatorCommand {
+            rotor_speeds: hover.speeds,
+            ..Default::default()
+        }
+    }
+
     /// A level M100 at rest at 2 m under `d`, its rotors at hover speed; the body rate and
     /// velocity after `steps` steps of 1e-5 s.
     fn hovering_under(d: Disturbance, steps: usize) -> (RigidBodyPlant, f64) {
@@ -447,13 +458,7 @@ mod tests {
             ..Default::default()
         };
         let mut p = RigidBodyPlant::new(params, &init).with_disturbance(d);
-        let hover = p
-            .mixer()
-            .allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
-        let cmd = ActuatorCommand {
-            rotor_speeds: hover.speeds,
-            ..Default::default()
-        };
+        let cmd = hover_command(&p, &params);
         let h = 1e-5;
         for _ in 0..steps {
             p.advance(h, 0, &mut |_| cmd);
@@ -555,13 +560,7 @@ mod tests {
                 ..Default::default()
             },
         );
-        let hover = p
-            .mixer()
-            .allocate(&Vector3::new(0.0, 0.0, params.weight()), &Vector3::zeros());
-        let cmd = ActuatorCommand {
-            rotor_speeds: hover.speeds,
-            ..Default::default()
-        };
+        let cmd = hover_command(&p, &params);
         for _ in 0..10_000 {
             p.advance(1e-4, 0, &mut |_| cmd);
         }
