@@ -148,7 +148,7 @@ fn px4_config(dir: &Path, instance: u16, edits: &[(&str, &str)], duration: Optio
         )
     });
     if let Some((dur, win)) = &d {
-        edits.push(("duration_s = 42.0", dur));
+        edits.push(("duration_s = 41.0", dur));
         edits.push(("window_s = [9.0, 35.0]", win));
     }
     for (shipped, instead) in edits {
