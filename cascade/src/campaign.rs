@@ -187,11 +187,6 @@ pub const LOST_TILT_DEG: f64 = 90.0;
 pub const LOST_ERROR_M: f64 = 5.0;
 
 impl Outcome {
-    /// Lost control, as recorded.
-    pub fn lost(&self) -> bool {
-        self.lost
-    }
-
     /// Lost control: not finite, diverged, upside down ([`LOST_TILT_DEG`]) or off the path
     /// by more than [`LOST_ERROR_M`].
     pub fn is_lost(&self) -> bool {
@@ -359,10 +354,9 @@ impl CampaignFile {
         );
         Ok(())
     }
-}
 
-impl CampaignFile {
-    /// The nominal flight `cfg` flown by controller `name` (`LAW` or `LAW+integral`).
+    /// The nominal flight `cfg` flown by controller `name` (`LAW`, `LAW+integral`,
+    /// `LAW+observer`, `LAW+integral+observer`).
     pub fn flight_of(&self, cfg: &FlightConfig, name: &str) -> Result<FlightConfig> {
         let mut f = cfg.clone();
         let mut parts = name.split('+');
@@ -596,7 +590,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
             let ok: Vec<&Outcome> = runs
                 .iter()
                 .map(|r| &r.results[j].1)
-                .filter(|o| !o.lost())
+                .filter(|o| !o.lost)
                 .collect();
             let sorted = |f: fn(&Outcome) -> f64| {
                 let mut v: Vec<f64> = ok.iter().map(|o| f(o)).collect();
@@ -623,11 +617,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
                     .iter()
                     .filter(|r| {
                         let score = |o: &Outcome| {
-                            if o.lost() {
-                                f64::INFINITY
-                            } else {
-                                o.rms_error_m
-                            }
+                            if o.lost { f64::INFINITY } else { o.rms_error_m }
                         };
                         let mine = score(&r.results[j].1);
                         mine.is_finite() && r.results.iter().all(|(_, o)| mine <= score(o))

@@ -352,11 +352,11 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
     let rms = |j: usize| -> Vec<(f64, &crate::campaign::Run)> {
         r.runs
             .iter()
-            .filter(|run| !run.results[j].1.lost())
+            .filter(|run| !run.results[j].1.lost)
             .map(|run| (run.results[j].1.rms_error_m.max(1e-9), run))
             .collect()
     };
-    let lost = |j: usize| r.runs.iter().filter(move |run| run.results[j].1.lost());
+    let lost = |j: usize| r.runs.iter().filter(move |run| run.results[j].1.lost);
     let all: Vec<f64> = (0..names.len())
         .flat_map(|j| rms(j).into_iter().map(|x| x.0))
         .collect();
