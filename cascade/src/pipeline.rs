@@ -25,7 +25,7 @@ use runtime::stage::{OneInput, is_evaluation, run_one_input, stamp, step_done};
 use runtime::transport::{
     Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, WaitPolicy,
 };
-use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
+use runtime::{Exit, Flow, Idle, RuntimeError, StageProcess, Stats};
 use std::path::Path;
 use std::time::Duration;
 
@@ -286,8 +286,13 @@ fn inner<X: Transport, C: Payload + Checked>(
         tx.borrow_mut().send(&stamp(c, input_ns, wake, &clock))?;
         Ok(step_done(stats, wake, sp.header.cycle, last, &clock))
     };
+    // quiet for half the setpoint deadline, then every period: the hold starts within a period
+    // of the deadline, and no wait of a flowing cycle times out where its setpoint is due
     let period_ns = (1e9 / rate).round() as u64;
-    let idle = (!lockstep).then_some(period_ns);
+    let idle = (!lockstep).then(|| Idle {
+        after_ns: (cfg.inner_loop_timeouts_ns().0 / 2).max(period_ns),
+        every_ns: period_ns,
+    });
     let exit = p.run_on_or_idle(&setpoints, wait, idle, on_setpoint, fallback)?;
     stage.borrow_mut().stop();
     Ok(exit)

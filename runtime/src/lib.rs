@@ -70,6 +70,23 @@ pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 /// Shortest blocking wait, ns (a zero timeout would turn a wait into a poll).
 const MIN_WAIT_NS: u64 = 10_000;
 
+/// When an event-driven stage is told its input went quiet ([`StageProcess::run_on_or_idle`]).
+///
+/// The first call comes `after_ns` without a sample, the next ones every `every_ns` while none
+/// comes. `after_ns` should be well past one period: a wait whose timeout falls where the next
+/// sample is due costs every cycle. That timer is the earliest one on the core, so the wake-up
+/// that beats it reprograms the timer hardware on its way out (on a KVM guest a trap to the
+/// host, ~3 µs), and when it fires first it preempts the stages upstream, still working on
+/// that very sample (measured on the inner loop with a one-period idle: a 7 µs hop where the
+/// others took 4, and 15 % of cycles woken by the timer mid-cycle).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Idle {
+    /// Quiet time before the first call, ns.
+    pub after_ns: u64,
+    /// Interval of the calls after it while no sample comes, ns.
+    pub every_ns: u64,
+}
+
 /// Per-stage counters, published in every heartbeat.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Stats {
@@ -268,14 +285,14 @@ impl StageProcess {
         self.run_on_or_idle(rx, policy, None, on_sample, |_, _| Ok(Flow::Continue))
     }
 
-    /// [`run_on`](Self::run_on), and `on_idle` with the time whenever `idle_ns` passed without
-    /// a sample (then every `idle_ns` while none comes): how a stage notices that its input
-    /// stopped (and may end its work without it: [`Flow::Done`]).
+    /// [`run_on`](Self::run_on), and `on_idle` with the time once `idle.after_ns` passed
+    /// without a sample, then every `idle.every_ns` while none comes: how a stage notices that
+    /// its input stopped (and may end its work without it: [`Flow::Done`]).
     pub fn run_on_or_idle<T: Sample, R: Subscribe<T>>(
         &mut self,
         rx: &R,
         policy: WaitPolicy,
-        idle_ns: Option<u64>,
+        idle: Option<Idle>,
         mut on_sample: impl FnMut(&mut Stats, &T, u64) -> Result<Flow, RuntimeError>,
         mut on_idle: impl FnMut(&mut Stats, u64) -> Result<Flow, RuntimeError>,
     ) -> Result<Exit, RuntimeError> {
@@ -283,7 +300,7 @@ impl StageProcess {
         let clock = self.clock.clone();
         self.beat(lifecycle::READY);
         let mut next_beat = clock.now_ns() + beat_ns;
-        let mut next_idle = idle_ns.map(|d| clock.now_ns() + d);
+        let mut next_idle = idle.map(|i| clock.now_ns() + i.after_ns);
         // when the next input should be published, known from the tick schedule
         let mut due: Option<u64> = None;
         loop {
@@ -314,11 +331,11 @@ impl StageProcess {
                 got = rx.wait(Duration::from_nanos(left.max(MIN_WAIT_NS)))?;
             }
             let now = clock.now_ns();
-            if let (Some(d), Some(i)) = (idle_ns, next_idle) {
+            if let (Some(d), Some(i)) = (idle, next_idle) {
                 if got.is_some() {
-                    next_idle = Some(now + d);
+                    next_idle = Some(now + d.after_ns);
                 } else if now >= i {
-                    next_idle = Some(now + d);
+                    next_idle = Some(now + d.every_ns);
                     if on_idle(&mut self.stats, now)? == Flow::Done {
                         return Ok(Exit::Done);
                     }
