@@ -7,6 +7,7 @@
 pub mod floor;
 pub mod report;
 pub mod run;
+pub mod sweep;
 pub mod timing;
 
 /// Registers the bundled font for the plots (no system font libraries needed).

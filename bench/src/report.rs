@@ -109,7 +109,7 @@ pub struct Target {
 }
 
 impl Target {
-    fn at_most(what: String, value: f64, limit: f64, unit: &'static str) -> Self {
+    pub(crate) fn at_most(what: String, value: f64, limit: f64, unit: &'static str) -> Self {
         Self {
             what,
             value,
@@ -119,7 +119,7 @@ impl Target {
         }
     }
 
-    fn at_least(what: String, value: f64, limit: f64, unit: &'static str) -> Self {
+    pub(crate) fn at_least(what: String, value: f64, limit: f64, unit: &'static str) -> Self {
         Self {
             met: value >= limit,
             ..Self::at_most(what, value, limit, unit)
@@ -239,6 +239,39 @@ pub fn targets(r: &RateResult) -> Vec<Target> {
             bound,
             20.0,
             "us",
+        ));
+        if let Some(e) = metric(reference, "sensor->actuator") {
+            t.push(Target::at_most(
+                format!("{} sensor->actuator p50 / machine bound", reference.name),
+                us(e, 0.5) / bound.max(1e-3),
+                1.5,
+                "x",
+            ));
+        }
+        // a hop's own cost: the next stage's wake-up after the sample's publication
+        for stage in ["estimator", "outer-loop", "inner-loop"] {
+            if let Some(w) = metric(reference, &format!("wake-up {stage}")) {
+                t.push(Target::at_most(
+                    format!(
+                        "{} hop into the {stage} (its wake-up) p50 / hop floor p50",
+                        reference.name
+                    ),
+                    us(w, 0.5) / us(h, 0.5).max(1e-3),
+                    1.5,
+                    "x",
+                ));
+            }
+        }
+    }
+    if let (Some(e), Some(f)) = (
+        metric(reference, "sensor->actuator"),
+        floor.and_then(|f| metric(f, "wake-up latency")),
+    ) {
+        t.push(Target::at_most(
+            format!("{} sensor->actuator p99 / timer floor p99", reference.name),
+            q(e, 0.99) / q(f, 0.99).max(1.0),
+            1.0,
+            "x",
         ));
     }
     if let Some(c) = reference.counters {

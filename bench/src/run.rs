@@ -28,6 +28,8 @@ pub struct Variant {
     pub wait: WaitChoice,
     /// `pipeline.fanout`.
     pub fanout: usize,
+    /// `pipeline.payload_bytes` (0: no camera).
+    pub payload_bytes: usize,
 }
 
 fn snake<T: serde::Serialize>(v: &T) -> String {
@@ -190,13 +192,35 @@ pub fn analyze(rows: &[CycleTiming], period_ns: u64, deadline_ns: u64) -> (Vec<M
 }
 
 /// The user's config, read once: its text (edited per variant, comments kept) and its values.
-struct Base {
+pub(crate) struct Base {
     doc: toml_edit::DocumentMut,
-    cfg: FlightConfig,
+    pub(crate) cfg: FlightConfig,
+}
+
+impl Base {
+    /// Reads `path`.
+    pub(crate) fn load(path: &Path) -> Result<Self, String> {
+        let cfg = FlightConfig::load(path).map_err(|e| e.to_string())?;
+        Ok(Self {
+            doc: std::fs::read_to_string(path)
+                .map_err(|e| format!("{}: {e}", path.display()))?
+                .parse()
+                .map_err(|e| format!("{}: {e}", path.display()))?,
+            cfg,
+        })
+    }
+}
+
+/// What a flight left for the bench.
+pub(crate) struct Flown {
+    pub(crate) rows: Vec<CycleTiming>,
+    pub(crate) counters: Counters,
+    /// CPU time of each process (summary.json), by stage name, ns.
+    pub(crate) cpu_ns: Vec<(String, u64)>,
 }
 
 /// A plant step no longer than `step_s` that divides the period of `rate_hz`.
-fn dividing_step(step_s: f64, rate_hz: f64) -> f64 {
+pub(crate) fn dividing_step(step_s: f64, rate_hz: f64) -> f64 {
     let period = 1.0 / rate_hz;
     period / (period / step_s).ceil()
 }
@@ -218,22 +242,23 @@ fn variant_config(base: &Base, v: &Variant, rate_hz: f64, path: &Path) -> Result
     p["fifo"] = toml_edit::value(snake(&v.fifo));
     p["wait"] = toml_edit::value(snake(&v.wait));
     p["fanout"] = toml_edit::value(v.fanout as i64);
+    p["payload_bytes"] = toml_edit::value(v.payload_bytes as i64);
     std::fs::write(path, doc.to_string()).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-fn flight(
-    plan: &Plan,
+pub(crate) fn flight(
+    exe: &Path,
     base: &Base,
     v: &Variant,
     rate_hz: f64,
     duration_s: f64,
     dir: &Path,
-) -> Result<(Vec<CycleTiming>, Counters), String> {
+) -> Result<Flown, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let cfg_path = dir.join("flight.toml");
     variant_config(base, v, rate_hz, &cfg_path)?;
     let log = std::fs::File::create(dir.join("fly.log")).map_err(|e| e.to_string())?;
-    let status = Command::new(&plan.exe)
+    let status = Command::new(exe)
         .arg("fly")
         .arg("--config")
         .arg(&cfg_path)
@@ -244,7 +269,7 @@ fn flight(
         .stdout(Stdio::from(log.try_clone().map_err(|e| e.to_string())?))
         .stderr(Stdio::from(log))
         .status()
-        .map_err(|e| format!("{}: {e}", plan.exe.display()))?;
+        .map_err(|e| format!("{}: {e}", exe.display()))?;
     if !status.success() {
         let log = std::fs::read_to_string(dir.join("fly.log")).unwrap_or_default();
         let tail: Vec<&str> = log.lines().rev().take(3).collect();
@@ -271,19 +296,29 @@ fn flight(
         .map_or(0, |s| num(&s["overruns"]));
     let expected = num(&p["cycles_expected"]);
     let logged = num(&p["cycles_logged"]);
-    Ok((
+    let cpu_ns = stages
+        .iter()
+        .map(|s| {
+            (
+                s["stage"].as_str().unwrap_or("").to_string(),
+                num(&s["cpu_ns"]),
+            )
+        })
+        .collect();
+    Ok(Flown {
         rows,
-        Counters {
+        counters: Counters {
             cycles: expected,
             cycles_logged: logged,
             lost: gaps + dropped + expected.saturating_sub(logged),
             overruns: 0,
             late_commands: late,
         },
-    ))
+        cpu_ns,
+    })
 }
 
-fn bar(total_s: f64) -> ProgressBar {
+pub(crate) fn bar(total_s: f64) -> ProgressBar {
     let pb = ProgressBar::new((total_s * 10.0).ceil() as u64);
     pb.set_style(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {wide_bar} {msg}")
@@ -293,7 +328,7 @@ fn bar(total_s: f64) -> ProgressBar {
 }
 
 /// Runs `f` while the bar advances with the wall clock for `expect_s` seconds.
-fn timed<T>(pb: &ProgressBar, msg: String, expect_s: f64, f: impl FnOnce() -> T) -> T {
+pub(crate) fn timed<T>(pb: &ProgressBar, msg: String, expect_s: f64, f: impl FnOnce() -> T) -> T {
     pb.set_message(msg);
     let start = pb.position();
     let done = std::sync::atomic::AtomicBool::new(false);
@@ -314,12 +349,26 @@ fn timed<T>(pb: &ProgressBar, msg: String, expect_s: f64, f: impl FnOnce() -> T)
 }
 
 /// One rate of the plan: its timing and the time the bar gives each step.
-struct Rate {
-    rate_hz: f64,
-    duration_s: f64,
-    period_ns: u64,
-    cycles: u64,
-    deadline_ns: u64,
+pub(crate) struct Rate {
+    pub(crate) rate_hz: f64,
+    pub(crate) duration_s: f64,
+    pub(crate) period_ns: u64,
+    pub(crate) cycles: u64,
+    pub(crate) deadline_ns: u64,
+}
+
+impl Rate {
+    /// `duration_s` at `rate_hz`, overruns past `deadline_us` (default one period).
+    pub(crate) fn new(rate_hz: f64, duration_s: f64, deadline_us: Option<f64>) -> Self {
+        let period_ns = (1e9 / rate_hz).round() as u64;
+        Self {
+            rate_hz,
+            duration_s,
+            period_ns,
+            cycles: (duration_s * rate_hz).round().max(1.0) as u64,
+            deadline_ns: deadline_us.map_or(period_ns, |d| (d * 1e3).round() as u64),
+        }
+    }
 }
 
 /// A flight of variant `v` at rate `r`, analysed.
@@ -332,10 +381,14 @@ fn pipeline_outcome(plan: &Plan, base: &Base, v: &Variant, r: &Rate, pb: &Progre
         pb,
         format!("{} Hz {}", r.rate_hz, v.name),
         r.duration_s + 2.0,
-        || flight(plan, base, v, r.rate_hz, r.duration_s, &dir),
+        || flight(&plan.exe, base, v, r.rate_hz, r.duration_s, &dir),
     );
     let (metrics, counters, error) = match res {
-        Ok((rows, mut c)) => {
+        Ok(Flown {
+            rows,
+            counters: mut c,
+            ..
+        }) => {
             let (metrics, overruns) = analyze(&rows, r.period_ns, r.deadline_ns);
             c.overruns = overruns;
             (metrics, Some(c), None)
@@ -372,14 +425,20 @@ fn measured(name: &str, kind: &'static str, settings: String, metrics: Vec<Metri
 
 /// The machine's floors at rate `r`, measured in the same run as the flights: the timer, one
 /// hop between two processes, cyclictest (when installed) and the stages' compute.
-fn floor_outcomes(plan: &Plan, cfg: &FlightConfig, r: &Rate, pb: &ProgressBar) -> Vec<Outcome> {
+pub(crate) fn floor_outcomes(
+    reference: Option<&Variant>,
+    cfg: &FlightConfig,
+    r: &Rate,
+    out_dir: &Path,
+    pb: &ProgressBar,
+) -> Vec<Outcome> {
     let (rate, duration_s, period_ns, cycles) = (r.rate_hz, r.duration_s, r.period_ns, r.cycles);
     let mut rcfg = cfg.clone();
     rcfg.controller.rate_hz = rate;
     rcfg.plant.step_s = dividing_step(cfg.plant.step_s, rate);
     // the plant's placement and priority under the reference variant
     let mut pcfg = rcfg.clone();
-    if let Some(v) = plan.variants.first() {
+    if let Some(v) = reference {
         pcfg.pipeline.placement = v.placement;
         pcfg.pipeline.fifo = v.fifo;
     }
@@ -423,7 +482,7 @@ fn floor_outcomes(plan: &Plan, cfg: &FlightConfig, r: &Rate, pb: &ProgressBar) -
     let prio = opts
         .fifo_priority
         .filter(|_| runtime::process::fifo_permitted());
-    let scratch = plan.out.join(format!("{}hz", rate));
+    let scratch = out_dir.join(format!("{}hz", rate));
     let _ = std::fs::create_dir_all(&scratch);
     if let Some(res) = timed(pb, format!("{rate} Hz cyclictest"), duration_s, || {
         floor::cyclictest(period_ns, cycles, prio, core, &scratch)
@@ -457,14 +516,8 @@ fn floor_outcomes(plan: &Plan, cfg: &FlightConfig, r: &Rate, pb: &ProgressBar) -
 
 /// Runs the plan: per rate, every variant's flight, then the floors.
 pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
-    let cfg = FlightConfig::load(&plan.config).map_err(|e| e.to_string())?;
-    let base = Base {
-        doc: std::fs::read_to_string(&plan.config)
-            .map_err(|e| format!("{}: {e}", plan.config.display()))?
-            .parse()
-            .map_err(|e| format!("{}: {e}", plan.config.display()))?,
-        cfg: cfg.clone(),
-    };
+    let base = Base::load(&plan.config)?;
+    let cfg = base.cfg.clone();
     let duration = |rate: f64| plan.cycles.map_or(plan.duration_s, |c| c as f64 / rate);
     // per rate: each flight (+ ~2 s start-up), the timer floor, cyclictest
     let total: f64 = plan
@@ -484,24 +537,20 @@ pub fn run(plan: &Plan) -> Result<Vec<RateResult>, String> {
         .flatten();
     let mut results = Vec::new();
     for &rate_hz in &plan.rates {
-        let duration_s = duration(rate_hz);
-        let period_ns = (1e9 / rate_hz).round() as u64;
-        let r = Rate {
-            rate_hz,
-            duration_s,
-            period_ns,
-            cycles: (duration_s * rate_hz).round().max(1.0) as u64,
-            deadline_ns: plan
-                .deadline_us
-                .map_or(period_ns, |d| (d * 1e3).round() as u64),
-        };
+        let r = Rate::new(rate_hz, duration(rate_hz), plan.deadline_us);
         let mut outcomes: Vec<Outcome> = plan
             .variants
             .iter()
             .map(|v| pipeline_outcome(plan, &base, v, &r, &pb))
             .collect();
         if plan.floors {
-            outcomes.extend(floor_outcomes(plan, &cfg, &r, &pb));
+            outcomes.extend(floor_outcomes(
+                plan.variants.first(),
+                &cfg,
+                &r,
+                &plan.out,
+                &pb,
+            ));
         }
         results.push(RateResult {
             rate_hz,

@@ -58,6 +58,39 @@ pub struct BenchArgs {
     /// Every metric in the table (hops, per-stage compute and wake-up), not just the headlines.
     #[arg(long)]
     pub all_metrics: bool,
+    /// Cost-growth sweeps instead of the variants (a list: --sweep payload,fanout,vehicles,rate);
+    /// each point runs iceoryx2, UDS and UDP, the floors run once; --duration is per flight.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub sweep: Vec<SweepArg>,
+    /// Payload sweep: frame sizes, bytes.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "256,4096,65536,1048576,4194304"
+    )]
+    pub payload_bytes: Vec<usize>,
+    /// Fan-out sweep: extra readers of the state channel.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,4,8")]
+    pub fanouts: Vec<usize>,
+    /// Vehicles sweep: complete pipelines flying at once.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
+    pub vehicles: Vec<usize>,
+    /// Rate sweep: control rates, Hz.
+    #[arg(long, value_delimiter = ',', default_value = "250,1000,4000,10000")]
+    pub sweep_rates: Vec<f64>,
+}
+
+/// `--sweep`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum SweepArg {
+    /// Frame size of a camera → vision channel beside the control stages.
+    Payload,
+    /// Extra readers of the state channel.
+    Fanout,
+    /// Complete pipelines at once, each its own domain.
+    Vehicles,
+    /// The control rate.
+    Rate,
 }
 
 /// `--placement`.
@@ -129,7 +162,11 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
             WaitArg::Spin => WaitChoice::Spin,
         },
         fanout: a.fanout as usize,
+        payload_bytes: 0,
     };
+    if !a.sweep.is_empty() {
+        return sweeps(a, base);
+    }
     let mut variants = vec![base.clone()];
     if a.compare {
         for (name, t) in [("uds", TransportChoice::Uds), ("udp", TransportChoice::Udp)] {
@@ -184,20 +221,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
     let mut machine = Machine::describe();
     let results = bench::run::run(&plan).map_err(anyhow::Error::msg)?;
     machine.finish();
-    println!(
-        "machine: {} cores, {}, kernel {}, clock {}, load {} -> {}, SCHED_FIFO {}",
-        machine.cores,
-        machine.cpu,
-        machine.kernel,
-        machine.clocksource,
-        machine.load_before,
-        machine.load_after,
-        if machine.fifo_permitted {
-            "permitted"
-        } else {
-            "not permitted"
-        }
-    );
+    print_machine(&machine);
     print!("{}", report::table(&results, a.all_metrics));
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     if let Some(path) = &a.json {
@@ -229,4 +253,141 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         bail!("a pipeline variant failed (see the table)");
     }
     Ok(())
+}
+
+/// `--sweep`: the cost-growth sweeps, their tables, JSON and plots.
+fn sweeps(a: &BenchArgs, base: Variant) -> Result<()> {
+    use bench::sweep::{self, Kind, SweepPlan};
+    for &b in &a.payload_bytes {
+        let ok = runtime::transport::frames::HEADER_BYTES..=runtime::transport::frames::MAX_BYTES;
+        if !ok.contains(&b) {
+            bail!(
+                "--payload-bytes {b}: allowed range [{}, {}]",
+                ok.start(),
+                ok.end()
+            );
+        }
+    }
+    if let Some(&n) = a
+        .fanouts
+        .iter()
+        .find(|&&n| n > protocol::services::MAX_FANOUT)
+    {
+        bail!(
+            "--fanouts {n}: allowed range [0, {}]",
+            protocol::services::MAX_FANOUT
+        );
+    }
+    if let Some(&n) = a.vehicles.iter().find(|&&n| !(1..=32).contains(&n)) {
+        bail!("--vehicles {n}: allowed range [1, 32]");
+    }
+    if let Some(&r) = a
+        .sweep_rates
+        .iter()
+        .find(|r| !(r.is_finite() && (1.0..=20_000.0).contains(*r)))
+    {
+        bail!("--sweep-rates {r}: allowed range [1, 20000] Hz");
+    }
+    config::FlightConfig::load(&a.config)
+        .with_context(|| format!("--config {}", a.config.display()))?;
+    let plan = SweepPlan {
+        exe: std::env::current_exe().context("cannot find the cascade executable")?,
+        config: a.config.clone(),
+        duration_s: a.duration,
+        kinds: a
+            .sweep
+            .iter()
+            .map(|s| match s {
+                SweepArg::Payload => Kind::Payload,
+                SweepArg::Fanout => Kind::Fanout,
+                SweepArg::Vehicles => Kind::Vehicles,
+                SweepArg::Rate => Kind::Rate,
+            })
+            .collect(),
+        payloads: a.payload_bytes.clone(),
+        fanouts: a.fanouts.clone(),
+        vehicles: a.vehicles.clone(),
+        rates: a.sweep_rates.clone(),
+        base,
+        out: a.out.clone(),
+    };
+    let mut machine = Machine::describe();
+    let (floors, results) = sweep::run(&plan).map_err(anyhow::Error::msg)?;
+    machine.finish();
+    print_machine(&machine);
+    let floor_run = bench::run::RateResult {
+        rate_hz: 0.0,
+        cycles: 0,
+        deadline_ns: 0,
+        outcomes: floors,
+    };
+    print!(
+        "floors, same run:\n{}",
+        report::table(std::slice::from_ref(&floor_run), false)
+    );
+    print!("{}", sweep::table(&results));
+    let targets = sweep::targets(&results);
+    println!("\ntargets (measured here, not asserted):");
+    for t in &targets {
+        println!(
+            "  [{}] {}: {:.3} {} (limit {})",
+            if t.met { "met" } else { "MISSED" },
+            t.what,
+            t.value,
+            t.unit,
+            t.limit
+        );
+    }
+    if let Some(path) = &a.json {
+        let command = std::env::args().collect::<Vec<_>>().join(" ");
+        let doc = serde_json::json!({
+            "command": command,
+            "machine": machine,
+            "units": "microseconds unless a figure's name says otherwise",
+            "floors": report::json(&machine, &command, std::slice::from_ref(&floor_run))["rates"][0]["outcomes"],
+            "sweeps": results,
+            "targets": targets,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    let plot = a.plot.clone().unwrap_or_else(|| a.out.join("sweep.png"));
+    for s in &results {
+        let stem = plot.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep");
+        let ext = plot.extension().and_then(|s| s.to_str()).unwrap_or("png");
+        let path = plot.with_file_name(format!("{stem}-{}.{ext}", s.kind.name()));
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        match sweep::plot(s, &path) {
+            Ok(()) => println!("wrote {}", path.display()),
+            Err(e) => eprintln!("no plot for the {} sweep: {e}", s.kind.name()),
+        }
+    }
+    if results
+        .iter()
+        .flat_map(|s| &s.rows)
+        .any(|r| r.error.is_some())
+    {
+        bail!("a sweep point failed (see the table)");
+    }
+    Ok(())
+}
+
+fn print_machine(machine: &Machine) {
+    println!(
+        "machine: {} cores, {}, kernel {}, clock {}, load {} -> {}, SCHED_FIFO {}",
+        machine.cores,
+        machine.cpu,
+        machine.kernel,
+        machine.clocksource,
+        machine.load_before,
+        machine.load_after,
+        if machine.fifo_permitted {
+            "permitted"
+        } else {
+            "not permitted"
+        }
+    );
 }

@@ -430,7 +430,7 @@ impl Flight<'_> {
                     .collect();
                 serde_json::json!({
                     "stage": p.id.name(), "pid": p.child.id(), "exit": p.status.map(|s| s.to_string()),
-                    "cycles": h.cycles, "overruns": h.overruns, "dropped": h.dropped, "max_step_ns": h.max_step_ns,
+                    "cycles": h.cycles, "overruns": h.overruns, "dropped": h.dropped, "max_step_ns": h.max_step_ns, "cpu_ns": h.cpu_ns,
                     "rejected": rejected,
                     "restarts": self.retired.iter().filter(|r| r.id == p.id).count(),
                 })
@@ -656,6 +656,11 @@ pub fn fly(
     if cfg.pipeline.fanout > 0 {
         // subscribed before the estimator publishes
         order.insert(1, StageId::Fanout);
+    }
+    if cfg.pipeline.payload_bytes > 0 && !lockstep {
+        // the reader subscribed before the camera sends
+        order.insert(1, StageId::Vision);
+        order.insert(2, StageId::Camera);
     }
     let mut f = Flight {
         launch: Launch {

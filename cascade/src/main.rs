@@ -164,6 +164,10 @@ enum StageArg {
     Logger,
     /// Extra state-channel subscribers (`pipeline.fanout`), for the bench.
     Fanout,
+    /// The bench's camera (`pipeline.payload_bytes`).
+    Camera,
+    /// The bench's vision front-end, woken by each camera frame.
+    Vision,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -367,6 +371,8 @@ fn run(cli: Cli) -> Result<()> {
                 StageArg::InnerLoop => protocol::StageId::InnerLoop,
                 StageArg::Logger => protocol::StageId::Logger,
                 StageArg::Fanout => protocol::StageId::Fanout,
+                StageArg::Camera => protocol::StageId::Camera,
+                StageArg::Vision => protocol::StageId::Vision,
             };
             cascade::pipeline::run_stage(id, &args)
                 .map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))

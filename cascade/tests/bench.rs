@@ -12,8 +12,12 @@ fn cascade() -> Command {
 
 const PERCENTILES: [&str; 6] = ["p50", "p90", "p99", "p999", "p9999", "max"];
 
+/// The bench tests fly one at a time: two benches at once would measure each other.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn bench_compare_writes_every_figure_and_the_machine() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = std::env::temp_dir().join(format!("cascade-bench-{}", std::process::id()));
     let json = out.join("bench.json");
     let o = cascade()
@@ -130,6 +134,124 @@ fn bench_compare_writes_every_figure_and_the_machine() {
             "bench-{hz}hz.svg"
         );
     }
+    std::fs::remove_dir_all(&out).ok();
+}
+
+/// The four sweeps in one short run: every point flown on the three transports, every row
+/// consistent with the flights behind it (frames counted by the vision process, the vehicles'
+/// cycles adding up), the floors measured once, one plot per sweep.
+#[test]
+fn bench_sweeps_fly_every_point_on_every_transport() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = std::env::temp_dir().join(format!("cascade-sweep-{}", std::process::id()));
+    let json = out.join("sweep.json");
+    let o = cascade()
+        .args([
+            "bench",
+            "--sweep",
+            "payload,fanout,vehicles,rate",
+            "--duration",
+            "1",
+            "--payload-bytes",
+            "256,1048576",
+            "--fanouts",
+            "0,2",
+            "--vehicles",
+            "2",
+            "--sweep-rates",
+            "500",
+            "--json",
+        ])
+        .arg(&json)
+        .arg("--plot")
+        .arg(out.join("sweep.svg"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let floors: Vec<&str> = v["floors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    for want in ["timer floor", "hop floor", "compute floor"] {
+        assert!(floors.contains(&want), "{want} missing from {floors:?}");
+    }
+    let sweeps = v["sweeps"].as_array().unwrap();
+    let kinds: Vec<&str> = sweeps.iter().map(|s| s["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds, ["payload", "fanout", "vehicles", "rate"]);
+    let points = [
+        vec![256.0, 1048576.0],
+        vec![0.0, 2.0],
+        vec![2.0],
+        vec![500.0],
+    ];
+    for (s, xs) in sweeps.iter().zip(points) {
+        let kind = s["kind"].as_str().unwrap();
+        let rows = s["rows"].as_array().unwrap();
+        assert_eq!(
+            rows.len(),
+            3 * xs.len(),
+            "{kind}: a row per point and transport"
+        );
+        for (r, x) in rows.iter().zip(xs.iter().flat_map(|x| [*x; 3])) {
+            let what = format!("{kind} {} {}", r["x"], r["transport"]);
+            assert!(r["error"].is_null(), "{what}: {}", r["error"]);
+            assert_eq!(r["x"].as_f64(), Some(x), "{what}");
+            let h = &r["headline"];
+            let p: Vec<f64> = PERCENTILES
+                .iter()
+                .map(|k| h[*k].as_f64().unwrap())
+                .collect();
+            assert!(
+                p.iter().all(|x| x.is_finite() && *x > 0.0) && p.windows(2).all(|w| w[0] <= w[1]),
+                "{what}: percentiles {p:?}"
+            );
+            let figures = r["figures"].as_array().unwrap();
+            assert!(!figures.is_empty(), "{what}");
+            let count = h["count"].as_u64().unwrap();
+            match kind {
+                // 30 frames a second for a second (31 with frame 0), every one intact
+                "payload" => {
+                    assert!((28..=31).contains(&count), "{what}: {count} frames");
+                    assert_eq!(r["lost"].as_u64(), Some(0), "{what}");
+                    let cpu = figures
+                        .iter()
+                        .find(|f| f[0] == "camera+vision CPU ms/s")
+                        .unwrap()[1]
+                        .as_f64()
+                        .unwrap();
+                    assert!(cpu > 0.0 && cpu < 1000.0, "{what}: {cpu} ms/s");
+                }
+                // the cycles the logger got, cycle 0 untimed (two vehicles' in one histogram);
+                // a cycle it missed is counted lost (a Unix socket's queue holds 10 samples)
+                _ => {
+                    let n = match kind {
+                        "vehicles" => 2 * 1000,
+                        "rate" => 500,
+                        _ => 1000,
+                    };
+                    let lost = r["lost"].as_u64().unwrap();
+                    assert!(
+                        count <= n && count + lost >= n,
+                        "{what}: {count} timed, {lost} lost of {n}"
+                    );
+                }
+            }
+        }
+        let svg = std::fs::read_to_string(out.join(format!("sweep-{kind}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg"), "sweep-{kind}.svg");
+    }
+    assert!(!v["targets"].as_array().unwrap().is_empty());
     std::fs::remove_dir_all(&out).ok();
 }
 

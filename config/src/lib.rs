@@ -153,6 +153,23 @@ impl FlightConfig {
         let n = runtime::process::core_count().min(64);
         let control = 1u64 << (n - 1);
         let all = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+        // the bench's camera and vision share the control core just below the plant: a frame
+        // hop is then a wake-up on that core like the cycle's, which preempts it
+        let side = match id {
+            protocol::StageId::Camera => Some(2),
+            protocol::StageId::Vision => Some(1),
+            _ => None,
+        };
+        if let Some(below) = side {
+            let on_core = pl.placement == Placement::OneCore;
+            return ProcessOptions {
+                cores: on_core.then_some(control),
+                fifo_priority: (pl.fifo != FifoChoice::Off && !lockstep)
+                    .then(|| (pl.fifo_priority - below).max(1)),
+                fifo_optional: pl.fifo == FifoChoice::Auto,
+                mlockall: false,
+            };
+        }
         let chain = id.chain_index();
         let cores = match (pl.placement, chain) {
             (Placement::OneCore, Some(_)) => Some(control),

@@ -451,6 +451,13 @@ pub struct PipelineConfig {
     /// Extra subscribers on the state channel (the bench's fan-out), 0–8.
     #[serde(default)]
     pub fanout: usize,
+    /// Bytes of an image-like frame a camera process sends to a vision process beside the
+    /// control stages, on the flight's transport (the bench's payload sweep); 0: none.
+    #[serde(default)]
+    pub payload_bytes: usize,
+    /// Frames per second of that camera.
+    #[serde(default = "default_payload_rate_hz")]
+    pub payload_rate_hz: f64,
     /// The logger reads every channel this often (it is never woken per sample), ms.
     #[serde(default = "default_logger_poll_ms")]
     pub logger_poll_ms: f64,
@@ -473,6 +480,9 @@ fn default_spin_lead_us() -> f64 {
 fn default_spin_budget_us() -> f64 {
     100.0
 }
+fn default_payload_rate_hz() -> f64 {
+    30.0
+}
 fn default_logger_poll_ms() -> f64 {
     2.0
 }
@@ -489,6 +499,8 @@ impl Default for PipelineConfig {
             spin_lead_us: default_spin_lead_us(),
             spin_budget_us: default_spin_budget_us(),
             fanout: 0,
+            payload_bytes: 0,
+            payload_rate_hz: default_payload_rate_hz(),
             logger_poll_ms: default_logger_poll_ms(),
             cpu_dma_latency_zero: true,
         }

@@ -422,6 +422,22 @@ impl FlightConfig {
                 format!("allowed range [0, {}]", protocol::services::MAX_FANOUT),
             ));
         }
+        let frame =
+            runtime::transport::frames::HEADER_BYTES..=runtime::transport::frames::MAX_BYTES;
+        if pl.payload_bytes != 0 && !frame.contains(&pl.payload_bytes) {
+            return Err(ConfigError::invalid(
+                "pipeline.payload_bytes",
+                pl.payload_bytes,
+                format!("0 (no camera) or [{}, {}]", frame.start(), frame.end()),
+            ));
+        }
+        range(
+            "pipeline.payload_rate_hz",
+            pl.payload_rate_hz,
+            0.0,
+            self.controller.rate_hz,
+            false,
+        )?;
         let f = &self.failsafe;
         let period = 1.0 / self.controller.rate_hz;
         range("failsafe.command_timeout_s", f.command_timeout_s, 2.0 * period, 10.0, true)

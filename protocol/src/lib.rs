@@ -21,7 +21,7 @@ pub mod topology;
 pub mod validate;
 
 /// Version of the wire contract; part of every `type_name`.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
@@ -48,6 +48,10 @@ pub enum StageId {
     Supervisor = 6,
     /// Extra subscribers on the state channel (the bench's fan-out).
     Fanout = 7,
+    /// The bench's camera: image-like frames on a side channel (payload sweep).
+    Camera = 8,
+    /// The bench's vision front-end: woken by each camera frame, takes it (payload sweep).
+    Vision = 9,
 }
 
 impl StageId {
@@ -81,6 +85,8 @@ impl StageId {
             StageId::Logger,
             StageId::Supervisor,
             StageId::Fanout,
+            StageId::Camera,
+            StageId::Vision,
         ]
         .into_iter()
         .find(|s| s.wire() == v)
@@ -97,6 +103,8 @@ impl StageId {
             StageId::Logger => "logger",
             StageId::Supervisor => "supervisor",
             StageId::Fanout => "fanout",
+            StageId::Camera => "camera",
+            StageId::Vision => "vision",
         }
     }
 }
@@ -104,7 +112,7 @@ impl StageId {
 /// Header carried by every sample.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Header.v4")]
+#[type_name("cascade.Header.v5")]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
     pub sequence: u64,
@@ -167,7 +175,7 @@ pub mod flags {
 /// ground-truth mode), never what a controller should fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.PlantSample.v4")]
+#[type_name("cascade.PlantSample.v5")]
 pub struct PlantSample {
     /// Header.
     pub header: Header,
@@ -206,7 +214,7 @@ pub mod sensor {
 /// and the magnetometer at its rate. This is the estimator's input.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.SensorSample.v4")]
+#[type_name("cascade.SensorSample.v5")]
 pub struct SensorSample {
     /// Header.
     pub header: Header,
@@ -247,7 +255,7 @@ pub const ERROR_STATES: usize = 15;
 /// The estimator's output: what the controllers fly on.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.StateEstimate.v4")]
+#[type_name("cascade.StateEstimate.v5")]
 pub struct StateEstimate {
     /// Header.
     pub header: Header,
@@ -273,7 +281,7 @@ pub struct StateEstimate {
 /// The outer loop's output: the attitude the inner loop must track and the translational input.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.AttitudeSetpoint.v4")]
+#[type_name("cascade.AttitudeSetpoint.v5")]
 pub struct AttitudeSetpoint {
     /// Header.
     pub header: Header,
@@ -296,7 +304,7 @@ pub struct AttitudeSetpoint {
 /// The inner loop's output: what the actuators must do.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.ActuatorCommand.v4")]
+#[type_name("cascade.ActuatorCommand.v5")]
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
@@ -335,7 +343,7 @@ pub mod lifecycle {
 /// Liveness and statistics of a stage process, published at start, periodically and at exit.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Heartbeat.v4")]
+#[type_name("cascade.Heartbeat.v5")]
 pub struct Heartbeat {
     /// Header (`stage` says who).
     pub header: Header,
@@ -355,6 +363,9 @@ pub struct Heartbeat {
     pub dropped: u64,
     /// Longest step, ns.
     pub max_step_ns: u64,
+    /// CPU time the process has used since its first heartbeat (user + system,
+    /// `CLOCK_PROCESS_CPUTIME_ID`; start-up is not counted), ns.
+    pub cpu_ns: u64,
     /// Input samples rejected, by [`validate::Reject`] reason.
     pub rejected: [u64; validate::REJECT_REASONS],
 }

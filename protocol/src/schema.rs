@@ -189,6 +189,7 @@ pub fn types() -> Vec<TypeDoc> {
                 overruns: "", "cycles that ended after their deadline";
                 dropped: "", "input samples lost (sequence gaps)";
                 max_step_ns: "ns", "longest step";
+                cpu_ns: "ns", "CPU time the process has used since its first heartbeat (user + system; start-up not counted)";
                 rejected: "", "input samples rejected, by reason: non_finite, out_of_range, repeated, back_in_time, from_the_future";
             }),
         ),

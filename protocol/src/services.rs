@@ -6,6 +6,7 @@
 //! after each sample and the subscriber's WaitSet wakes on it.
 
 use core::fmt::Debug;
+use core::mem::MaybeUninit;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -149,9 +150,16 @@ fn open<T: ZeroCopySend + Debug + Copy + 'static>(
     Ok((pubsub, event))
 }
 
+/// A loaned, not yet written sample of `T`.
+type Loan<T> = iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, MaybeUninit<T>, ()>;
+
 /// A publisher that wakes its subscribers.
 pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
     publisher: Publisher<ipc::Service, T, ()>,
+    /// The sample the next send writes, loaned right after the previous send: the loan (which
+    /// also reclaims the chunks subscribers returned, and allocates iceoryx2's per-sample state)
+    /// is then off the path from publication to the subscriber's wake-up.
+    next: core::cell::RefCell<Option<Loan<T>>>,
     /// `None` when the subscribers are woken another way (a doorbell) or not at all.
     notifier: Option<Notifier<ipc::Service>>,
 }
@@ -185,17 +193,24 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             .transpose()
             .map_err(|e| err("cannot notify on", &name, e))?;
         Ok(Self {
+            next: core::cell::RefCell::new(publisher.loan_uninit().ok()),
             publisher,
             notifier,
         })
     }
 
-    /// Copies `value` into shared memory, sends it and wakes the subscribers.
+    /// Copies `value` into shared memory, sends it and wakes the subscribers (the caller's
+    /// doorbell rings after this returns; the next sample is loaned then, in
+    /// [`Outbox::prepare`]).
     pub fn send(&self, value: &T) -> Result<(), ServiceError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| err("cannot loan a sample on", "publisher", e))?;
+        let loaned = self.next.borrow_mut().take();
+        let sample = match loaned {
+            Some(s) => s,
+            None => self
+                .publisher
+                .loan_uninit()
+                .map_err(|e| err("cannot loan a sample on", "publisher", e))?,
+        };
         sample
             .write_payload(*value)
             .send()
@@ -205,6 +220,15 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
                 .map_err(|e| err("cannot notify", "listeners", e))?;
         }
         Ok(())
+    }
+
+    /// Loans the sample the next [`Outbox::send`] writes, if none is loaned: call it after the
+    /// subscribers were woken. A failed loan is retried by that send.
+    pub fn prepare(&self) {
+        let mut next = self.next.borrow_mut();
+        if next.is_none() {
+            *next = self.publisher.loan_uninit().ok();
+        }
     }
 }
 

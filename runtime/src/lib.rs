@@ -181,6 +181,8 @@ pub struct StageProcess {
     /// The time its loops run on (CLOCK_MONOTONIC but in tests).
     pub clock: clock::Clock,
     beats: u64,
+    /// CPU time when the stage first said it was ready, ns: its heartbeats count from there.
+    cpu_at_ready: Option<u64>,
 }
 
 /// A runtime error, phrased for the user.
@@ -239,6 +241,7 @@ impl StageProcess {
             stats: Stats::default(),
             clock: clock::Clock::Monotonic,
             beats: 0,
+            cpu_at_ready: None,
         })
     }
 
@@ -250,6 +253,8 @@ impl StageProcess {
 
     /// Publishes a heartbeat in `state` with the current counters.
     pub fn beat(&mut self, state: u32) {
+        let cpu = clock::process_cpu_ns();
+        let since = *self.cpu_at_ready.get_or_insert(cpu);
         let hb = Heartbeat {
             header: Header {
                 sequence: self.beats,
@@ -265,6 +270,7 @@ impl StageProcess {
             overruns: self.stats.overruns,
             dropped: self.stats.dropped,
             max_step_ns: self.stats.max_step_ns,
+            cpu_ns: cpu - since,
             rejected: self.stats.rejected,
         };
         self.beats += 1;

@@ -29,7 +29,11 @@ pub struct Bell {
 impl Bell {
     /// Opens (or creates, owner-only) the doorbell of `channel` in `dir`.
     pub fn open(dir: &Path, channel: Channel) -> Result<Self, RuntimeError> {
-        let path = dir.join(format!("{}.bell", channel.path().replace('/', "_")));
+        Self::open_file(&dir.join(format!("{}.bell", channel.path().replace('/', "_"))))
+    }
+
+    /// Opens (or creates, owner-only) the doorbell in the file `path`.
+    pub fn open_file(path: &Path) -> Result<Self, RuntimeError> {
         let io = |what: &str, e: std::io::Error| {
             RuntimeError(format!("{what} doorbell {}: {e}", path.display()))
         };
@@ -39,7 +43,7 @@ impl Bell {
             .create(true)
             .truncate(false)
             .mode(0o600)
-            .open(&path)
+            .open(path)
             .map_err(|e| io("cannot open", e))?;
         // a new file is zero-filled: counter 0, no waiters
         file.set_len(SIZE as u64)

@@ -111,6 +111,8 @@ impl<T: Payload> Publish<T> for IoxTx<T> {
         if let Some(b) = &self.bell {
             b.ring();
         }
+        // after the wake-up: a woken subscriber of higher priority has run by now
+        self.outbox.prepare();
         Ok(())
     }
 }

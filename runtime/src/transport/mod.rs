@@ -10,6 +10,7 @@
 //! wake-up; on this machine a wake-up is the largest cost of a hop.
 
 pub mod bell;
+pub mod frames;
 pub mod iceoryx2;
 pub mod memory;
 pub mod shared;
