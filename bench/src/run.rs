@@ -30,6 +30,8 @@ pub struct Variant {
     pub fanout: usize,
     /// `pipeline.payload_bytes` (0: no camera).
     pub payload_bytes: usize,
+    /// `pipeline.payload_rate_hz`.
+    pub payload_rate_hz: f64,
 }
 
 fn snake<T: serde::Serialize>(v: &T) -> String {
@@ -225,6 +227,11 @@ pub(crate) fn dividing_step(step_s: f64, rate_hz: f64) -> f64 {
     period / (period / step_s).ceil()
 }
 
+/// The highest rate at or below `hz` that divides `rate_hz` (a whole number of ticks apart).
+fn dividing_rate(hz: f64, rate_hz: f64) -> f64 {
+    rate_hz / (rate_hz / hz).ceil()
+}
+
 /// Writes the variant's config: the user's file with `[pipeline]`, the rate and a plant step
 /// that divides the period.
 fn variant_config(base: &Base, v: &Variant, rate_hz: f64, path: &Path) -> Result<(), String> {
@@ -232,6 +239,15 @@ fn variant_config(base: &Base, v: &Variant, rate_hz: f64, path: &Path) -> Result
     let step = dividing_step(base.cfg.plant.step_s, rate_hz);
     doc["controller"]["rate_hz"] = toml_edit::value(rate_hz);
     doc["plant"]["step_s"] = toml_edit::value(step);
+    // sensors measured every whole number of ticks: the nearest rate at or below the user's
+    let sensors = &base.cfg.sensors;
+    let mut every = vec![("fix", sensors.fix.rate_hz)];
+    if let Some(m) = &sensors.mag {
+        every.push(("mag", m.rate_hz));
+    }
+    for (table, hz) in every {
+        doc["sensors"][table]["rate_hz"] = toml_edit::value(dividing_rate(hz, rate_hz));
+    }
     let p = &mut doc["pipeline"];
     if p.is_none() {
         *p = toml_edit::table();
@@ -243,6 +259,7 @@ fn variant_config(base: &Base, v: &Variant, rate_hz: f64, path: &Path) -> Result
     p["wait"] = toml_edit::value(snake(&v.wait));
     p["fanout"] = toml_edit::value(v.fanout as i64);
     p["payload_bytes"] = toml_edit::value(v.payload_bytes as i64);
+    p["payload_rate_hz"] = toml_edit::value(v.payload_rate_hz);
     std::fs::write(path, doc.to_string()).map_err(|e| format!("{}: {e}", path.display()))
 }
 

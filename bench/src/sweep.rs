@@ -10,7 +10,9 @@
 //!   the estimator → outer-loop hop (the state's publisher serves every reader first) and the
 //!   CPU time of the publisher and the readers;
 //! - **vehicles**: N complete pipelines at once, each its own domain, all control stages on
-//!   the control core: deadline misses, late commands and latency per vehicle;
+//!   the control core: per vehicle, late commands (a tick whose previous command had not
+//!   arrived: the actuators kept a stale one — the deadline that matters), overruns
+//!   (sensor→actuator over one period) and latency;
 //! - **rate**: the control rate: deadline misses, late commands and latency.
 
 use crate::floor::ns_histogram;
@@ -81,6 +83,8 @@ pub struct SweepPlan {
     pub kinds: Vec<Kind>,
     /// Frame sizes, bytes.
     pub payloads: Vec<usize>,
+    /// Frames per second of the payload sweep's camera.
+    pub payload_rate_hz: f64,
     /// Extra readers.
     pub fanouts: Vec<usize>,
     /// Vehicle counts.
@@ -250,7 +254,10 @@ fn payload(plan: &SweepPlan, base: &Base, bytes: usize) -> Vec<Row> {
         Kind::Payload,
         bytes as f64,
         &r,
-        |v| v.payload_bytes = bytes,
+        |v| {
+            v.payload_bytes = bytes;
+            v.payload_rate_hz = plan.payload_rate_hz;
+        },
         |name, dir, f| {
             let Frames {
                 hop,
@@ -403,8 +410,8 @@ fn vehicles(plan: &SweepPlan, base: &Base, n: usize) -> Vec<Row> {
                 transport: (*name).into(),
                 headline: Percentiles::of(&e2e),
                 figures: vec![
-                    ("worst vehicle misses %".into(), worst),
                     ("worst vehicle late commands %".into(), late),
+                    ("worst vehicle overruns %".into(), worst),
                     ("control CPU ms/s per vehicle".into(), cpu / n as f64),
                 ],
                 lost,
@@ -569,11 +576,17 @@ pub fn targets(sweeps: &[SweepResult]) -> Vec<crate::report::Target> {
             Kind::Vehicles => {
                 for (tr, _) in TRANSPORTS {
                     let holds = rows_of(s, tr)
-                        .filter(|r| figure(r, "worst vehicle misses %") < 0.1 && r.lost == 0)
+                        .filter(|r| {
+                            figure(r, "worst vehicle late commands %") < 0.1
+                                && figure(r, "worst vehicle overruns %") < 0.1
+                                && r.lost == 0
+                        })
                         .map(|r| r.x)
                         .fold(0.0f64, f64::max);
                     t.push(Target::at_least(
-                        format!("{tr}: most vehicles holding 1 kHz with < 0.1 % misses"),
+                        format!(
+                            "{tr}: most vehicles holding the deadline with < 0.1 % late commands and overruns, nothing lost"
+                        ),
                         holds,
                         1.0,
                         "vehicles",
@@ -646,6 +659,16 @@ fn fmt(v: f64) -> String {
     }
 }
 
+/// An x tick's label: bytes in B/KiB/MiB, counts and rates as whole numbers.
+fn x_text(kind: Kind, x: f64) -> String {
+    match kind {
+        Kind::Payload if x >= 1048576.0 => format!("{} MiB", fmt(x / 1048576.0)),
+        Kind::Payload if x >= 1024.0 => format!("{} KiB", fmt(x / 1024.0)),
+        Kind::Payload => format!("{x:.0} B"),
+        _ => format!("{x:.0}"),
+    }
+}
+
 /// One plot of a sweep: the headline's p50 (solid) and p99 (thin) per transport over x.
 pub fn plot(sw: &SweepResult, path: &Path) -> Result<(), String> {
     register_fonts();
@@ -697,6 +720,7 @@ where
         ($chart:ident) => {
             $chart
                 .configure_mesh()
+                .x_label_formatter(&|x| x_text(sw.kind, *x))
                 .x_desc(sw.x_label)
                 .y_desc(format!("{}, µs", sw.headline))
                 .draw()?;

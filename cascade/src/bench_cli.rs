@@ -69,6 +69,9 @@ pub struct BenchArgs {
         default_value = "256,4096,65536,1048576,4194304"
     )]
     pub payload_bytes: Vec<usize>,
+    /// Payload sweep: frames per second.
+    #[arg(long, default_value_t = 30.0)]
+    pub payload_rate: f64,
     /// Fan-out sweep: extra readers of the state channel.
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,4,8")]
     pub fanouts: Vec<usize>,
@@ -163,6 +166,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         },
         fanout: a.fanout as usize,
         payload_bytes: 0,
+        payload_rate_hz: a.payload_rate,
     };
     if !a.sweep.is_empty() {
         return sweeps(a, base);
@@ -305,6 +309,7 @@ fn sweeps(a: &BenchArgs, base: Variant) -> Result<()> {
             })
             .collect(),
         payloads: a.payload_bytes.clone(),
+        payload_rate_hz: a.payload_rate,
         fanouts: a.fanouts.clone(),
         vehicles: a.vehicles.clone(),
         rates: a.sweep_rates.clone(),

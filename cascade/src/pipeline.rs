@@ -253,8 +253,8 @@ fn inner<X: Transport, C: Payload + Checked>(
             return fallback(stats, wake);
         }
         let mut w = watch.borrow_mut();
-        catch_up(&mut w, stats, wake)?;
         if is_evaluation(sp) {
+            catch_up(&mut w, stats, wake)?;
             // lock-step: the newest estimate is the one this evaluation was made from
             while let Some(s) = states.try_next()? {
                 w.take(stats, &s, &limits, wake);
@@ -295,6 +295,9 @@ fn inner<X: Transport, C: Payload + Checked>(
             c.header.flags |= flags::FAILSAFE;
         }
         tx.borrow_mut().send(&stamp(c, input_ns, wake, &clock))?;
+        // the plant's clock only times the deadlines: read after the command is out, a cold
+        // shared-memory read less between setpoint and command
+        catch_up(&mut w, stats, wake)?;
         Ok(step_done(stats, wake, sp.header.cycle, last, &clock))
     };
     // quiet for half the setpoint deadline, then every period: the hold starts within a period
