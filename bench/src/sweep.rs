@@ -505,9 +505,51 @@ fn figure(r: &Row, name: &str) -> f64 {
 }
 
 /// The growth targets on this run (measured, never asserted).
-pub fn targets(sweeps: &[SweepResult]) -> Vec<crate::report::Target> {
+pub fn targets(floors: &[Outcome], sweeps: &[SweepResult]) -> Vec<crate::report::Target> {
     use crate::report::Target;
     let mut t = Vec::new();
+    // the plain pipeline of this run (no readers added, one vehicle, the config's rate) against
+    // the floors measured in it
+    let floor = |kind: &str, metric: &str| {
+        floors
+            .iter()
+            .find(|o| o.kind == kind && o.error.is_none())
+            .and_then(|o| o.metrics.iter().find(|m| m.name == metric))
+            .map(|m| &m.hist)
+    };
+    let plain = sweeps.iter().find_map(|s| {
+        let x = match s.kind {
+            Kind::Fanout => 0.0,
+            Kind::Vehicles => 1.0,
+            _ => return None,
+        };
+        s.rows
+            .iter()
+            .find(|r| r.transport == "iceoryx2" && r.x == x && r.error.is_none())
+    });
+    if let (Some(p), Some(hop), Some(c), Some(timer)) = (
+        plain,
+        floor("hop floor", "one hop (wake-up + switch)"),
+        floor("compute floor", "compute estimator+outer+inner"),
+        floor("timer floor", "wake-up latency"),
+    ) {
+        let bound = 3.0 * us(hop, 0.5) + us(c, 0.5);
+        t.push(Target::at_most(
+            format!("iceoryx2 sensor->actuator p50 / machine bound ({bound:.1} us)"),
+            p.headline.p50 / bound,
+            1.5,
+            "x",
+        ));
+        t.push(Target::at_most(
+            format!(
+                "iceoryx2 sensor->actuator p99 / timer floor p99 ({:.1} us)",
+                us(timer, 0.99)
+            ),
+            p.headline.p99 / us(timer, 0.99),
+            1.0,
+            "x",
+        ));
+    }
     for s in sweeps {
         match s.kind {
             Kind::Payload => {
@@ -560,11 +602,14 @@ pub fn targets(sweeps: &[SweepResult]) -> Vec<crate::report::Target> {
                     (pts.len() > 1).then(|| slope(&pts))
                 };
                 let cpu = "estimator+readers CPU ms/s";
-                if let Some(i) = per("iceoryx2", cpu) {
+                let hop = "hop estimator->outer p50 us";
+                if let (Some(i), Some(ih)) = (per("iceoryx2", cpu), per("iceoryx2", hop)) {
                     for tr in ["uds", "udp"] {
-                        if let Some(v) = per(tr, cpu) {
+                        if let (Some(v), Some(vh)) = (per(tr, cpu), per(tr, hop)) {
                             t.push(Target::at_most(
-                                format!("CPU per added reader: iceoryx2 / {tr}"),
+                                format!(
+                                    "CPU per added reader: iceoryx2 {i:.2} / {tr} {v:.2} ms/s (hop estimator->outer +{ih:.2} / +{vh:.2} us per reader)"
+                                ),
                                 i / v,
                                 1.0,
                                 "x",

@@ -331,7 +331,7 @@ fn sweeps(a: &BenchArgs, base: Variant) -> Result<()> {
         report::table(std::slice::from_ref(&floor_run), false)
     );
     print!("{}", sweep::table(&results));
-    let targets = sweep::targets(&results);
+    let targets = sweep::targets(&floor_run.outcomes, &results);
     println!("\ntargets (measured here, not asserted):");
     for t in &targets {
         println!(
