@@ -80,20 +80,18 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let exit = match (id, cfg.pipeline.transport) {
         (StageId::Camera, _) => camera(&mut p, &cfg, args, frames)?,
         (StageId::Vision, _) => vision(&mut p, &cfg, args, frames)?,
-        (_, t) => match t {
-            TransportChoice::Iceoryx2 => {
-                let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
-                run_stage_on(&mut p, &x, id, &cfg, args)?
-            }
-            TransportChoice::Uds => {
-                let x = Sockets::new(SocketKind::Unix, &args.domain, fanout)?;
-                run_stage_on(&mut p, &x, id, &cfg, args)?
-            }
-            TransportChoice::Udp => {
-                let x = Sockets::new(SocketKind::Udp, &args.domain, fanout)?;
-                run_stage_on(&mut p, &x, id, &cfg, args)?
-            }
-        },
+        (_, TransportChoice::Iceoryx2) => {
+            let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
+            run_stage_on(&mut p, &x, id, &cfg, args)?
+        }
+        (_, TransportChoice::Uds) => {
+            let x = Sockets::new(SocketKind::Unix, &args.domain, fanout)?;
+            run_stage_on(&mut p, &x, id, &cfg, args)?
+        }
+        (_, TransportChoice::Udp) => {
+            let x = Sockets::new(SocketKind::Udp, &args.domain, fanout)?;
+            run_stage_on(&mut p, &x, id, &cfg, args)?
+        }
     };
     if exit == Exit::Signal {
         eprintln!(

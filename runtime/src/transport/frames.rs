@@ -182,6 +182,13 @@ impl Sock {
             Sock::Udp(s) => s.as_raw_fd(),
         }
     }
+
+    fn set_read_timeout(&self, t: Duration) -> std::io::Result<()> {
+        match self {
+            Sock::Unix(s) => s.set_read_timeout(Some(t)),
+            Sock::Udp(s) => s.set_read_timeout(Some(t)),
+        }
+    }
 }
 
 enum TxInner {
@@ -430,10 +437,7 @@ impl FrameRx {
                     libc::SO_RCVBUF,
                     want.max(1 << 18),
                 );
-                match &sock {
-                    Sock::Unix(s) => s.set_read_timeout(Some(REST_TIMEOUT)).map_err(io)?,
-                    Sock::Udp(s) => s.set_read_timeout(Some(REST_TIMEOUT)).map_err(io)?,
-                }
+                sock.set_read_timeout(REST_TIMEOUT).map_err(io)?;
                 Self {
                     inner: RxInner::Sock {
                         sock,
