@@ -232,7 +232,7 @@ fn take(b: &mut Book, ch: Channel, data: &[u8], records: &mut Vec<Record>) -> Re
         Channel::Command => b.take(ch, decode::<ActuatorCommand>(ch, data)?, records, |r, s| {
             r.command = s
         }),
-        Channel::Heartbeat => {}
+        Channel::Heartbeat | Channel::Reference => {}
     }
     Ok(())
 }

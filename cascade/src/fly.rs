@@ -51,16 +51,25 @@ impl Launch<'_> {
     /// Starts stage `id` (the built-in one, or the executable the config names for it).
     fn spawn(&self, id: StageId) -> Result<Proc> {
         let sc = self.cfg.stages.of(id);
-        let mut cmd = match &sc.executable {
-            Some(exe) => Command::new(exe),
-            None => {
-                let mut c = Command::new(
-                    std::env::current_exe().context("cannot find the cascade executable")?,
-                );
-                c.args(["stage", id.name()]);
+        let program: std::ffi::OsString = match &sc.executable {
+            Some(exe) => exe.into(),
+            None => std::env::current_exe()
+                .context("cannot find the cascade executable")?
+                .into(),
+        };
+        // under a wrapper (another network namespace, a remote shell) the stage's command
+        // line follows the wrapper's
+        let mut cmd = match sc.wrapper.split_first() {
+            Some((w, wargs)) => {
+                let mut c = Command::new(w);
+                c.args(wargs).arg(&program);
                 c
             }
+            None => Command::new(&program),
         };
+        if sc.executable.is_none() {
+            cmd.args(["stage", id.name()]);
+        }
         cmd.arg("--config")
             .arg(self.config)
             .args(["--domain", &self.domain]);
@@ -450,6 +459,14 @@ fn check_request(
         bail!("--inject needs a real-time flight: lock-step has no deadlines to miss");
     }
     crate::pipeline::check_flyable(cfg, lockstep)?;
+    // the network side's endpoints: loopback unless TLS, before anything listens
+    if let Some(b) = crate::net::bridge_settings(cfg) {
+        b.link.check(network::bridge::FIELD)?;
+    }
+    if cfg.pipeline.transport == config::TransportChoice::Zenoh {
+        crate::net::router_link(cfg).check(network::transport::FIELD)?;
+        crate::net::stage_link(cfg).check(network::transport::FIELD)?;
+    }
     if let Some(r) = replay {
         if cfg.until_stopped() {
             bail!(
@@ -650,12 +667,24 @@ pub fn fly(
         monotonic_ns() % 1_000_000_007
     );
     let mon = monitor(&domain)?;
+    // the Zenoh transport's router: up before the first stage connects, down after the last
+    let _router = match cfg.pipeline.transport {
+        config::TransportChoice::Zenoh => Some(
+            network::transport::Router::open(&crate::net::router_link(&cfg))
+                .context("the flight's Zenoh router")?,
+        ),
+        _ => None,
+    };
     // held until this function returns, i.e. for the whole flight
     let _idle = settle(&cfg, lockstep);
     let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();
     if cfg.pipeline.fanout > 0 {
         // subscribed before the estimator publishes
         order.insert(1, StageId::Fanout);
+    }
+    if cfg.telemetry.zenoh.is_some() {
+        // a reader like the logger, and the reference's publisher: before the outer loop
+        order.insert(1, StageId::Bridge);
     }
     if cfg.pipeline.payload_bytes > 0 && !lockstep {
         // the reader subscribed before the camera sends

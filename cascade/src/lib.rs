@@ -6,10 +6,13 @@ pub mod bench_cli;
 pub mod campaign;
 pub mod csv;
 pub mod export;
+pub mod fleet;
 pub mod fly;
 #[cfg(feature = "lmi")]
 pub mod gains_cli;
+pub mod ground;
 pub mod live;
+pub mod net;
 pub mod pipeline;
 pub mod plot;
 pub mod sim;

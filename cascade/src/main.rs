@@ -106,6 +106,53 @@ enum Command {
         #[arg(long)]
         frames: Option<u64>,
     },
+    /// A ground station on Zenoh: lists the vehicles it sees (state, health, failsafe, what
+    /// their bridges refused) and sends one a new reference.
+    Ground {
+        /// Endpoints to connect to (a vehicle's bridge, or a router): `tcp/` on loopback, or
+        /// `tls/` with the --tls-* files.
+        #[arg(long, default_values_t = vec!["tcp/127.0.0.1:7447".to_string()])]
+        connect: Vec<String>,
+        /// Endpoints to accept vehicles' bridges on (their `connect`).
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Certificate authority (PEM) for mutual TLS.
+        #[arg(long, requires_all = ["tls_cert", "tls_key"])]
+        tls_ca: Option<PathBuf>,
+        /// This station's certificate (PEM).
+        #[arg(long, requires = "tls_ca")]
+        tls_cert: Option<PathBuf>,
+        /// This station's private key (PEM).
+        #[arg(long, requires = "tls_ca")]
+        tls_key: Option<PathBuf>,
+        /// Watch this long, s (default: until Ctrl-C).
+        #[arg(long = "for")]
+        watch_s: Option<f64>,
+        /// Table refreshes per second.
+        #[arg(long, default_value_t = 1.0)]
+        hz: f64,
+        /// Send a new reference to this vehicle (with --to).
+        #[arg(long, requires = "to")]
+        send: Option<String>,
+        /// Where it flies to and holds: x,y,z in m (world frame, z up).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        to: Option<Vec<f64>>,
+        /// ψ_d to hold there, rad.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        yaw: f64,
+        /// Largest speed on the way, m/s (0: the vehicle's envelope's).
+        #[arg(long, default_value_t = 0.0)]
+        speed: f64,
+        /// Send it this long after start, s.
+        #[arg(long, default_value_t = 1.0)]
+        after: f64,
+        /// Send a malformed reference of this kind instead (the bridge must refuse it).
+        #[arg(long, requires = "send")]
+        invalid: Option<cascade::ground::Invalid>,
+        /// Write what was seen as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
     /// Run one stage process of the pipeline (the supervisor starts these).
     Stage {
         /// Which stage.
@@ -168,6 +215,8 @@ enum StageArg {
     Camera,
     /// The bench's vision front-end, woken by each camera frame.
     Vision,
+    /// The Zenoh bridge (`[telemetry.zenoh]`).
+    Bridge,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -322,15 +371,26 @@ fn run(cli: Cli) -> Result<()> {
             inject,
             replay,
             live,
-        } => cascade::fly::fly(
-            &config,
-            lockstep,
-            duration,
-            &out,
-            &inject,
-            replay.as_deref(),
-            live,
-        ),
+        } => match cascade::fleet::fleet_table(&config)? {
+            Some(fleet) => {
+                if lockstep || !inject.is_empty() || replay.is_some() || live.is_some() {
+                    anyhow::bail!(
+                        "{}: a fleet flies in real time without --lockstep, --inject, --replay or --live (fly one of its vehicles' configs for those)",
+                        config.display()
+                    );
+                }
+                cascade::fleet::fly_fleet(&config, &fleet, duration, &out)
+            }
+            None => cascade::fly::fly(
+                &config,
+                lockstep,
+                duration,
+                &out,
+                &inject,
+                replay.as_deref(),
+                live,
+            ),
+        },
         Command::Export { recording, out } => {
             let e = cascade::export::export(&recording, &out)?;
             for s in &e.segments {
@@ -363,6 +423,48 @@ fn run(cli: Cli) -> Result<()> {
             no_plots,
         } => campaign(&config, &out, runs, seed, no_plots),
         Command::Top { domain, hz, frames } => cascade::top::top(domain.as_deref(), hz, frames),
+        Command::Ground {
+            connect,
+            listen,
+            tls_ca,
+            tls_cert,
+            tls_key,
+            watch_s,
+            hz,
+            send,
+            to,
+            yaw,
+            speed,
+            after,
+            invalid,
+            report,
+        } => {
+            let tls = match (tls_ca, tls_cert, tls_key) {
+                (Some(root_ca), Some(cert), Some(key)) => Some(network::Tls { root_ca, cert, key }),
+                _ => None,
+            };
+            let send = match (send, to) {
+                (Some(v), Some(p)) if p.len() == 3 => {
+                    Some((v, [p[0], p[1], p[2]], yaw, speed, after))
+                }
+                (Some(_), Some(p)) => {
+                    anyhow::bail!("--to {p:?}: three coordinates x,y,z in m, e.g. --to 0,0,4")
+                }
+                _ => None,
+            };
+            cascade::ground::ground(&cascade::ground::Request {
+                link: network::Link {
+                    listen,
+                    connect,
+                    tls,
+                },
+                watch_s,
+                hz,
+                send,
+                invalid,
+                report,
+            })
+        }
         Command::Stage { stage, args } => {
             let id = match stage {
                 StageArg::PlantSim => protocol::StageId::Plant,
@@ -373,6 +475,7 @@ fn run(cli: Cli) -> Result<()> {
                 StageArg::Fanout => protocol::StageId::Fanout,
                 StageArg::Camera => protocol::StageId::Camera,
                 StageArg::Vision => protocol::StageId::Vision,
+                StageArg::Bridge => protocol::StageId::Bridge,
             };
             cascade::pipeline::run_stage(id, &args)
                 .map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))

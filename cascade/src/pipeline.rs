@@ -73,13 +73,23 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let mut p = StageProcess::new(id, &args.domain, &cfg.process_options(id, args.lockstep))?;
     let fanout = cfg.pipeline.fanout;
     let frames = match cfg.pipeline.transport {
-        TransportChoice::Iceoryx2 => frames::Kind::Iceoryx2,
+        // the config refuses frames over Zenoh
+        TransportChoice::Iceoryx2 | TransportChoice::Zenoh => frames::Kind::Iceoryx2,
         TransportChoice::Uds => frames::Kind::Unix,
         TransportChoice::Udp => frames::Kind::Udp,
     };
     let exit = match (id, cfg.pipeline.transport) {
         (StageId::Camera, _) => camera(&mut p, &cfg, args, frames)?,
         (StageId::Vision, _) => vision(&mut p, &cfg, args, frames)?,
+        (StageId::Bridge, _) => {
+            let s = crate::net::bridge_settings(&cfg)
+                .context("the bridge runs only with a [telemetry.zenoh] section")?;
+            network::bridge::run(&mut p, &s)?
+        }
+        (_, TransportChoice::Zenoh) => {
+            let x = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
+            run_stage_on(&mut p, &x, id, &cfg, args)?
+        }
         (_, TransportChoice::Iceoryx2) => {
             let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
             run_stage_on(&mut p, &x, id, &cfg, args)?
@@ -128,16 +138,35 @@ pub fn run_stage_on<X: Transport>(
             Estimator::Truth(e) => pipe(p, x, wait, cfg, f, e, Channel::Truth, Channel::State)?,
             Estimator::Eskf(e) => pipe(p, x, wait, cfg, f, *e, Channel::Sensors, Channel::State)?,
         },
-        StageId::OuterLoop => pipe(
-            p,
-            x,
-            wait,
-            cfg,
-            f,
-            b.outer,
-            Channel::State,
-            Channel::Setpoint,
-        )?,
+        StageId::OuterLoop => match crate::net::envelope(cfg) {
+            // a bridge may send references: the outer loop checks for one every cycle
+            Some(envelope) => {
+                let inbox = protocol::services::Inbox::open_with(
+                    &p.node,
+                    &p.domain,
+                    Channel::Reference,
+                    false,
+                )?;
+                let stage = Retargeting {
+                    outer: b.outer,
+                    inbox,
+                    envelope,
+                    taken: 0,
+                    refused: 0,
+                };
+                pipe(p, x, wait, cfg, f, stage, Channel::State, Channel::Setpoint)?
+            }
+            None => pipe(
+                p,
+                x,
+                wait,
+                cfg,
+                f,
+                b.outer,
+                Channel::State,
+                Channel::Setpoint,
+            )?,
+        },
         StageId::InnerLoop if cfg.estimator.kind == EstimatorKind::Truth => {
             inner::<X, PlantSample>(p, x, wait, cfg, f, args.lockstep, Channel::Truth)?
         }
@@ -148,6 +177,50 @@ pub fn run_stage_on<X: Transport>(
         StageId::Fanout => fanout(p, x, cfg)?,
         other => bail!("{} is not a stage process", other.name()),
     })
+}
+
+/// The outer loop with references from outside: before each step it takes the newest
+/// reference the bridge passed (a polled shared-memory read, no wake-up) and, if it is inside
+/// the envelope (checked again here: the bridge is another process), retargets from that
+/// cycle on ([`outer_loop::OuterLoop::retarget`]).
+struct Retargeting {
+    outer: outer_loop::OuterLoop,
+    inbox: protocol::services::Inbox<protocol::ReferenceCommand>,
+    envelope: network::bridge::Envelope,
+    taken: u64,
+    refused: u64,
+}
+
+impl Stage for Retargeting {
+    type Input = StateEstimate;
+    type Output = AttitudeSetpoint;
+
+    fn step(&mut self, input: &StateEstimate) -> AttitudeSetpoint {
+        while let Ok(Some(r)) = self.inbox.next() {
+            match self.envelope.admit(&r) {
+                Ok(r) if input.header.t.is_finite() => {
+                    self.outer
+                        .retarget(input.header.t, r.position.into(), r.yaw, r.speed_m_s);
+                    self.taken += 1;
+                }
+                _ => self.refused += 1,
+            }
+        }
+        self.outer.step(input)
+    }
+
+    fn evaluate(&self, input: &StateEstimate) -> AttitudeSetpoint {
+        self.outer.evaluate(input)
+    }
+
+    fn stop(&mut self) {
+        if self.taken + self.refused > 0 {
+            eprintln!(
+                "outer-loop: references from the bridge: {} flown, {} refused",
+                self.taken, self.refused
+            );
+        }
+    }
 }
 
 /// A one-input stage on [`runtime::stage::run_one_input`], with the config's limits, last

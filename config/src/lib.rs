@@ -390,6 +390,7 @@ impl StagesConfig {
             StageId::Estimator => &self.estimator,
             StageId::OuterLoop => &self.outer_loop,
             StageId::InnerLoop => &self.inner_loop,
+            StageId::Bridge => &self.bridge,
             _ => &self.logger,
         }
     }

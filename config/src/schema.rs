@@ -40,6 +40,125 @@ pub struct FlightConfig {
     /// Plausibility bounds every stage checks its input samples against.
     #[serde(default)]
     pub validation: ValidationConfig,
+    /// Telemetry beyond the vehicle: the Zenoh bridge.
+    #[serde(default)]
+    pub telemetry: TelemetryConfig,
+}
+
+/// `[telemetry]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// `[telemetry.zenoh]`: the bridge stage runs when this is present.
+    #[serde(default)]
+    pub zenoh: Option<ZenohBridgeConfig>,
+}
+
+/// Mutual TLS of a Zenoh session: PEM files, relative to the working directory.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// The certificate authority both ends' certificates are signed by.
+    pub root_ca: String,
+    /// This end's certificate.
+    pub cert: String,
+    /// This end's private key.
+    pub key: String,
+}
+
+/// `[telemetry.zenoh]`: the bridge publishes `cascade/<vehicle>/<channel>` and takes
+/// references at `cascade/<vehicle>/reference`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohBridgeConfig {
+    /// The vehicle's name (1–64 of A–Z a–z 0–9 _ -): its keys' prefix.
+    pub vehicle: String,
+    /// Channels published: truth, sensors, state, setpoint, command.
+    #[serde(default = "default_bridge_channels")]
+    pub channels: Vec<String>,
+    /// Publish every n-th sample of each channel (10: 100 Hz of a 1 kHz loop).
+    #[serde(default = "default_decimation")]
+    pub decimation: u64,
+    /// How often the status document goes out, s.
+    #[serde(default = "default_status_period")]
+    pub status_period_s: f64,
+    /// Endpoints the bridge accepts ground stations on: `tcp/` on loopback only, or `tls/`.
+    #[serde(default = "default_bridge_listen")]
+    pub listen: Vec<String>,
+    /// Endpoints it connects to (a ground station or a router), retried until they answer.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Mutual TLS; required by every `tls/` endpoint.
+    #[serde(default)]
+    pub tls: Option<TlsConfig>,
+    /// Where a reference from the network may send the vehicle.
+    #[serde(default)]
+    pub envelope: EnvelopeConfig,
+}
+
+fn default_bridge_channels() -> Vec<String> {
+    vec!["state".into(), "setpoint".into()]
+}
+fn default_decimation() -> u64 {
+    10
+}
+fn default_status_period() -> f64 {
+    0.2
+}
+fn default_bridge_listen() -> Vec<String> {
+    vec!["tcp/127.0.0.1:7447".into()]
+}
+
+/// `[telemetry.zenoh.envelope]`: the box and speed a reference must keep to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvelopeConfig {
+    /// Lower corner, world frame (z up), m.
+    pub min_m: [f64; 3],
+    /// Upper corner, m.
+    pub max_m: [f64; 3],
+    /// Largest transfer speed, m/s.
+    pub max_speed_m_s: f64,
+}
+
+impl Default for EnvelopeConfig {
+    fn default() -> Self {
+        Self {
+            min_m: [-20.0, -20.0, 0.5],
+            max_m: [20.0, 20.0, 10.0],
+            max_speed_m_s: 2.0,
+        }
+    }
+}
+
+/// `[pipeline.zenoh]`: the flight's Zenoh router (the supervisor) for `transport = "zenoh"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineZenohConfig {
+    /// Where the router listens: `tcp/` on loopback only, or `tls/`.
+    #[serde(default = "default_router_listen")]
+    pub listen: Vec<String>,
+    /// Where the stages connect (default: `listen`); a stage in another network namespace
+    /// or on another host needs an address it can reach.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Mutual TLS; required by every `tls/` endpoint.
+    #[serde(default)]
+    pub tls: Option<TlsConfig>,
+}
+
+fn default_router_listen() -> Vec<String> {
+    vec!["tcp/127.0.0.1:7450".into()]
+}
+
+impl Default for PipelineZenohConfig {
+    fn default() -> Self {
+        Self {
+            listen: default_router_listen(),
+            connect: Vec::new(),
+            tls: None,
+        }
+    }
 }
 
 /// `[validation]`: bounds of the input check of every stage (`protocol::validate`). A sample
@@ -364,6 +483,9 @@ pub enum TransportChoice {
     Uds,
     /// UDP on loopback (for comparison).
     Udp,
+    /// Zenoh, through the flight's router (`[pipeline.zenoh]`): a stage may run on another
+    /// host.
+    Zenoh,
 }
 
 /// How iceoryx2 wakes a stage whose input has arrived.
@@ -461,6 +583,9 @@ pub struct PipelineConfig {
     /// The logger reads every channel this often (it is never woken per sample), ms.
     #[serde(default = "default_logger_poll_ms")]
     pub logger_poll_ms: f64,
+    /// `transport = "zenoh"`: the router and the endpoints.
+    #[serde(default)]
+    pub zenoh: PipelineZenohConfig,
     /// During a real-time flight, hold `/dev/cpu_dma_latency` at 0 so no CPU enters a deep idle
     /// state (needs root; a warning otherwise).
     #[serde(default = "default_true")]
@@ -502,6 +627,7 @@ impl Default for PipelineConfig {
             payload_bytes: 0,
             payload_rate_hz: default_payload_rate_hz(),
             logger_poll_ms: default_logger_poll_ms(),
+            zenoh: PipelineZenohConfig::default(),
             cpu_dma_latency_zero: true,
         }
     }
@@ -527,6 +653,10 @@ pub struct StageProcessConfig {
     /// Lock memory (mlockall).
     #[serde(default)]
     pub mlockall: bool,
+    /// Run the stage under this command, e.g. `["ip", "netns", "exec", "companion"]` (another
+    /// network namespace) or `["ssh", "companion"]`: the stage's command line follows it.
+    #[serde(default)]
+    pub wrapper: Vec<String>,
 }
 
 /// `[stages]`.
@@ -548,6 +678,9 @@ pub struct StagesConfig {
     /// logger.
     #[serde(default)]
     pub logger: StageProcessConfig,
+    /// The Zenoh bridge (`[telemetry.zenoh]`).
+    #[serde(default)]
+    pub bridge: StageProcessConfig,
 }
 
 /// Vehicle kind.

@@ -99,6 +99,7 @@ impl FlightConfig {
         self.validate_plant_and_controller()?;
         self.validate_run_and_stages()?;
         self.validate_pipeline_and_failsafe()?;
+        self.validate_telemetry()?;
         self.validate_value_limits()?;
         self.validate_sensors()?;
         self.validate_estimator()?;
@@ -397,8 +398,83 @@ impl FlightConfig {
     }
 
     /// `[pipeline]` and `[failsafe]`.
+    /// `[telemetry.zenoh]` (its endpoints are checked when the bridge opens its session:
+    /// `network::Link::check`).
+    fn validate_telemetry(&self) -> R {
+        let Some(z) = &self.telemetry.zenoh else {
+            return Ok(());
+        };
+        let name_ok = (1..=64).contains(&z.vehicle.len())
+            && z.vehicle
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if !name_ok {
+            return Err(ConfigError::invalid(
+                "telemetry.zenoh.vehicle",
+                format!("{:?}", z.vehicle),
+                "1 to 64 of A-Z a-z 0-9 _ - (it is a Zenoh key chunk)",
+            ));
+        }
+        const CHANNELS: [&str; 5] = ["truth", "sensors", "state", "setpoint", "command"];
+        if let Some(c) = z.channels.iter().find(|c| !CHANNELS.contains(&c.as_str())) {
+            return Err(ConfigError::invalid(
+                "telemetry.zenoh.channels",
+                format!("{c:?}"),
+                format!("one of {CHANNELS:?}"),
+            ));
+        }
+        if !(1..=100_000).contains(&z.decimation) {
+            return Err(ConfigError::invalid(
+                "telemetry.zenoh.decimation",
+                z.decimation,
+                "allowed range [1, 100000]",
+            ));
+        }
+        range(
+            "telemetry.zenoh.status_period_s",
+            z.status_period_s,
+            0.0,
+            10.0,
+            false,
+        )?;
+        let e = &z.envelope;
+        finite("telemetry.zenoh.envelope.min_m", &e.min_m)?;
+        finite("telemetry.zenoh.envelope.max_m", &e.max_m)?;
+        for i in 0..3 {
+            if e.min_m[i] >= e.max_m[i] {
+                return Err(ConfigError::invalid(
+                    format!("telemetry.zenoh.envelope.max_m[{i}]"),
+                    e.max_m[i],
+                    format!("must be above min_m[{i}] = {}", e.min_m[i]),
+                ));
+            }
+        }
+        range(
+            "telemetry.zenoh.envelope.max_speed_m_s",
+            e.max_speed_m_s,
+            0.0,
+            50.0,
+            false,
+        )?;
+        if self.pipeline.transport != crate::TransportChoice::Iceoryx2 {
+            return Err(ConfigError::invalid(
+                "pipeline.transport",
+                format!("{:?}", self.pipeline.transport).to_lowercase(),
+                "\"iceoryx2\" with [telemetry.zenoh]: the bridge reads the channels in shared memory, as the logger does",
+            ));
+        }
+        Ok(())
+    }
+
     fn validate_pipeline_and_failsafe(&self) -> R {
         let pl = &self.pipeline;
+        if pl.transport == crate::TransportChoice::Zenoh && pl.payload_bytes != 0 {
+            return Err(ConfigError::invalid(
+                "pipeline.payload_bytes",
+                pl.payload_bytes,
+                "0 with transport = \"zenoh\" (the payload sweep's frames go over iceoryx2, UDS or UDP)",
+            ));
+        }
         if !(1..=96).contains(&pl.fifo_priority) {
             return Err(ConfigError::invalid(
                 "pipeline.fifo_priority",

@@ -190,6 +190,8 @@ pub struct OuterLoop {
     law: std::sync::Arc<dyn Law>,
     trajectory: Trajectory,
     yaw: f64,
+    /// ψ_d along a retarget's transfer (its x component), after [`OuterLoop::retarget`].
+    yaw_path: Option<trajectory::PolySegments>,
     sequence: u64,
     limits: CommandLimits,
     integral: Option<Integral>,
@@ -229,6 +231,16 @@ pub struct Integral {
     last_t: Option<f64>,
 }
 
+/// The shortest transfer of [`OuterLoop::retarget`], s.
+pub const MIN_TRANSFER_S: f64 = 1.0;
+
+/// Peak over mean speed of a rest-to-rest septic segment: max of σ'(x) = 35/16 at x = ½.
+pub const PEAK_TO_MEAN_SPEED: f64 = 35.0 / 16.0;
+
+/// The deceleration [`OuterLoop::retarget`] budgets for the speed a transfer starts with,
+/// m/s² (about 0.1 g).
+pub const TRANSFER_DECEL_M_S2: f64 = 1.0;
+
 /// The most acceleration the integral may ask, m/s² (about 0.3 g: a 30 % mass error or a
 /// strong wind).
 pub const MAX_INTEGRAL_ACCEL: f64 = 3.0;
@@ -240,6 +252,7 @@ impl OuterLoop {
             law: law.into(),
             trajectory,
             yaw,
+            yaw_path: None,
             sequence: 0,
             limits: CommandLimits::default(),
             integral: None,
@@ -288,7 +301,43 @@ impl OuterLoop {
 
     /// The reference at time t.
     pub fn reference(&self, t: f64) -> Reference {
-        self.trajectory.sample(t, self.yaw)
+        let mut r = self.trajectory.sample(t, self.yaw);
+        if let Some(y) = &self.yaw_path {
+            let s = y.sample(t);
+            r.yaw = [s[0].x, s[1].x, s[2].x];
+        }
+        r
+    }
+
+    /// From flight time `t0` on, flies from where the reference is then to rest at `goal`
+    /// facing `yaw`, never faster than about `speed` m/s, and holds there: one C³ septic
+    /// segment ([`trajectory::PolySegments::transfer`]) that starts with the reference's
+    /// position, velocity, acceleration and jerk at `t0`. Its duration T is the longest of
+    /// [`MIN_TRANSFER_S`], (35/16) d / speed (a rest-to-rest septic's peak speed is 35/16 of
+    /// its mean d/T), and ‖η̇_d(t0)‖ / [`TRANSFER_DECEL_M_S2`] more to bring the speed it
+    /// starts with down. ψ_d moves along its own septic in the same time. Returns the arrival
+    /// time t0 + T.
+    pub fn retarget(&mut self, t0: f64, goal: Vector3<f64>, yaw: f64, speed: f64) -> f64 {
+        let r = self.reference(t0);
+        let d = (goal - r.pos[0]).norm();
+        let big_t = (PEAK_TO_MEAN_SPEED * d / speed + r.pos[1].norm() / TRANSFER_DECEL_M_S2)
+            .max(MIN_TRANSFER_S);
+        let t1 = t0 + big_t;
+        let start = [r.pos[0], r.pos[1], r.pos[2], r.pos[3]];
+        self.trajectory =
+            Trajectory::Waypoints(trajectory::PolySegments::transfer(t0, start, t1, goal));
+        let y = |v: f64| Vector3::new(v, 0.0, 0.0);
+        // ψ_d turns the short way round
+        let mut to = yaw;
+        while to - r.yaw[0] > std::f64::consts::PI {
+            to -= TAU;
+        }
+        while to - r.yaw[0] < -std::f64::consts::PI {
+            to += TAU;
+        }
+        let ystart = [y(r.yaw[0]), y(r.yaw[1]), y(r.yaw[2]), y(0.0)];
+        self.yaw_path = Some(trajectory::PolySegments::transfer(t0, ystart, t1, y(to)));
+        t1
     }
 
     /// The setpoint for `state`, without advancing the stage (the continuous-time simulator
@@ -448,6 +497,40 @@ mod tests {
                 entry.name
             );
         }
+    }
+
+    #[test]
+    fn a_retarget_from_rest_peaks_at_the_asked_speed_and_arrives() {
+        let law = Box::new(Quad1Level {
+            mass: 2.335,
+            g: 9.81,
+            gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
+            drag: 0.0,
+            thrust: quad_1level::ThrustRule::Norm,
+        });
+        let mut stage = OuterLoop::new(
+            law,
+            Trajectory::Hover {
+                position: Vector3::new(0.0, 0.0, 2.0),
+            },
+            0.0,
+        );
+        let goal = Vector3::new(6.0, 0.0, 2.0);
+        let (t0, speed) = (3.0, 2.0);
+        let t1 = stage.retarget(t0, goal, 1.0, speed);
+        // closed form: T = (35/16) d / v for a start at rest
+        assert!((t1 - t0 - 35.0 / 16.0 * 6.0 / speed).abs() < 1e-12);
+        let peak = (0..=1000)
+            .map(|i| stage.reference(t0 + (t1 - t0) * i as f64 / 1000.0).pos[1].norm())
+            .fold(0.0, f64::max);
+        assert!((peak - speed).abs() < 1e-6, "peak speed {peak}");
+        let end = stage.reference(t1 + 1.0);
+        assert!((end.pos[0] - goal).norm() < 1e-9);
+        assert!((end.yaw[0] - 1.0).abs() < 1e-9 && end.yaw[1] == 0.0);
+        // before t0 nothing changed; a short hop still takes the shortest transfer
+        assert_eq!(stage.reference(t0).pos[0], Vector3::new(0.0, 0.0, 2.0));
+        let t2 = stage.retarget(t1 + 1.0, goal + Vector3::new(0.01, 0.0, 0.0), 1.0, speed);
+        assert!((t2 - (t1 + 1.0) - MIN_TRANSFER_S).abs() < 1e-12);
     }
 
     #[test]

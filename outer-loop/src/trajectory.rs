@@ -257,7 +257,47 @@ impl PolySegments {
         }
     }
 
-    fn sample(&self, t: f64) -> [Vector3<f64>; 5] {
+    /// One septic segment from `start` = [η, η̇, η̈, η⃛] at `t0` to rest at `goal` at `t1`, held
+    /// there after: C³ at both ends, so a reference taken in flight (a ground station's) joins
+    /// the one being flown without a jump in anything the laws differentiate.
+    pub fn transfer(t0: f64, start: [Vector3<f64>; 4], t1: f64, goal: Vector3<f64>) -> Self {
+        let big_t = t1 - t0;
+        let [p, v, a, j] = start;
+        // P(τ) = Σ c_k τ^k with τ = (t − t0)/T: c₀..c₃ from the start, c₄..c₇ from the end
+        let c0 = p;
+        let c1 = v * big_t;
+        let c2 = a * (big_t * big_t / 2.0);
+        let c3 = j * (big_t.powi(3) / 6.0);
+        let m = Matrix4::new(
+            1.0, 1.0, 1.0, 1.0, //
+            4.0, 5.0, 6.0, 7.0, //
+            12.0, 20.0, 30.0, 42.0, //
+            24.0, 60.0, 120.0, 210.0,
+        );
+        let lu = m.lu();
+        let mut c = [Vector3::zeros(); 8];
+        (c[0], c[1], c[2], c[3]) = (c0, c1, c2, c3);
+        for axis in 0..3 {
+            // τ = 1: value goal, derivatives 1..3 zero
+            let rhs = Vector4::new(
+                goal[axis] - c0[axis] - c1[axis] - c2[axis] - c3[axis],
+                -c1[axis] - 2.0 * c2[axis] - 3.0 * c3[axis],
+                -2.0 * c2[axis] - 6.0 * c3[axis],
+                -6.0 * c3[axis],
+            );
+            let x = lu.solve(&rhs).expect("constant, invertible system");
+            for k in 0..4 {
+                c[4 + k][axis] = x[k];
+            }
+        }
+        Self {
+            times: vec![t0, t1],
+            coeffs: vec![c],
+        }
+    }
+
+    /// [η_d, …, η⁗_d] at t (held at the last point after the end).
+    pub fn sample(&self, t: f64) -> [Vector3<f64>; 5] {
         let mut out = [Vector3::zeros(); 5];
         let last = self.coeffs.len() - 1;
         let i = self.times[1..last + 1]
@@ -378,6 +418,48 @@ mod tests {
         for tr in &trs {
             check_derivatives(tr, &[0.2, 0.9, 1.7, 2.9, 3.4, 4.8, 7.0, 10.0]);
         }
+    }
+
+    #[test]
+    fn a_transfer_joins_the_flown_reference_and_comes_to_rest_at_its_goal() {
+        // start in flight on the circle (moving, accelerating, with jerk)
+        let circle = Trajectory::Circle {
+            center: Vector3::new(0.0, 0.0, 2.0),
+            radius: 5.0,
+            omega: 0.8,
+            phase: 0.0,
+            ramp: PhaseRamp {
+                hold: 1.0,
+                entry: 6.0,
+            },
+        };
+        let t0 = 5.0;
+        let r0 = circle.sample(t0, 0.0).pos;
+        let goal = Vector3::new(1.0, -2.0, 4.0);
+        let t1 = t0 + 4.0;
+        let tr = Trajectory::Waypoints(PolySegments::transfer(
+            t0,
+            [r0[0], r0[1], r0[2], r0[3]],
+            t1,
+            goal,
+        ));
+        let at = |t: f64| tr.sample(t, 0.0).pos;
+        // C³ at the start: value and three derivatives equal the circle's
+        for k in 0..4 {
+            assert!(
+                (at(t0)[k] - r0[k]).norm() < 1e-9 * (1.0 + r0[k].norm()),
+                "derivative {k}"
+            );
+        }
+        // at rest on the goal at the end, and held after
+        assert!((at(t1)[0] - goal).norm() < 1e-9);
+        for k in 1..4 {
+            assert!(at(t1)[k].norm() < 1e-9, "derivative {k} at the end");
+        }
+        assert_eq!(at(t1 + 3.0)[0], goal);
+        assert_eq!(at(t1 + 3.0)[1], Vector3::zeros());
+        // the derivatives are those of the position, by finite differences
+        check_derivatives(&tr, &[t0 + 0.3, t0 + 1.7, t0 + 3.9]);
     }
 
     #[test]

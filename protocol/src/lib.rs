@@ -52,6 +52,8 @@ pub enum StageId {
     Camera = 8,
     /// The bench's vision front-end: woken by each camera frame, takes it (payload sweep).
     Vision = 9,
+    /// The Zenoh bridge: telemetry out to the network, validated references in.
+    Bridge = 10,
 }
 
 impl StageId {
@@ -87,6 +89,7 @@ impl StageId {
             StageId::Fanout,
             StageId::Camera,
             StageId::Vision,
+            StageId::Bridge,
         ]
         .into_iter()
         .find(|s| s.wire() == v)
@@ -105,6 +108,7 @@ impl StageId {
             StageId::Fanout => "fanout",
             StageId::Camera => "camera",
             StageId::Vision => "vision",
+            StageId::Bridge => "bridge",
         }
     }
 }
@@ -321,6 +325,25 @@ pub struct ActuatorCommand {
     pub rotor_speeds: [f64; MAX_ROTORS],
 }
 
+/// A new reference for the outer loop from outside the vehicle (a ground station over the
+/// Zenoh bridge): fly from where the reference is now to `position` and hold there, at most at
+/// `speed_m_s`, facing `yaw`. The bridge checks it against the flight envelope
+/// (`[telemetry.zenoh.envelope]`) before it reaches the outer loop, which checks it again.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("cascade.ReferenceCommand.v5")]
+pub struct ReferenceCommand {
+    /// Header (`sequence` counts the sender's references; `t` is ignored: the outer loop
+    /// starts the transfer at the cycle it takes the reference in).
+    pub header: Header,
+    /// Where to go, world frame, m.
+    pub position: [f64; 3],
+    /// ψ_d to hold, rad.
+    pub yaw: f64,
+    /// Largest speed along the transfer, m/s (0: the envelope's).
+    pub speed_m_s: f64,
+}
+
 impl Header {
     /// True when every bit of `f` is set.
     pub fn has(&self, f: u32) -> bool {
@@ -412,6 +435,8 @@ unsafe impl Plain for AttitudeSetpoint {}
 unsafe impl Plain for ActuatorCommand {}
 // SAFETY: as above.
 unsafe impl Plain for Heartbeat {}
+// SAFETY: as above.
+unsafe impl Plain for ReferenceCommand {}
 
 /// Access to the header of any sample type.
 pub trait Sample: Copy {
@@ -439,7 +464,8 @@ impl_sample!(
     StateEstimate,
     AttitudeSetpoint,
     ActuatorCommand,
-    Heartbeat
+    Heartbeat,
+    ReferenceCommand
 );
 
 /// A stage of the cascade: a pure step from its input to its output, with a lifecycle. The

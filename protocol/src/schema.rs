@@ -4,8 +4,8 @@
 //! exactly (offsets and sizes from the compiler), so the document cannot drift from the code.
 
 use crate::{
-    ActuatorCommand, AttitudeSetpoint, Header, Heartbeat, PlantSample, SensorSample, StateEstimate,
-    flags, sensor,
+    ActuatorCommand, AttitudeSetpoint, Header, Heartbeat, PlantSample, ReferenceCommand,
+    SensorSample, StateEstimate, flags, sensor,
 };
 use iceoryx2::prelude::ZeroCopySend;
 use std::fmt::Write;
@@ -191,6 +191,16 @@ pub fn types() -> Vec<TypeDoc> {
                 max_step_ns: "ns", "longest step";
                 cpu_ns: "ns", "CPU time the process has used since its first heartbeat (user + system; start-up not counted)";
                 rejected: "", "input samples rejected, by reason: non_finite, out_of_range, repeated, back_in_time, from_the_future";
+            }),
+        ),
+        type_doc::<ReferenceCommand>(
+            "ReferenceCommand",
+            "A new reference for the outer loop, from a ground station through the Zenoh bridge (key `cascade/<vehicle>/reference`, refused unless inside `[telemetry.zenoh.envelope]`).",
+            fields!(ReferenceCommand {
+                header: "", "header (`sequence` counts the sender's references)";
+                position: "m", "where to fly to and hold, world frame";
+                yaw: "rad", "ψ_d to hold";
+                speed_m_s: "m/s", "largest speed along the transfer (0: the envelope's `max_speed_m_s`)";
             }),
         ),
     ]

@@ -33,6 +33,8 @@ pub enum Channel {
     Command = 4,
     /// every stage → supervisor: [`crate::Heartbeat`].
     Heartbeat = 5,
+    /// bridge → outer-loop: [`crate::ReferenceCommand`] (sporadic, always on iceoryx2).
+    Reference = 6,
 }
 
 /// QoS of a channel.

@@ -63,12 +63,12 @@ const DATA: Qos = Qos {
     max_nodes: 32,
 };
 
-use StageId::{Estimator, InnerLoop, Logger, OuterLoop, Plant, Supervisor};
+use StageId::{Bridge, Estimator, InnerLoop, Logger, OuterLoop, Plant, Supervisor};
 use Take::{Polled, Trigger, TriggerInLockstep};
 
 /// The graph, in data-flow order of a cycle; the index of an entry is its channel's
 /// discriminant.
-pub const GRAPH: [Edge; 6] = [
+pub const GRAPH: [Edge; 7] = [
     Edge {
         channel: Channel::Truth,
         path: "plant/truth",
@@ -146,6 +146,23 @@ pub const GRAPH: [Edge; 6] = [
             max_publishers: 8,
             max_subscribers: 8,
             buffer: 64,
+            max_nodes: 32,
+        },
+        recorded: false,
+    },
+    Edge {
+        channel: Channel::Reference,
+        path: "bridge/reference",
+        sample: "ReferenceCommand",
+        publisher: Some(Bridge),
+        // checked at each cycle; a control channel like the heartbeats: it stays on iceoryx2
+        // whatever the data transport
+        readers: &[r(OuterLoop, Polled)],
+        rate: "when a ground station sends one",
+        qos: Qos {
+            max_publishers: 1,
+            max_subscribers: 4,
+            buffer: 16,
             max_nodes: 32,
         },
         recorded: false,

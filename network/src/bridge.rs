@@ -1,0 +1,494 @@
+//! The Zenoh bridge stage: the vehicle's telemetry out, references in.
+//!
+//! Out: every `decimation`-th sample of each chosen channel under `cascade/<vehicle>/<channel>`
+//! (the wire bytes, [`crate::codec`]), and a status document at `cascade/<vehicle>/status`
+//! (JSON: [`Status`]) every `status_period`: the stages' health from their heartbeats, the
+//! vehicle's failsafe, what the bridge published and refused. The bridge reads shared memory
+//! like the logger — polled, every `poll_period`, never woken per sample — so the control stages
+//! spend no wake-up on it.
+//!
+//! In: `cascade/<vehicle>/reference` ([`protocol::ReferenceCommand`] bytes). A reference of the
+//! wrong type or size, with a non-finite number, or outside the flight envelope is refused and
+//! counted by reason ([`Refusal`]); one that passes goes to the outer loop on the reference
+//! channel, which checks it against the same envelope again.
+
+use crate::codec::{REFUSALS, Refusal, decode, type_name};
+use crate::link::{Link, Mode};
+use crate::{NetError, zerr};
+use protocol::services::{Channel, Inbox, Outbox};
+use protocol::{
+    ActuatorCommand, AttitudeSetpoint, Heartbeat, Plain, PlantSample, ReferenceCommand, Sample,
+    SensorSample, StageId, StateEstimate, flags, lifecycle,
+};
+use runtime::{Exit, Flow, RuntimeError, StageProcess};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::time::Duration;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+
+/// The config field of the bridge (in error messages).
+pub const FIELD: &str = "telemetry.zenoh";
+
+/// The box a reference must stay in, and its speed limit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Envelope {
+    /// Lower corner, world frame, m.
+    pub min_m: [f64; 3],
+    /// Upper corner, world frame, m.
+    pub max_m: [f64; 3],
+    /// Largest transfer speed, m/s (also the speed of a reference that asks for 0).
+    pub max_speed_m_s: f64,
+}
+
+impl Envelope {
+    /// `r` as the outer loop may take it (a zero speed replaced by the envelope's), or why not.
+    pub fn admit(&self, r: &ReferenceCommand) -> Result<ReferenceCommand, Refusal> {
+        let numbers = r.position.iter().chain([&r.yaw, &r.speed_m_s]);
+        if numbers.clone().any(|x| !x.is_finite()) {
+            return Err(Refusal::NonFinite);
+        }
+        let inside = (0..3).all(|i| (self.min_m[i]..=self.max_m[i]).contains(&r.position[i]));
+        let speed_ok = (0.0..=self.max_speed_m_s).contains(&r.speed_m_s);
+        let yaw_ok = r.yaw.abs() <= std::f64::consts::PI;
+        if !(inside && speed_ok && yaw_ok) {
+            return Err(Refusal::OutsideEnvelope);
+        }
+        let mut out = *r;
+        if out.speed_m_s == 0.0 {
+            out.speed_m_s = self.max_speed_m_s;
+        }
+        Ok(out)
+    }
+}
+
+/// The channels a bridge may publish, by their key suffix.
+pub const CHANNELS: [(&str, Channel); 5] = [
+    ("truth", Channel::Truth),
+    ("sensors", Channel::Sensors),
+    ("state", Channel::State),
+    ("setpoint", Channel::Setpoint),
+    ("command", Channel::Command),
+];
+
+/// The key suffix of a data channel.
+pub fn channel_key(c: Channel) -> &'static str {
+    CHANNELS
+        .iter()
+        .find(|(_, ch)| *ch == c)
+        .map_or("unknown", |(k, _)| k)
+}
+
+/// `cascade/<vehicle>/<suffix>`.
+pub fn key(vehicle: &str, suffix: &str) -> String {
+    format!("cascade/{vehicle}/{suffix}")
+}
+
+/// True for a name usable as a key chunk: 1–64 of `A–Z a–z 0–9 _ -`.
+pub fn valid_vehicle_name(name: &str) -> bool {
+    (1..=64).contains(&name.len())
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// What the bridge does.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BridgeSettings {
+    /// The vehicle's name: its key prefix `cascade/<vehicle>/`.
+    pub vehicle: String,
+    /// The channels published.
+    pub channels: Vec<Channel>,
+    /// Publish every n-th sample of each (1: all).
+    pub decimation: u64,
+    /// How often the status document goes out.
+    pub status_period: Duration,
+    /// How often shared memory is read.
+    pub poll_period: Duration,
+    /// Endpoints and TLS.
+    pub link: Link,
+    /// The references' envelope.
+    pub envelope: Envelope,
+    /// The flight's last cycle: the bridge ends after it.
+    pub last_cycle: u64,
+}
+
+/// A stage's health in the status document.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct StageHealth {
+    /// `ready`, `running`, `done`, `failed`.
+    pub state: &'static str,
+    /// Cycles processed.
+    pub cycles: u64,
+    /// Cycles past their deadline.
+    pub overruns: u64,
+    /// Input samples lost.
+    pub dropped: u64,
+    /// Input samples rejected.
+    pub rejected: u64,
+    /// Seconds since its last heartbeat.
+    pub age_s: f64,
+}
+
+/// The status document, `cascade/<vehicle>/status` (JSON).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Status {
+    /// The vehicle.
+    pub vehicle: String,
+    /// Flight time of the newest state, s.
+    pub t: f64,
+    /// Its cycle.
+    pub cycle: u64,
+    /// Estimated position, m.
+    pub position: [f64; 3],
+    /// Estimated velocity, m/s.
+    pub velocity: [f64; 3],
+    /// The outer loop's reference η_d, m.
+    pub position_d: [f64; 3],
+    /// The actuator side flies its failsafe (the plant's FAILSAFE bit, or the inner loop asks
+    /// for it).
+    pub failsafe: bool,
+    /// The newest state's status bits.
+    pub state_flags: u32,
+    /// Every stage's health, by name.
+    pub stages: BTreeMap<&'static str, StageHealth>,
+    /// Samples published, by channel.
+    pub published: BTreeMap<&'static str, u64>,
+    /// References taken to the outer loop.
+    pub references_taken: u64,
+    /// References refused, by reason.
+    pub refused: BTreeMap<&'static str, u64>,
+}
+
+/// The bridge's bookkeeping, pure: what arrives from shared memory and from the network, and
+/// the status it makes of it.
+#[derive(Clone, Debug, Default)]
+pub struct Book {
+    state: Option<StateEstimate>,
+    setpoint: Option<AttitudeSetpoint>,
+    failsafe: bool,
+    beats: BTreeMap<u32, (Heartbeat, u64)>,
+    published: [u64; 5],
+    seen: [u64; 5],
+    /// References taken.
+    pub taken: u64,
+    /// Refusals by reason.
+    pub refused: [u64; REFUSALS],
+}
+
+impl Book {
+    /// Counts one sample of `c`; true when it is one to publish (every `decimation`-th).
+    pub fn due(&mut self, c: Channel, decimation: u64) -> bool {
+        let i = c as usize;
+        let due = self.seen[i] % decimation.max(1) == 0;
+        self.seen[i] += 1;
+        if due {
+            self.published[i] += 1;
+        }
+        due
+    }
+
+    /// The status at `now_ns` (CLOCK_MONOTONIC).
+    pub fn status(&self, vehicle: &str, now_ns: u64) -> Status {
+        let s = self.state.unwrap_or_default();
+        let stages = self
+            .beats
+            .iter()
+            .filter_map(|(id, (h, at))| {
+                let stage = StageId::from_wire(*id)?;
+                let state = match h.state {
+                    lifecycle::READY => "ready",
+                    lifecycle::RUNNING => "running",
+                    lifecycle::DONE => "done",
+                    lifecycle::FAILED => "failed",
+                    _ => "unknown",
+                };
+                Some((
+                    stage.name(),
+                    StageHealth {
+                        state,
+                        cycles: h.cycles,
+                        overruns: h.overruns,
+                        dropped: h.dropped,
+                        rejected: h.rejected.iter().sum(),
+                        age_s: now_ns.saturating_sub(*at) as f64 * 1e-9,
+                    },
+                ))
+            })
+            .collect();
+        Status {
+            vehicle: vehicle.to_string(),
+            t: s.header.t,
+            cycle: s.header.cycle,
+            position: s.position,
+            velocity: s.velocity,
+            position_d: self.setpoint.map_or([f64::NAN; 3], |p| p.position_d),
+            failsafe: self.failsafe,
+            state_flags: s.header.flags,
+            stages,
+            published: CHANNELS
+                .iter()
+                .map(|(k, c)| (*k, self.published[*c as usize]))
+                .filter(|(_, n)| *n > 0)
+                .collect(),
+            references_taken: self.taken,
+            refused: Refusal::ALL
+                .iter()
+                .map(|r| (r.name(), self.refused[*r as usize]))
+                .collect(),
+        }
+    }
+
+    /// Takes a reference that arrived with `encoding` and `bytes`: the one the outer loop may
+    /// fly, or `None` (counted by reason).
+    pub fn reference(
+        &mut self,
+        encoding: &str,
+        bytes: &[u8],
+        envelope: &Envelope,
+    ) -> Option<ReferenceCommand> {
+        match decode::<ReferenceCommand>(encoding, bytes).and_then(|r| envelope.admit(&r)) {
+            Ok(r) => {
+                self.taken += 1;
+                Some(r)
+            }
+            Err(why) => {
+                self.refused[why as usize] += 1;
+                None
+            }
+        }
+    }
+}
+
+/// A shared-memory reader of one channel, publishing to Zenoh.
+struct Tap<T: protocol::services::Payload> {
+    channel: Channel,
+    inbox: Inbox<T>,
+    publisher: Option<zenoh::pubsub::Publisher<'static>>,
+}
+
+impl<T: protocol::services::Payload + Plain + Sample> Tap<T> {
+    fn open(
+        p: &StageProcess,
+        session: &zenoh::Session,
+        s: &BridgeSettings,
+        channel: Channel,
+    ) -> Result<Self, NetError> {
+        let inbox =
+            Inbox::open_with(&p.node, &p.domain, channel, false).map_err(|e| NetError(e.0))?;
+        let publisher = if s.channels.contains(&channel) {
+            let k = key(&s.vehicle, channel_key(channel));
+            Some(
+                session
+                    .declare_publisher(k.clone())
+                    .encoding(Encoding::from(type_name::<T>()))
+                    // telemetry never holds the bridge up: a congested link drops
+                    .congestion_control(CongestionControl::Drop)
+                    .wait()
+                    .map_err(|e| zerr(&format!("cannot publish on {k}"), e))?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            channel,
+            inbox,
+            publisher,
+        })
+    }
+
+    /// Reads what arrived; publishes the due ones; hands each to `seen`.
+    fn pump(
+        &self,
+        book: &mut Book,
+        decimation: u64,
+        mut seen: impl FnMut(&mut Book, &T),
+    ) -> Result<(), RuntimeError> {
+        while let Some(v) = self.inbox.next()? {
+            seen(book, &v);
+            if let Some(p) = &self.publisher
+                && book.due(self.channel, decimation)
+            {
+                // a put that fails (the session closing) loses telemetry, never the flight
+                let _ = p.put(v.as_bytes()).wait();
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs the bridge as the process `p` until the flight's last cycle or a signal.
+pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeError> {
+    let session = s.link.open(FIELD, Mode::Peer)?;
+    let truth: Tap<PlantSample> = Tap::open(p, &session, s, Channel::Truth)?;
+    let sensors: Tap<SensorSample> = Tap::open(p, &session, s, Channel::Sensors)?;
+    let state: Tap<StateEstimate> = Tap::open(p, &session, s, Channel::State)?;
+    let setpoint: Tap<AttitudeSetpoint> = Tap::open(p, &session, s, Channel::Setpoint)?;
+    let command: Tap<ActuatorCommand> = Tap::open(p, &session, s, Channel::Command)?;
+    let heartbeats: Inbox<Heartbeat> =
+        Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?;
+    let to_outer: Outbox<ReferenceCommand> =
+        Outbox::open_with(&p.node, &p.domain, Channel::Reference, false)?;
+    let status_key = key(&s.vehicle, "status");
+    let status_pub = session
+        .declare_publisher(status_key.clone())
+        .encoding(Encoding::APPLICATION_JSON)
+        .wait()
+        .map_err(|e| zerr(&format!("cannot publish on {status_key}"), e))?;
+    let reference_key = key(&s.vehicle, "reference");
+    let references = session
+        .declare_subscriber(reference_key.clone())
+        .with(zenoh::handlers::RingChannel::new(16))
+        .wait()
+        .map_err(|e| zerr(&format!("cannot subscribe to {reference_key}"), e))?;
+    let mut book = Book::default();
+    let clock = p.clock.clone();
+    let status_ns = s.status_period.as_nanos() as u64;
+    let mut next_status = clock.now_ns();
+    let mut sequence = 0u64;
+    let mut done = false;
+    let publish_status = |book: &Book, now: u64| {
+        let doc = serde_json::to_vec(&book.status(&s.vehicle, now)).unwrap_or_default();
+        let _ = status_pub.put(doc).wait();
+    };
+    let exit = p.run_every(s.poll_period, |_stats| {
+        let d = s.decimation;
+        truth.pump(&mut book, d, |b, v| {
+            b.failsafe = v.header.has(flags::FAILSAFE)
+        })?;
+        sensors.pump(&mut book, d, |_, _| {})?;
+        state.pump(&mut book, d, |b, v| {
+            done |= v.header.cycle >= s.last_cycle;
+            b.state = Some(*v);
+        })?;
+        setpoint.pump(&mut book, d, |b, v| b.setpoint = Some(*v))?;
+        command.pump(&mut book, d, |b, v| {
+            b.failsafe |= v.header.has(flags::FAILSAFE);
+        })?;
+        let now = clock.now_ns();
+        while let Some(h) = heartbeats.next()? {
+            done |= h.header.stage == StageId::Plant.wire() && h.state >= lifecycle::DONE;
+            book.beats.insert(h.header.stage, (h, now));
+        }
+        while let Ok(Some(r)) = references.try_recv() {
+            let encoding = r.encoding().to_string();
+            let bytes = r.payload().to_bytes();
+            if let Some(mut cmd) = book.reference(&encoding, &bytes, &s.envelope) {
+                cmd.header.sequence = sequence;
+                cmd.header.publish_time_ns = now;
+                cmd.header.stage = StageId::Bridge.wire();
+                sequence += 1;
+                to_outer.send(&cmd)?;
+                to_outer.prepare();
+                eprintln!(
+                    "bridge: reference {:?} at {:.2} m/s taken to the outer loop",
+                    cmd.position, cmd.speed_m_s
+                );
+            } else {
+                eprintln!(
+                    "bridge: a reference on {reference_key} was refused ({} refused so far)",
+                    book.refused.iter().sum::<u64>()
+                );
+            }
+        }
+        if now >= next_status || done {
+            next_status = now + status_ns;
+            publish_status(&book, now);
+        }
+        Ok(if done { Flow::Done } else { Flow::Continue })
+    })?;
+    let refused: Vec<String> = Refusal::ALL
+        .iter()
+        .map(|r| format!("{} {}", book.refused[*r as usize], r.name()))
+        .collect();
+    eprintln!(
+        "bridge: {} published {} samples; references: {} taken, refused: {}",
+        s.vehicle,
+        book.published.iter().sum::<u64>(),
+        book.taken,
+        refused.join(", ")
+    );
+    Ok(exit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn envelope() -> Envelope {
+        Envelope {
+            min_m: [-10.0, -10.0, 0.5],
+            max_m: [10.0, 10.0, 8.0],
+            max_speed_m_s: 2.0,
+        }
+    }
+
+    fn reference(position: [f64; 3], speed: f64) -> ReferenceCommand {
+        ReferenceCommand {
+            position,
+            speed_m_s: speed,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_envelope_takes_what_is_inside_and_refuses_the_rest() {
+        let e = envelope();
+        let ok = e.admit(&reference([1.0, 2.0, 3.0], 0.0)).unwrap();
+        assert_eq!(ok.speed_m_s, 2.0, "0 = the envelope's speed");
+        assert_eq!(
+            e.admit(&reference([10.0, -10.0, 0.5], 2.0))
+                .unwrap()
+                .position,
+            [10.0, -10.0, 0.5]
+        );
+        for (r, why) in [
+            (reference([10.01, 0.0, 2.0], 1.0), Refusal::OutsideEnvelope),
+            (reference([0.0, 0.0, 0.4], 1.0), Refusal::OutsideEnvelope),
+            (reference([0.0, 0.0, 2.0], 2.01), Refusal::OutsideEnvelope),
+            (reference([0.0, 0.0, 2.0], -1.0), Refusal::OutsideEnvelope),
+            (reference([f64::NAN, 0.0, 2.0], 1.0), Refusal::NonFinite),
+            (
+                reference([0.0, 0.0, 2.0], f64::INFINITY),
+                Refusal::NonFinite,
+            ),
+        ] {
+            assert_eq!(e.admit(&r), Err(why), "{r:?}");
+        }
+        let mut yaw = reference([0.0, 0.0, 2.0], 1.0);
+        yaw.yaw = 4.0;
+        assert_eq!(e.admit(&yaw), Err(Refusal::OutsideEnvelope));
+    }
+
+    #[test]
+    fn the_book_counts_refusals_by_reason_and_decimates() {
+        let e = envelope();
+        let mut b = Book::default();
+        let good = reference([1.0, 1.0, 2.0], 1.0);
+        let name = type_name::<ReferenceCommand>();
+        assert!(b.reference(name, good.as_bytes(), &e).is_some());
+        assert!(
+            b.reference("cascade.StateEstimate.v5", good.as_bytes(), &e)
+                .is_none()
+        );
+        assert!(b.reference(name, &good.as_bytes()[1..], &e).is_none());
+        assert!(
+            b.reference(name, reference([0.0, 0.0, 99.0], 1.0).as_bytes(), &e)
+                .is_none()
+        );
+        assert!(
+            b.reference(name, reference([f64::NAN; 3], 1.0).as_bytes(), &e)
+                .is_none()
+        );
+        assert_eq!(b.taken, 1);
+        assert_eq!(b.refused, [1, 1, 1, 1]);
+        let due: Vec<bool> = (0..7).map(|_| b.due(Channel::State, 3)).collect();
+        assert_eq!(due, [true, false, false, true, false, false, true]);
+        let st = b.status("alpha", 0);
+        assert_eq!(st.published["state"], 3);
+        assert_eq!(st.refused["wrong_size"], 1);
+        assert!(valid_vehicle_name("alpha-1_B"));
+        assert!(!valid_vehicle_name("a/b") && !valid_vehicle_name("") && !valid_vehicle_name("*"));
+    }
+}

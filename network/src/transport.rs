@@ -1,0 +1,203 @@
+//! The Zenoh transport: a stage's four data channels over Zenoh instead of shared memory, so
+//! the stage may run on another host. The supervisor hosts the flight's Zenoh router
+//! ([`Router`], at `[pipeline.zenoh] listen`); every stage process is a client of it, wherever
+//! it runs — another process here, another network namespace, another computer (over `tls/`).
+//! The channel `estimator/state` of domain D is the key `cascade/D/pipeline/estimator/state`.
+//!
+//! Each sample is one Zenoh put of its bytes ([`crate::codec`]), sent at once (`express`, no
+//! batching), at real-time priority, dropped rather than blocking the publisher when the link
+//! is congested; the subscriber keeps the newest `buffer` samples (a ring: a slow reader loses
+//! the oldest, seen as sequence gaps). What it costs against shared memory: the bench's `zenoh`
+//! variants. Unlike iceoryx2, every reader's arrivals wake its session's receive thread (a
+//! polled reader costs the publisher nothing, but its own process a wake-up), and a put copies
+//! the sample into Zenoh's buffers.
+
+use crate::codec::{Refusal, is_plain_type, type_name};
+use crate::link::{Link, Mode};
+use crate::{NetError, zerr};
+use protocol::services::{Channel, Payload};
+use runtime::RuntimeError;
+use runtime::transport::{Publish, Subscribe, Transport};
+use std::cell::Cell;
+use std::marker::PhantomData;
+use std::time::Duration;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::handlers::RingChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+
+/// The config field of the pipeline's Zenoh endpoints (in error messages).
+pub const FIELD: &str = "pipeline.zenoh";
+
+/// `cascade/<domain>/pipeline/<channel path>`.
+pub fn key(domain: &str, channel: Channel) -> String {
+    format!("cascade/{domain}/pipeline/{}", channel.path())
+}
+
+/// The flight's Zenoh router, held by the supervisor for the whole flight.
+pub struct Router {
+    _session: zenoh::Session,
+}
+
+impl Router {
+    /// Listens on `link.listen` (checked: loopback, or TLS).
+    pub fn open(link: &Link) -> Result<Self, NetError> {
+        Ok(Self {
+            _session: link.open(FIELD, Mode::Router)?,
+        })
+    }
+}
+
+/// The Zenoh transport of one stage process: a client of the flight's router.
+pub struct Zenoh {
+    session: zenoh::Session,
+    domain: String,
+}
+
+impl Zenoh {
+    /// Connects to the router at `link.connect` (within Zenoh's connect timeout).
+    pub fn open(domain: &str, link: &Link) -> Result<Self, NetError> {
+        Ok(Self {
+            session: link.open(FIELD, Mode::Client)?,
+            domain: domain.to_string(),
+        })
+    }
+}
+
+/// A publisher of `T` on Zenoh.
+pub struct ZenohTx<T> {
+    publisher: Publisher<'static>,
+    _t: PhantomData<T>,
+}
+
+/// A subscriber of `T` on Zenoh.
+pub struct ZenohRx<T> {
+    subscriber: Subscriber<RingChannelHandler<Sample>>,
+    encoding: Encoding,
+    /// Samples refused (another type or size): by [`Refusal`] reason.
+    refused: Cell<[u64; crate::codec::REFUSALS]>,
+    _t: PhantomData<T>,
+}
+
+fn rt(e: NetError) -> RuntimeError {
+    RuntimeError(e.0)
+}
+
+impl Transport for Zenoh {
+    type Tx<T: Payload> = ZenohTx<T>;
+    type Rx<T: Payload> = ZenohRx<T>;
+
+    fn publisher<T: Payload>(&self, channel: Channel) -> Result<ZenohTx<T>, RuntimeError> {
+        let key = key(&self.domain, channel);
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .encoding(Encoding::from(type_name::<T>()))
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::RealTime)
+            .express(true)
+            .wait()
+            .map_err(|e| rt(zerr(&format!("cannot publish on {key}"), e)))?;
+        Ok(ZenohTx {
+            publisher,
+            _t: PhantomData,
+        })
+    }
+
+    fn subscriber<T: Payload>(
+        &self,
+        channel: Channel,
+        _consumer: &str,
+        _trigger: bool,
+    ) -> Result<ZenohRx<T>, RuntimeError> {
+        let name = type_name::<T>();
+        if !is_plain_type(name) {
+            return Err(RuntimeError(format!(
+                "{name} cannot be received over Zenoh: only the protocol's plain sample types are rebuilt from network bytes"
+            )));
+        }
+        let key = key(&self.domain, channel);
+        let subscriber = self
+            .session
+            .declare_subscriber(key.clone())
+            .with(zenoh::handlers::RingChannel::new(channel.qos().buffer))
+            .wait()
+            .map_err(|e| rt(zerr(&format!("cannot subscribe to {key}"), e)))?;
+        Ok(ZenohRx {
+            subscriber,
+            encoding: Encoding::from(name),
+            refused: Cell::new([0; crate::codec::REFUSALS]),
+            _t: PhantomData,
+        })
+    }
+}
+
+impl<T: Payload> Publish<T> for ZenohTx<T> {
+    fn send(&mut self, value: &T) -> Result<(), RuntimeError> {
+        // SAFETY: a Payload is a self-contained #[repr(C)] value; we read its bytes only.
+        let bytes =
+            unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), size_of::<T>()) };
+        self.publisher
+            .put(bytes)
+            .wait()
+            .map_err(|e| RuntimeError(format!("cannot send on {}: {e}", self.publisher.key_expr())))
+    }
+}
+
+impl<T: Payload> ZenohRx<T> {
+    /// The sample in `s`, or `None` (counted) when it is not a `T`.
+    fn take(&self, s: Sample) -> Option<T> {
+        let why = if s.encoding() != &self.encoding {
+            Refusal::WrongType
+        } else if s.payload().len() != size_of::<T>() {
+            Refusal::WrongSize
+        } else {
+            let bytes = s.payload().to_bytes();
+            // SAFETY: exactly size_of::<T>() bytes, and T is one of the plain protocol types
+            // (checked when the subscriber was made): every bit pattern is a valid T.
+            return Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) });
+        };
+        let mut r = self.refused.get();
+        r[why as usize] += 1;
+        self.refused.set(r);
+        None
+    }
+
+    /// Samples refused so far, by [`Refusal`] reason.
+    pub fn refused(&self) -> [u64; crate::codec::REFUSALS] {
+        self.refused.get()
+    }
+}
+
+impl<T: Payload> Subscribe<T> for ZenohRx<T> {
+    fn try_next(&self) -> Result<Option<T>, RuntimeError> {
+        loop {
+            match self.subscriber.try_recv() {
+                Ok(Some(s)) => {
+                    if let Some(v) = self.take(s) {
+                        return Ok(Some(v));
+                    }
+                }
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(RuntimeError(format!("Zenoh receive: {e}"))),
+            }
+        }
+    }
+
+    fn wait(&self, timeout: Duration) -> Result<Option<T>, RuntimeError> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            match self.subscriber.recv_deadline(deadline) {
+                Ok(Some(s)) => {
+                    if let Some(v) = self.take(s) {
+                        return Ok(Some(v));
+                    }
+                }
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(RuntimeError(format!("Zenoh receive: {e}"))),
+            }
+        }
+    }
+}
