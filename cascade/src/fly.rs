@@ -463,7 +463,7 @@ fn check_request(
     if let Some(b) = crate::net::bridge_settings(cfg) {
         b.link.check(network::bridge::FIELD)?;
     }
-    if cfg.pipeline.transport == config::TransportChoice::Zenoh {
+    if cfg.needs_router() {
         crate::net::router_link(cfg).check(network::transport::FIELD)?;
         crate::net::stage_link(cfg).check(network::transport::FIELD)?;
     }
@@ -668,12 +668,12 @@ pub fn fly(
     );
     let mon = monitor(&domain)?;
     // the Zenoh transport's router: up before the first stage connects, down after the last
-    let _router = match cfg.pipeline.transport {
-        config::TransportChoice::Zenoh => Some(
+    let _router = match cfg.needs_router() {
+        true => Some(
             network::transport::Router::open(&crate::net::router_link(&cfg))
                 .context("the flight's Zenoh router")?,
         ),
-        _ => None,
+        false => None,
     };
     // held until this function returns, i.e. for the whole flight
     let _idle = settle(&cfg, lockstep);

@@ -90,6 +90,12 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
             let x = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
             run_stage_on(&mut p, &x, id, &cfg, args)?
         }
+        (_, TransportChoice::Iceoryx2) if !cfg.remote_stages().is_empty() => {
+            let shm = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
+            let net = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
+            let x = network::transport::Split::new(shm, net, id, cfg.remote_stages());
+            run_stage_on(&mut p, &x, id, &cfg, args)?
+        }
         (_, TransportChoice::Iceoryx2) => {
             let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
             run_stage_on(&mut p, &x, id, &cfg, args)?

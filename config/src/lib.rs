@@ -193,6 +193,19 @@ impl FlightConfig {
         }
     }
 
+    /// The stages configured `remote` (their channels cross Zenoh).
+    pub fn remote_stages(&self) -> Vec<protocol::StageId> {
+        protocol::StageId::PROCESSES
+            .into_iter()
+            .filter(|&id| self.stages.of(id).remote)
+            .collect()
+    }
+
+    /// Whether the flight needs the supervisor's Zenoh router.
+    pub fn needs_router(&self) -> bool {
+        self.pipeline.transport == TransportChoice::Zenoh || !self.remote_stages().is_empty()
+    }
+
     /// How the iceoryx2 transport wakes a subscriber (`pipeline.wake`).
     pub fn wake(&self) -> runtime::transport::Wake {
         match self.pipeline.wake {

@@ -657,6 +657,11 @@ pub struct StageProcessConfig {
     /// network namespace) or `["ssh", "companion"]`: the stage's command line follows it.
     #[serde(default)]
     pub wrapper: Vec<String>,
+    /// The stage runs on another host (or in another network namespace): its inputs and
+    /// outputs cross Zenoh through the flight's router (`[pipeline.zenoh]`), the other
+    /// stages keep shared memory between them. Plant, estimator, outer and inner loop only.
+    #[serde(default)]
+    pub remote: bool,
 }
 
 /// `[stages]`.

@@ -468,6 +468,25 @@ impl FlightConfig {
 
     fn validate_pipeline_and_failsafe(&self) -> R {
         let pl = &self.pipeline;
+        for (name, sc) in [
+            ("logger", &self.stages.logger),
+            ("bridge", &self.stages.bridge),
+        ] {
+            if sc.remote {
+                return Err(ConfigError::invalid(
+                    format!("stages.{name}.remote"),
+                    true,
+                    "false: it reads the channels in shared memory (plant, estimator, outer_loop, inner_loop may be remote)",
+                ));
+            }
+        }
+        if !self.remote_stages().is_empty() && pl.transport != crate::TransportChoice::Iceoryx2 {
+            return Err(ConfigError::invalid(
+                "pipeline.transport",
+                format!("{:?}", pl.transport).to_lowercase(),
+                "\"iceoryx2\" with a remote stage (shared memory here, Zenoh to the remote one); or no stage `remote` with \"zenoh\"",
+            ));
+        }
         if pl.transport == crate::TransportChoice::Zenoh && pl.payload_bytes != 0 {
             return Err(ConfigError::invalid(
                 "pipeline.payload_bytes",

@@ -201,3 +201,116 @@ impl<T: Payload> Subscribe<T> for ZenohRx<T> {
         }
     }
 }
+
+/// Shared memory between the stages on this host, Zenoh to and from the remote ones
+/// (`[stages.<name>] remote = true`): the transport of a flight with a stage on another host.
+/// A channel's publisher writes shared memory when it runs here, and Zenoh too when a reader
+/// of the channel is remote; a reader takes Zenoh when it or the publisher is remote, shared
+/// memory otherwise. So only the remote stage's own inputs and outputs cross the network.
+pub struct Split {
+    shm: runtime::transport::Iceoryx2,
+    net: Zenoh,
+    me: protocol::StageId,
+    remote: Vec<protocol::StageId>,
+}
+
+impl Split {
+    /// The transport of stage `me` when the stages `remote` run elsewhere.
+    pub fn new(
+        shm: runtime::transport::Iceoryx2,
+        net: Zenoh,
+        me: protocol::StageId,
+        remote: Vec<protocol::StageId>,
+    ) -> Self {
+        Self {
+            shm,
+            net,
+            me,
+            remote,
+        }
+    }
+
+    fn is_remote(&self, s: protocol::StageId) -> bool {
+        self.remote.contains(&s)
+    }
+}
+
+/// A [`Split`] publisher: shared memory, Zenoh, or both.
+pub struct SplitTx<T: Payload> {
+    shm: Option<runtime::transport::iceoryx2::IoxTx<T>>,
+    net: Option<ZenohTx<T>>,
+}
+
+/// A [`Split`] subscriber: shared memory or Zenoh.
+pub enum SplitRx<T: Payload> {
+    /// From a stage on this host.
+    Shm(runtime::transport::iceoryx2::IoxRx<T>),
+    /// From or to a remote stage.
+    Net(ZenohRx<T>),
+}
+
+impl Transport for Split {
+    type Tx<T: Payload> = SplitTx<T>;
+    type Rx<T: Payload> = SplitRx<T>;
+
+    fn publisher<T: Payload>(&self, channel: Channel) -> Result<SplitTx<T>, RuntimeError> {
+        let readers = protocol::topology::edge(channel).readers;
+        let remote_reader = readers.iter().any(|r| self.is_remote(r.stage));
+        let local_reader = readers.iter().any(|r| !self.is_remote(r.stage));
+        let here = !self.is_remote(self.me);
+        Ok(SplitTx {
+            // a remote publisher's shared memory reaches nobody
+            shm: (here && local_reader)
+                .then(|| self.shm.publisher(channel))
+                .transpose()?,
+            net: (remote_reader || !here)
+                .then(|| self.net.publisher(channel))
+                .transpose()?,
+        })
+    }
+
+    fn subscriber<T: Payload>(
+        &self,
+        channel: Channel,
+        consumer: &str,
+        trigger: bool,
+    ) -> Result<SplitRx<T>, RuntimeError> {
+        let publisher_remote = protocol::topology::edge(channel)
+            .publisher
+            .is_some_and(|p| self.is_remote(p));
+        Ok(if publisher_remote || self.is_remote(self.me) {
+            SplitRx::Net(self.net.subscriber(channel, consumer, trigger)?)
+        } else {
+            SplitRx::Shm(self.shm.subscriber(channel, consumer, trigger)?)
+        })
+    }
+}
+
+impl<T: Payload> Publish<T> for SplitTx<T> {
+    fn send(&mut self, value: &T) -> Result<(), RuntimeError> {
+        // the network copy first: the local reader, woken by shared memory, preempts us
+        if let Some(n) = &mut self.net {
+            n.send(value)?;
+        }
+        if let Some(s) = &mut self.shm {
+            s.send(value)?;
+        }
+        Ok(())
+    }
+}
+
+impl<T: Payload> Subscribe<T> for SplitRx<T> {
+    fn try_next(&self) -> Result<Option<T>, RuntimeError> {
+        match self {
+            SplitRx::Shm(r) => r.try_next(),
+            SplitRx::Net(r) => r.try_next(),
+        }
+    }
+
+    fn wait(&self, timeout: Duration) -> Result<Option<T>, RuntimeError> {
+        match self {
+            SplitRx::Shm(r) => r.wait(timeout),
+            SplitRx::Net(r) => r.wait(timeout),
+        }
+    }
+}
