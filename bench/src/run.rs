@@ -32,6 +32,18 @@ pub struct Variant {
     pub payload_bytes: usize,
     /// `pipeline.payload_rate_hz`.
     pub payload_rate_hz: f64,
+    /// The outer loop as a remote stage over Zenoh (`[stages.outer_loop] remote`).
+    pub remote_outer: Option<RemoteOuter>,
+}
+
+/// Where a remote outer loop runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RemoteOuter {
+    /// The router's endpoint (`[pipeline.zenoh] listen`).
+    pub router: String,
+    /// Across two network namespaces: the flight runs in the first, the outer loop in the
+    /// second (both exist for the whole run: the caller's).
+    pub netns: Option<(String, String)>,
 }
 
 fn snake<T: serde::Serialize>(v: &T) -> String {
@@ -44,8 +56,13 @@ fn snake<T: serde::Serialize>(v: &T) -> String {
 impl Variant {
     /// The settings as `key=value` words (for the table and the JSON).
     pub fn settings(&self) -> String {
+        let remote = match &self.remote_outer {
+            None => String::new(),
+            Some(RemoteOuter { netns: None, .. }) => " remote=outer-loop".into(),
+            Some(RemoteOuter { netns: Some(_), .. }) => " remote=outer-loop@netns".into(),
+        };
         format!(
-            "{} wake={} {} fifo={} wait={} fanout={}",
+            "{} wake={} {} fifo={} wait={} fanout={}{remote}",
             snake(&self.transport),
             snake(&self.wake),
             snake(&self.placement),
@@ -260,6 +277,20 @@ fn variant_config(base: &Base, v: &Variant, rate_hz: f64, path: &Path) -> Result
     p["fanout"] = toml_edit::value(v.fanout as i64);
     p["payload_bytes"] = toml_edit::value(v.payload_bytes as i64);
     p["payload_rate_hz"] = toml_edit::value(v.payload_rate_hz);
+    if let Some(r) = &v.remote_outer {
+        let mut listen = toml_edit::Array::new();
+        listen.push(r.router.as_str());
+        doc["pipeline"]["zenoh"]["listen"] = toml_edit::value(listen);
+        let o = &mut doc["stages"]["outer_loop"];
+        o["remote"] = toml_edit::value(true);
+        if let Some((_, b)) = &r.netns {
+            let mut w = toml_edit::Array::new();
+            for x in ["ip", "netns", "exec", b.as_str()] {
+                w.push(x);
+            }
+            o["wrapper"] = toml_edit::value(w);
+        }
+    }
     std::fs::write(path, doc.to_string()).map_err(|e| format!("{}: {e}", path.display()))
 }
 
@@ -275,7 +306,16 @@ pub(crate) fn flight(
     let cfg_path = dir.join("flight.toml");
     variant_config(base, v, rate_hz, &cfg_path)?;
     let log = std::fs::File::create(dir.join("fly.log")).map_err(|e| e.to_string())?;
-    let status = Command::new(exe)
+    // across namespaces the flight runs in the first, its outer loop in the second
+    let mut cmd = match v.remote_outer.as_ref().and_then(|r| r.netns.as_ref()) {
+        Some((a, _)) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", a.as_str()]).arg(exe);
+            c
+        }
+        None => Command::new(exe),
+    };
+    let status = cmd
         .arg("fly")
         .arg("--config")
         .arg(&cfg_path)

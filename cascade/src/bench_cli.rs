@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result, bail};
 use bench::report::{self, Machine};
-use bench::run::{Plan, Variant};
+use bench::run::{Plan, RemoteOuter, Variant};
 use config::{FifoChoice, Placement, TransportChoice, WaitChoice, WakeChoice};
 use std::path::PathBuf;
 
@@ -31,6 +31,12 @@ pub struct BenchArgs {
     /// (why the default wins).
     #[arg(long)]
     pub strategies: bool,
+    /// Also the network variants: every data channel over Zenoh (through the flight's
+    /// router on loopback), the outer loop as a remote stage over Zenoh on loopback, and
+    /// (as root) in another network namespace joined by a veth pair, which the bench creates
+    /// and removes.
+    #[arg(long)]
+    pub remote: bool,
     /// Placement of every variant.
     #[arg(long, value_enum, default_value = "one-core")]
     pub placement: PlacementArg,
@@ -167,6 +173,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         fanout: a.fanout as usize,
         payload_bytes: 0,
         payload_rate_hz: a.payload_rate,
+        remote_outer: None,
     };
     if !a.sweep.is_empty() {
         return sweeps(a, base);
@@ -179,6 +186,40 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 transport: t,
                 ..base.clone()
             });
+        }
+    }
+    // held for the whole run: the remote variant's namespaces
+    let mut _netns = None;
+    if a.remote {
+        let router = "tcp/127.0.0.1:7450".to_string();
+        variants.push(Variant {
+            name: "zenoh".into(),
+            transport: TransportChoice::Zenoh,
+            ..base.clone()
+        });
+        variants.push(Variant {
+            name: "remote outer-loop (zenoh)".into(),
+            remote_outer: Some(RemoteOuter {
+                router: router.clone(),
+                netns: None,
+            }),
+            ..base.clone()
+        });
+        match network::netns::Pair::create(&format!("bench{}", std::process::id() % 10_000), 200) {
+            Ok(pair) => {
+                variants.push(Variant {
+                    name: "remote outer-loop (zenoh, netns)".into(),
+                    remote_outer: Some(RemoteOuter {
+                        router: format!("tcp/{}:7450", pair.addr_a),
+                        netns: Some((pair.a.clone(), pair.b.clone())),
+                    }),
+                    ..base.clone()
+                });
+                _netns = Some(pair);
+            }
+            Err(e) => {
+                eprintln!("bench: no network-namespace variant: {e} (it needs root and iproute2)")
+            }
         }
     }
     if a.strategies {

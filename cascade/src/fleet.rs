@@ -117,22 +117,11 @@ pub fn fly_fleet(
         }
         // the vehicle's bridge: its name, and it calls the ground station (it listens on
         // nothing, so N vehicles need no ports)
-        let tel = doc
-            .entry("telemetry")
-            .or_insert(toml_edit::table())
-            .as_table_mut()
-            .context("`telemetry` is not a table")?;
-        tel.set_implicit(true);
-        let z = tel
-            .entry("zenoh")
-            .or_insert(toml_edit::table())
-            .as_table_mut()
-            .context("`telemetry.zenoh` is not a table")?;
-        z["vehicle"] = toml_edit::value(name.as_str());
-        z["listen"] = toml_edit::value(toml_edit::Array::new());
+        doc["telemetry"]["zenoh"]["vehicle"] = toml_edit::value(name.as_str());
+        doc["telemetry"]["zenoh"]["listen"] = toml_edit::value(toml_edit::Array::new());
         let mut c = toml_edit::Array::new();
         c.push(ground.as_str());
-        z["connect"] = toml_edit::value(c);
+        doc["telemetry"]["zenoh"]["connect"] = toml_edit::value(c);
         let dir = out.join(name);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;

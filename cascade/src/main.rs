@@ -111,7 +111,8 @@ enum Command {
     Ground {
         /// Endpoints to connect to (a vehicle's bridge, or a router): `tcp/` on loopback, or
         /// `tls/` with the --tls-* files.
-        #[arg(long, default_values_t = vec!["tcp/127.0.0.1:7447".to_string()])]
+        /// Default: tcp/127.0.0.1:7447 unless --listen is given.
+        #[arg(long)]
         connect: Vec<String>,
         /// Endpoints to accept vehicles' bridges on (their `connect`).
         #[arg(long)]
@@ -451,6 +452,11 @@ fn run(cli: Cli) -> Result<()> {
                     anyhow::bail!("--to {p:?}: three coordinates x,y,z in m, e.g. --to 0,0,4")
                 }
                 _ => None,
+            };
+            let connect = if connect.is_empty() && listen.is_empty() {
+                vec!["tcp/127.0.0.1:7447".to_string()]
+            } else {
+                connect
             };
             cascade::ground::ground(&cascade::ground::Request {
                 link: network::Link {

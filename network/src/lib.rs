@@ -16,6 +16,7 @@ pub mod bridge;
 pub mod codec;
 pub mod ground;
 pub mod link;
+pub mod netns;
 pub mod transport;
 
 pub use link::{Link, Tls};

@@ -131,9 +131,9 @@ impl Link {
             set("connect/timeout_ms", "10000")?;
             set("connect/exit_on_failure", "true")?;
         } else {
-            // an end that is not there yet is retried in the background: a vehicle flies
-            // whether or not its ground station is up
-            set("connect/timeout_ms", "0")?;
+            // an end that is not there yet is retried in the background (-1: for ever): a
+            // vehicle flies whether or not its ground station is up
+            set("connect/timeout_ms", "-1")?;
             set("connect/exit_on_failure", "false")?;
         }
         set(
