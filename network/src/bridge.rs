@@ -181,7 +181,7 @@ impl Book {
     /// Counts one sample of `c`; true when it is one to publish (every `decimation`-th).
     pub fn due(&mut self, c: Channel, decimation: u64) -> bool {
         let i = c as usize;
-        let due = self.seen[i] % decimation.max(1) == 0;
+        let due = self.seen[i].is_multiple_of(decimation.max(1));
         self.seen[i] += 1;
         if due {
             self.published[i] += 1;

@@ -241,7 +241,9 @@ pub struct SplitTx<T: Payload> {
     net: Option<ZenohTx<T>>,
 }
 
-/// A [`Split`] subscriber: shared memory or Zenoh.
+/// A [`Split`] subscriber: shared memory or Zenoh (made once per channel at start: the size
+/// of the variants does not matter).
+#[allow(clippy::large_enum_variant)]
 pub enum SplitRx<T: Payload> {
     /// From a stage on this host.
     Shm(runtime::transport::iceoryx2::IoxRx<T>),

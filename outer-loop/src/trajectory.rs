@@ -445,11 +445,8 @@ mod tests {
         ));
         let at = |t: f64| tr.sample(t, 0.0).pos;
         // C³ at the start: value and three derivatives equal the circle's
-        for k in 0..4 {
-            assert!(
-                (at(t0)[k] - r0[k]).norm() < 1e-9 * (1.0 + r0[k].norm()),
-                "derivative {k}"
-            );
+        for (k, (a, b)) in at(t0).iter().zip(&r0).take(4).enumerate() {
+            assert!((a - b).norm() < 1e-9 * (1.0 + b.norm()), "derivative {k}");
         }
         // at rest on the goal at the end, and held after
         assert!((at(t1)[0] - goal).norm() < 1e-9);
