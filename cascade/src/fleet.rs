@@ -106,6 +106,22 @@ pub fn fly_fleet(
         let mut doc: toml_edit::DocumentMut = text
             .parse()
             .with_context(|| format!("{}: not valid TOML", base.display()))?;
+        // the vehicle's bridge: its name, and it calls the ground station (it listens on
+        // nothing, so N vehicles need no ports)
+        doc["telemetry"]["zenoh"]["vehicle"] = toml_edit::value(name.as_str());
+        doc["telemetry"]["zenoh"]["listen"] = toml_edit::value(toml_edit::Array::new());
+        let mut c = toml_edit::Array::new();
+        c.push(ground.as_str());
+        doc["telemetry"]["zenoh"]["connect"] = toml_edit::value(c);
+        // the envelope moves with the path: written out when the base leaves it default
+        if doc["telemetry"]["zenoh"].get("envelope").is_none() {
+            let e = config::EnvelopeConfig::default();
+            let arr = |v: [f64; 3]| toml_edit::value(toml_edit::Array::from_iter(v));
+            doc["telemetry"]["zenoh"]["envelope"]["min_m"] = arr(e.min_m);
+            doc["telemetry"]["zenoh"]["envelope"]["max_m"] = arr(e.max_m);
+            doc["telemetry"]["zenoh"]["envelope"]["max_speed_m_s"] =
+                toml_edit::value(e.max_speed_m_s);
+        }
         let dx = spacing * i as f64;
         for p in [
             &["plant", "initial", "position_m"][..],
@@ -115,13 +131,6 @@ pub fn fly_fleet(
         ] {
             shift(&mut doc, p, dx);
         }
-        // the vehicle's bridge: its name, and it calls the ground station (it listens on
-        // nothing, so N vehicles need no ports)
-        doc["telemetry"]["zenoh"]["vehicle"] = toml_edit::value(name.as_str());
-        doc["telemetry"]["zenoh"]["listen"] = toml_edit::value(toml_edit::Array::new());
-        let mut c = toml_edit::Array::new();
-        c.push(ground.as_str());
-        doc["telemetry"]["zenoh"]["connect"] = toml_edit::value(c);
         let dir = out.join(name);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;

@@ -154,12 +154,25 @@ struct Monitor {
     last: HashMap<u32, Heartbeat>,
     /// When each stage's last heartbeat arrived.
     seen: HashMap<u32, Instant>,
+    /// The Zenoh router, which also brings the remote stages' heartbeats.
+    relay: Option<std::rc::Rc<network::transport::Router>>,
 }
 
 impl Monitor {
     fn poll(&mut self) -> Result<()> {
         self.heartbeats.drain_events();
+        let relayed: Vec<Heartbeat> = self
+            .relay
+            .as_ref()
+            .map(|r| r.heartbeats().collect())
+            .unwrap_or_default();
+        let mut local = Vec::new();
         while let Some(h) = self.heartbeats.next()? {
+            local.push(h);
+        }
+        // a remote stage in a namespace of this host beats both ways: the same beat twice
+        // only refreshes it
+        for h in local.into_iter().chain(relayed) {
             if h.protocol_version != PROTOCOL_VERSION {
                 bail!(
                     "stage {} speaks protocol v{}, this supervisor v{PROTOCOL_VERSION}",
@@ -504,6 +517,7 @@ fn monitor(domain: &str) -> Result<Monitor> {
         heartbeats,
         last: HashMap::new(),
         seen: HashMap::new(),
+        relay: None,
     })
 }
 
@@ -666,15 +680,16 @@ pub fn fly(
         std::process::id(),
         monotonic_ns() % 1_000_000_007
     );
-    let mon = monitor(&domain)?;
+    let mut mon = monitor(&domain)?;
     // the Zenoh transport's router: up before the first stage connects, down after the last
-    let _router = match cfg.needs_router() {
-        true => Some(
-            network::transport::Router::open(&crate::net::router_link(&cfg))
+    let router = match cfg.needs_router() {
+        true => Some(std::rc::Rc::new(
+            network::transport::Router::open(&crate::net::router_link(&cfg), &domain)
                 .context("the flight's Zenoh router")?,
-        ),
+        )),
         false => None,
     };
+    mon.relay = router.clone();
     // held until this function returns, i.e. for the whole flight
     let _idle = settle(&cfg, lockstep);
     let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();

@@ -88,12 +88,18 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
         }
         (_, TransportChoice::Zenoh) => {
             let x = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
+            // every stage may be elsewhere: its heartbeats go to the supervisor's router too
+            p.mirror_heartbeats(x.heartbeat_mirror(id)?);
             run_stage_on(&mut p, &x, id, &cfg, args)?
         }
         (_, TransportChoice::Iceoryx2) if !cfg.remote_stages().is_empty() => {
             let shm = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
             let net = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
             let x = network::transport::Split::new(shm, net, id, cfg.remote_stages());
+            if cfg.remote_stages().contains(&id) {
+                // supervised from another host: its heartbeats go to the router too
+                p.mirror_heartbeats(x.net().heartbeat_mirror(id)?);
+            }
             run_stage_on(&mut p, &x, id, &cfg, args)?
         }
         (_, TransportChoice::Iceoryx2) => {
@@ -1011,6 +1017,9 @@ fn logger<X: Transport>(
     // the stages' heartbeats (over iceoryx2 whatever the data transport), polled
     let heartbeats: protocol::services::Inbox<protocol::Heartbeat> =
         protocol::services::Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?;
+    // the references a ground station sent that the bridge passed (iceoryx2 too), polled
+    let references: protocol::services::Inbox<protocol::ReferenceCommand> =
+        protocol::services::Inbox::open_with(&p.node, &p.domain, Channel::Reference, false)?;
     let mut book = Book::new(cfg);
     let clock = p.clock.clone();
     let flight = recorder::Flight {
@@ -1113,6 +1122,11 @@ fn logger<X: Transport>(
             stages.take(&h, &mut |source, what| say(rec, source, what));
             if let Some(r) = rec.as_mut() {
                 r.record(Channel::Heartbeat, &h);
+            }
+        }
+        while let Some(c) = references.next()? {
+            if let Some(r) = rec.as_mut() {
+                r.record(Channel::Reference, &c);
             }
         }
         if let Some(r) = rec.as_mut()

@@ -195,6 +195,20 @@ fn state_and_references_cross_two_network_namespaces() {
         fly_text.contains("references from the bridge: 1 flown, 0 refused"),
         "{fly_text}"
     );
+    // what the outer loop was sent is in the flight's record
+    let bytes = std::fs::read(out.join("recording-000.mcap")).unwrap();
+    let sum = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let counts = &sum.stats.as_ref().unwrap().channel_message_counts;
+    let refs = sum
+        .channels
+        .values()
+        .find(|c| c.topic == recorder::topic(protocol::services::Channel::Reference))
+        .expect("a reference topic");
+    assert_eq!(
+        counts.get(&refs.id).copied(),
+        Some(1),
+        "one reference recorded"
+    );
     // the reference changed the path: the vehicle left its hover point for (4, 0, 3)
     let csv = std::fs::read_to_string(out.join("log.csv")).unwrap();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
@@ -225,7 +239,20 @@ fn a_remote_outer_loop_flies_from_another_network_namespace() {
         d["summary"]["window_s"] = toml_edit::value(toml_edit::Array::from_iter([0.0, 4.0]));
         d["summary"]["limits_after_s"] = toml_edit::value(1.0);
         d["stages"]["outer_loop"]["remote"] = toml_edit::value(true);
-        d["stages"]["outer_loop"]["wrapper"] = array(&["ip", "netns", "exec", &ns.b]);
+        // another namespace, and shared memory of its own: as on another computer, nothing
+        // but Zenoh reaches the rest of the flight (data and heartbeats)
+        d["stages"]["outer_loop"]["wrapper"] = array(&[
+            "ip",
+            "netns",
+            "exec",
+            &ns.b,
+            "unshare",
+            "--mount",
+            "sh",
+            "-c",
+            "mount -t tmpfs tmpfs /dev/shm && mkdir -p /tmp/iceoryx2 && mount -t tmpfs tmpfs /tmp/iceoryx2 && exec \"$@\"",
+            "remote",
+        ]);
         d["pipeline"]["zenoh"]["listen"] = array(&[&router]);
     });
     let out = dir.join("fly");
@@ -243,14 +270,16 @@ fn a_remote_outer_loop_flies_from_another_network_namespace() {
         ),
         &log,
     );
-    // the outer loop runs in the second namespace
+    // the outer loop runs in the second namespace, with its own /dev/shm
     let since = Instant::now();
     let mark = out.display().to_string();
     let pid = loop {
         let found = std::fs::read_dir("/proc").unwrap().flatten().find_map(|e| {
             let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
             let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-            (cmd.contains("stage outer-loop") && cmd.contains(&mark) && !cmd.starts_with("ip "))
+            let wrapped =
+                cmd.starts_with("ip ") || cmd.starts_with("unshare ") || cmd.starts_with("sh ");
+            (cmd.contains("stage outer-loop") && cmd.contains(&mark) && !wrapped)
                 .then(|| e.file_name().to_string_lossy().into_owned())
         });
         if let Some(p) = found {
@@ -268,6 +297,11 @@ fn a_remote_outer_loop_flies_from_another_network_namespace() {
         ino(&format!("/run/netns/{}", ns.b)).unwrap(),
         "the outer loop is not in {}",
         ns.b
+    );
+    assert_ne!(
+        ino(&format!("/proc/{pid}/ns/mnt")).unwrap(),
+        ino("/proc/self/ns/mnt").unwrap(),
+        "the outer loop shares this mount namespace"
     );
     let st = fly.wait().unwrap();
     assert!(
@@ -453,5 +487,101 @@ fn a_plain_endpoint_off_loopback_is_refused_before_anything_listens() {
     assert!(
         !o.status.success() && err.contains("telemetry.zenoh.vehicle"),
         "{err}"
+    );
+}
+
+#[test]
+fn a_tls_bridge_talks_only_to_certificates_of_its_authority() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("tls");
+    let (good, other) = (dir.join("certs"), dir.join("other"));
+    for d in [&good, &other] {
+        let o = Command::new(root().join("scripts/make-certs"))
+            .arg(d)
+            .output()
+            .unwrap();
+        ok(&o);
+    }
+    let f = |d: &Path, n: &str| d.join(n).to_str().unwrap().to_string();
+    let endpoint = "tls/127.0.0.1:7454";
+    let cfg = config(&dir, |d| {
+        d["simulation"]["duration_s"] = toml_edit::value(5.0);
+        d["summary"]["window_s"] = toml_edit::value(toml_edit::Array::from_iter([0.0, 5.0]));
+        d["summary"]["limits_after_s"] = toml_edit::value(1.0);
+        let z = &mut d["telemetry"]["zenoh"];
+        z["vehicle"] = toml_edit::value("alpha");
+        z["listen"] = array(&[endpoint]);
+        z["tls"]["root_ca"] = toml_edit::value(f(&good, "ca.pem"));
+        z["tls"]["cert"] = toml_edit::value(f(&good, "vehicle.pem"));
+        z["tls"]["key"] = toml_edit::value(f(&good, "vehicle.key"));
+    });
+    let out = dir.join("fly");
+    let fly_log = dir.join("fly.log");
+    let mut c = cascade();
+    c.args([
+        "fly",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let fly = spawn(c, &fly_log);
+    // three stations: with a certificate of the vehicle's authority, with one of another
+    // authority, and plain TCP to the TLS port
+    let station = |name: &str, args: &[String]| {
+        let mut c = cascade();
+        c.args(["ground", "--for", "5", "--report"])
+            .arg(dir.join(format!("{name}.json")))
+            .args(args);
+        spawn(c, &dir.join(format!("{name}.log")))
+    };
+    let tls_args = |d: &Path| {
+        vec![
+            "--connect".to_string(),
+            endpoint.to_string(),
+            "--tls-ca".into(),
+            f(d, "ca.pem"),
+            "--tls-cert".into(),
+            f(d, "ground.pem"),
+            "--tls-key".into(),
+            f(d, "ground.key"),
+        ]
+    };
+    let stations = [
+        ("trusted", station("trusted", &tls_args(&good))),
+        ("stranger", station("stranger", &tls_args(&other))),
+        (
+            "plain",
+            station(
+                "plain",
+                &["--connect".to_string(), "tcp/127.0.0.1:7454".to_string()],
+            ),
+        ),
+    ];
+    for (name, s) in stations {
+        wait_ok(s, &dir.join(format!("{name}.log")));
+    }
+    wait_ok(fly, &fly_log);
+    let seen = |name: &str| -> u64 {
+        let rep: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(format!("{name}.json"))).unwrap(),
+        )
+        .unwrap();
+        rep["vehicles"]["alpha"]["states"].as_u64().unwrap_or(0)
+    };
+    assert!(
+        seen("trusted") > 200,
+        "the trusted station saw {} states",
+        seen("trusted")
+    );
+    assert_eq!(
+        seen("stranger"),
+        0,
+        "a certificate of another authority got through"
+    );
+    assert_eq!(
+        seen("plain"),
+        0,
+        "plain TCP got through to the TLS endpoint"
     );
 }

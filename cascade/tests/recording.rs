@@ -354,11 +354,13 @@ fn the_recordings_channels_schemas_and_counts_match_the_flight() {
             ),
             ("ros1", "ros1msg", format!("cascade/{}", e.sample).as_str())
         );
-        if e.recorded {
+        match e.channel {
             // t = 0 … 2 s at 1 kHz: one per cycle, evaluations and nothing else
-            assert_eq!(n, 2001, "{}", e.path);
-        } else {
-            assert!(n >= 5, "{} heartbeats", n);
+            _ if e.recorded => assert_eq!(n, 2001, "{}", e.path),
+            protocol::services::Channel::Heartbeat => assert!(n >= 5, "{n} heartbeats"),
+            // no bridge in this flight: no reference
+            protocol::services::Channel::Reference => assert_eq!(n, 0, "references"),
+            other => panic!("{other:?} is neither recorded per cycle nor known here"),
         }
     }
     for (t, schema) in [

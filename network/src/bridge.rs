@@ -376,6 +376,9 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
             let bytes = r.payload().to_bytes();
             if let Some(mut cmd) = book.reference(&encoding, &bytes, &s.envelope) {
                 cmd.header.sequence = sequence;
+                // the flight time it was taken at (its place in the recording)
+                cmd.header.t = book.state.map_or(0.0, |s| s.header.t);
+                cmd.header.cycle = book.state.map_or(0, |s| s.header.cycle);
                 cmd.header.publish_time_ns = now;
                 cmd.header.stage = StageId::Bridge.wire();
                 sequence += 1;

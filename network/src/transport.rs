@@ -36,17 +36,50 @@ pub fn key(domain: &str, channel: Channel) -> String {
     format!("cascade/{domain}/pipeline/{}", channel.path())
 }
 
-/// The flight's Zenoh router, held by the supervisor for the whole flight.
+/// `cascade/<domain>/pipeline/heartbeat/<stage>`: a remote stage's heartbeats.
+pub fn heartbeat_key(domain: &str, stage: protocol::StageId) -> String {
+    format!("cascade/{domain}/pipeline/heartbeat/{}", stage.name())
+}
+
+/// The flight's Zenoh router, held by the supervisor for the whole flight; it also hears the
+/// remote stages' heartbeats.
 pub struct Router {
     _session: zenoh::Session,
+    _heartbeats: Subscriber<()>,
+    beats: std::sync::mpsc::Receiver<protocol::Heartbeat>,
 }
 
 impl Router {
-    /// Listens on `link.listen` (checked: loopback, or TLS).
-    pub fn open(link: &Link) -> Result<Self, NetError> {
+    /// Listens on `link.listen` (checked: loopback, or TLS), and subscribes to the heartbeats
+    /// of the flight `domain`'s remote stages.
+    pub fn open(link: &Link, domain: &str) -> Result<Self, NetError> {
+        let session = link.open(FIELD, Mode::Router)?;
+        let (tx, beats) = std::sync::mpsc::channel();
+        let key = format!("cascade/{domain}/pipeline/heartbeat/*");
+        let heartbeats = session
+            .declare_subscriber(key.clone())
+            .callback(move |s: Sample| {
+                let bytes = s.payload().to_bytes();
+                // anything but a heartbeat of this build is ignored (and the stage then looks
+                // silent: the supervisor says so)
+                if let Ok(h) =
+                    crate::codec::decode::<protocol::Heartbeat>(&s.encoding().to_string(), &bytes)
+                {
+                    let _ = tx.send(h);
+                }
+            })
+            .wait()
+            .map_err(|e| zerr(&format!("cannot subscribe to {key}"), e))?;
         Ok(Self {
-            _session: link.open(FIELD, Mode::Router)?,
+            _session: session,
+            _heartbeats: heartbeats,
+            beats,
         })
+    }
+
+    /// The remote stages' heartbeats that arrived since the last call.
+    pub fn heartbeats(&self) -> impl Iterator<Item = protocol::Heartbeat> + '_ {
+        self.beats.try_iter()
     }
 }
 
@@ -63,6 +96,30 @@ impl Zenoh {
             session: link.open(FIELD, Mode::Client)?,
             domain: domain.to_string(),
         })
+    }
+}
+
+impl Zenoh {
+    /// What [`runtime::StageProcess::mirror_heartbeats`] needs to send stage `id`'s heartbeats
+    /// to the supervisor's router.
+    pub fn heartbeat_mirror(
+        &self,
+        id: protocol::StageId,
+    ) -> Result<runtime::HeartbeatMirror, NetError> {
+        let key = heartbeat_key(&self.domain, id);
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .encoding(Encoding::from(type_name::<protocol::Heartbeat>()))
+            .wait()
+            .map_err(|e| zerr(&format!("cannot publish on {key}"), e))?;
+        // the closure owns a handle of the session: its heartbeats outlive the transport
+        let session = self.session.clone();
+        Ok(Box::new(move |h: &protocol::Heartbeat| {
+            let _ = &session;
+            // a lost heartbeat is not worth stopping a control stage for
+            let _ = publisher.put(protocol::Plain::as_bytes(h)).wait();
+        }))
     }
 }
 
@@ -232,6 +289,11 @@ impl Split {
 
     fn is_remote(&self, s: protocol::StageId) -> bool {
         self.remote.contains(&s)
+    }
+
+    /// The Zenoh side (for [`Zenoh::heartbeat_mirror`]).
+    pub fn net(&self) -> &Zenoh {
+        &self.net
     }
 }
 

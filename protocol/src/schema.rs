@@ -319,6 +319,23 @@ its own report). Any stage can be another executable: `[stages.<name>] executabl
 `args = [...]` (appended).
 ";
 
+const PROSE_ZENOH: &str = "## On Zenoh
+
+The same bytes travel over Zenoh (the `network` crate, docs/network.md): each sample is one
+put of the type's bytes above, in this layout (little-endian, no padding), with its type name
+(`cascade.StateEstimate.v5`, …) as the Zenoh encoding. A receiver refuses another encoding or
+size; only these plain types are ever rebuilt from network bytes.
+
+| key | carries |
+|---|---|
+| `cascade/<vehicle>/state`, `/setpoint`, `/command`, `/truth`, `/sensors` | the bridge's telemetry: every `decimation`-th sample of the channel |
+| `cascade/<vehicle>/status` | the bridge's status document, JSON (`application/json`): `vehicle`, `t`, `cycle`, `position`, `velocity`, `position_d`, `failsafe`, `state_flags`, `stages` (per stage: `state`, `cycles`, `overruns`, `dropped`, `rejected`, `age_s`), `published` (per channel), `references_taken`, `refused` (per reason: `wrong_type`, `wrong_size`, `non_finite`, `outside_envelope`) |
+| `cascade/<vehicle>/reference` | in: a `ReferenceCommand` for the bridge, checked against `[telemetry.zenoh.envelope]` |
+| `cascade/<domain>/pipeline/<channel path>` | a flight's own data channels when a stage is remote (or `transport = \"zenoh\"`) |
+| `cascade/<domain>/pipeline/heartbeat/<stage>` | a remote stage's heartbeats, to the supervisor's router |
+
+";
+
 const PROSE_TIMING: &str = "## Timing
 
 - The plant clocks the flight: sample k at tick k (absolute `clock_nanosleep`), period k flown
@@ -428,6 +445,7 @@ sequence gaps.\n",
         }
     }
     s.push('\n');
+    s.push_str(PROSE_ZENOH);
     s.push_str(PROSE_TIMING);
     s
 }

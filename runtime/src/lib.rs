@@ -183,7 +183,13 @@ pub struct StageProcess {
     beats: u64,
     /// CPU time when the stage first said it was ready, ns: its heartbeats count from there.
     cpu_at_ready: Option<u64>,
+    /// Where else each heartbeat goes (a remote stage's, to its supervisor over the network).
+    mirror: Option<HeartbeatMirror>,
 }
+
+/// Where else a stage's heartbeats go, after shared memory (see
+/// [`StageProcess::mirror_heartbeats`]).
+pub type HeartbeatMirror = Box<dyn FnMut(&Heartbeat)>;
 
 /// A runtime error, phrased for the user.
 #[derive(Debug)]
@@ -242,6 +248,7 @@ impl StageProcess {
             clock: clock::Clock::Monotonic,
             beats: 0,
             cpu_at_ready: None,
+            mirror: None,
         })
     }
 
@@ -249,6 +256,13 @@ impl StageProcess {
     pub fn with_clock(mut self, clock: clock::Clock) -> Self {
         self.clock = clock;
         self
+    }
+
+    /// Sends every heartbeat to `mirror` too, after shared memory: how a stage on another host
+    /// reaches its supervisor (the runtime knows no network; the transport that carries the
+    /// stage's data gives the mirror).
+    pub fn mirror_heartbeats(&mut self, mirror: HeartbeatMirror) {
+        self.mirror = Some(mirror);
     }
 
     /// Publishes a heartbeat in `state` with the current counters.
@@ -276,6 +290,9 @@ impl StageProcess {
         self.beats += 1;
         // a lost heartbeat is not worth stopping a control stage for
         let _ = self.heartbeat.send(&hb);
+        if let Some(m) = &mut self.mirror {
+            m(&hb);
+        }
     }
 
     /// The loop of an event-driven stage: takes every sample of its triggering input in order
