@@ -161,8 +161,14 @@ pub fn ground(r: &Request) -> Result<()> {
                 None => g.send_reference(vehicle, &cmd)?,
                 Some(kind) => send_invalid(&g, vehicle, cmd, kind)?,
             }
+            // 0 asks for the envelope's speed, which the vehicle knows and the station does not
+            let at = if *speed == 0.0 {
+                "at the vehicle's envelope speed".to_string()
+            } else {
+                format!("at {speed} m/s")
+            };
             eprintln!(
-                "ground: t = {now:.2} s: sent {} to {vehicle}: {pos:?} at {speed} m/s",
+                "ground: t = {now:.2} s: sent {} to {vehicle}: {pos:?} {at}",
                 r.invalid.map_or("a reference".to_string(), |k| format!(
                     "an invalid reference ({k:?})"
                 ))

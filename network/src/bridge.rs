@@ -352,7 +352,7 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
         let doc = serde_json::to_vec(&book.status(&s.vehicle, now)).unwrap_or_default();
         let _ = status_pub.put(doc).wait();
     };
-    let exit = p.run_every(s.poll_period, |_stats| {
+    let exit = p.run_every(s.poll_period, |stats| {
         let d = s.decimation;
         truth.pump(&mut book, d, |b, v| {
             b.failsafe = v.header.has(flags::FAILSAFE)
@@ -399,6 +399,8 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
             next_status = now + status_ns;
             publish_status(&book, now);
         }
+        // its heartbeats count the flight's cycles it has followed (the newest state's)
+        stats.cycles = book.state.map_or(0, |v| v.header.cycle);
         Ok(if done { Flow::Done } else { Flow::Continue })
     })?;
     let refused: Vec<String> = Refusal::ALL
