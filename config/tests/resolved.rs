@@ -11,14 +11,15 @@ fn shipped() -> Vec<std::path::PathBuf> {
         .flat_map(|d| std::fs::read_dir(d).unwrap())
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-        // certificate specs (`cascade gains certify`) and campaigns (`cascade campaign`, a
-        // `[campaign]` table naming a flight) are not flights
+        // certificate specs (`cascade gains certify`), campaigns (`cascade campaign`, a
+        // `[campaign]` table naming a flight) and fleets (`[fleet]`, naming one flight for
+        // every vehicle) are not flights
         .filter(|p| !p.to_string_lossy().ends_with("-certificate.toml"))
         .filter(|p| {
             !std::fs::read_to_string(p)
                 .unwrap()
                 .lines()
-                .any(|l| l.trim() == "[campaign]")
+                .any(|l| l.trim() == "[campaign]" || l.trim() == "[fleet]")
         })
         .collect();
     v.sort();
