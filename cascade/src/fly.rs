@@ -692,14 +692,11 @@ pub fn fly(
     mon.relay = router.clone();
     // held until this function returns, i.e. for the whole flight
     let _idle = settle(&cfg, lockstep);
-    let mut order: Vec<StageId> = StageId::PROCESSES.to_vec();
+    // the bridge after the outer loop, which reads its references (protocol::topology)
+    let mut order = protocol::topology::start_order(cfg.telemetry.zenoh.is_some());
     if cfg.pipeline.fanout > 0 {
         // subscribed before the estimator publishes
         order.insert(1, StageId::Fanout);
-    }
-    if cfg.telemetry.zenoh.is_some() {
-        // a reader like the logger, and the reference's publisher: before the outer loop
-        order.insert(1, StageId::Bridge);
     }
     if cfg.pipeline.payload_bytes > 0 && !lockstep {
         // the reader subscribed before the camera sends

@@ -208,6 +208,9 @@ pub struct PolySegments {
     times: Vec<f64>,
     /// Per segment, coefficients c₀..c₇ of P(τ), τ = (t − t_i)/T_i ∈ [0, 1].
     coeffs: Vec<[Vector3<f64>; 8]>,
+    /// The point held after the last segment: exactly the last waypoint (P(1), a sum of eight
+    /// coefficients, meets it only to rounding).
+    end: Vector3<f64>,
 }
 
 impl PolySegments {
@@ -254,6 +257,7 @@ impl PolySegments {
         Self {
             times: times.to_vec(),
             coeffs,
+            end: points[n - 1],
         }
     }
 
@@ -293,6 +297,7 @@ impl PolySegments {
         Self {
             times: vec![t0, t1],
             coeffs: vec![c],
+            end: goal,
         }
     }
 
@@ -306,7 +311,11 @@ impl PolySegments {
         let big_t = self.times[i + 1] - self.times[i];
         let tau = ((t - self.times[i]) / big_t).clamp(0.0, 1.0);
         let c = &self.coeffs[i];
-        let outside = t < self.times[0] || t > self.times[last + 1];
+        if t > self.times[last + 1] {
+            out[0] = self.end;
+            return out;
+        }
+        let outside = t < self.times[0];
         for (d, o) in out.iter_mut().enumerate() {
             if outside && d > 0 {
                 break;

@@ -244,6 +244,22 @@ pub fn woken(channel: Channel, stage: StageId, lockstep: bool) -> bool {
 /// flow from the inner loop to the plant, whose first tick starts the flight.
 pub const PROCESSES: [StageId; 5] = [Logger, InnerLoop, OuterLoop, Estimator, Plant];
 
+/// Where the bridge (`[telemetry.zenoh]`) joins [`PROCESSES`]: just before this stage. After the
+/// outer loop, the reader of the references it publishes; before the estimator, so it reads
+/// every state from the first (like the logger it only polls: nothing is published before the
+/// plant's first tick).
+pub const BRIDGE_STARTS_BEFORE: StageId = Estimator;
+
+/// [`PROCESSES`] with the bridge in its place, when the flight has one.
+pub fn start_order(bridge: bool) -> Vec<StageId> {
+    let mut order = PROCESSES.to_vec();
+    if bridge {
+        let at = order.iter().position(|&s| s == BRIDGE_STARTS_BEFORE);
+        order.insert(at.unwrap_or(order.len()), Bridge);
+    }
+    order
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -276,7 +292,8 @@ mod tests {
 
     #[test]
     fn every_process_starts_after_the_readers_of_what_it_publishes() {
-        let at = |s: StageId| PROCESSES.iter().position(|&x| x == s);
+        let order = start_order(true);
+        let at = |s: StageId| order.iter().position(|&x| x == s);
         for e in &GRAPH {
             // the plant reads the commands but is the flight's clock: it starts last
             let (Some(p), false) = (e.publisher, e.channel == Channel::Command) else {
