@@ -10,22 +10,12 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{cascade, root, summary};
+use common::{cascade, ok, root, summary};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn tmp(name: &str) -> PathBuf {
     common::tmp("net", name)
-}
-
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "status {}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
 }
 
 /// The default flight with `edit` applied, written to `dir/flight.toml`.
@@ -54,6 +44,12 @@ fn in_ns(ns: &str, args: &[&str]) -> Command {
         .args(args)
         .current_dir(root());
     c
+}
+
+/// `cascade fly` of `cfg` into `out` inside namespace `ns`, its output to `log`.
+fn fly_in(ns: &str, cfg: &Path, out: &Path, log: &Path) -> Child {
+    let (cfg, out) = (cfg.to_str().unwrap(), out.to_str().unwrap());
+    spawn(in_ns(ns, &["fly", "--config", cfg, "--out", out]), log)
 }
 
 fn spawn(mut c: Command, log: &Path) -> Child {
@@ -102,19 +98,7 @@ fn state_and_references_cross_two_network_namespaces() {
     });
     let out = dir.join("fly");
     let fly_log = dir.join("fly.log");
-    let fly = spawn(
-        in_ns(
-            &ns.a,
-            &[
-                "fly",
-                "--config",
-                cfg.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        ),
-        &fly_log,
-    );
+    let fly = fly_in(&ns.a, &cfg, &out, &fly_log);
     // the station in the other namespace: it watches, and sends one reference 3 s in
     let report = dir.join("ground.json");
     let watch_log = dir.join("ground.log");
@@ -257,19 +241,7 @@ fn a_remote_outer_loop_flies_from_another_network_namespace() {
     });
     let out = dir.join("fly");
     let log = dir.join("fly.log");
-    let mut fly = spawn(
-        in_ns(
-            &ns.a,
-            &[
-                "fly",
-                "--config",
-                cfg.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        ),
-        &log,
-    );
+    let mut fly = fly_in(&ns.a, &cfg, &out, &log);
     // the outer loop runs in the second namespace, with its own /dev/shm
     let since = Instant::now();
     let mark = out.display().to_string();
@@ -424,7 +396,8 @@ fn a_fleet_reports_to_one_ground_station() {
     wait_ok(ground, &glog);
     let rep: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    for (name, x0) in [("alpha", 5.0), ("bravo", 17.0)] {
+    // the default circle: radius 5 m about (0, 0, 2), vehicle i's shifted i × 12 m in x
+    for (name, center_x) in [("alpha", 0.0), ("bravo", 12.0)] {
         let v = &rep["vehicles"][name];
         assert!(v["states"].as_u64().unwrap() > 100, "{name}: {v}");
         assert_eq!(v["gaps"], 0, "{name}: {v}");
@@ -434,11 +407,32 @@ fn a_fleet_reports_to_one_ground_station() {
             stages.contains_key("plant-sim") && stages.contains_key("bridge"),
             "{stages:?}"
         );
-        // each flies its own path: bravo's shifted 12 m in x (the circle around x = 0 / 12)
+        // each flies its own path: on its circle, about its own centre, at the last state seen
+        let p: Vec<f64> = serde_json::from_value(v["position"].clone()).unwrap();
+        let r = ((p[0] - center_x).powi(2) + p[1].powi(2)).sqrt();
+        assert!(
+            (r - 5.0).abs() < 0.05,
+            "{name} at {p:?}: {r} m from its centre"
+        );
         let s = summary(&dir.join("out").join(name));
         assert!(s["rms_position_error_m"].as_f64().unwrap() < 0.05);
-        let _ = x0;
     }
+}
+
+/// `cascade fly` of `cfg` for 1 s, its files under `dir/o`.
+fn fly_1s(cfg: &Path, dir: &Path) -> Output {
+    cascade()
+        .args([
+            "fly",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "1",
+            "--out",
+        ])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -448,18 +442,7 @@ fn a_plain_endpoint_off_loopback_is_refused_before_anything_listens() {
         d["telemetry"]["zenoh"]["vehicle"] = toml_edit::value("alpha");
         d["telemetry"]["zenoh"]["listen"] = array(&["tcp/0.0.0.0:7447"]);
     });
-    let o = cascade()
-        .args([
-            "fly",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--duration",
-            "1",
-            "--out",
-            dir.join("o").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = fly_1s(&cfg, &dir);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -471,18 +454,7 @@ fn a_plain_endpoint_off_loopback_is_refused_before_anything_listens() {
     let cfg = config(&dir, |d| {
         d["telemetry"]["zenoh"]["vehicle"] = toml_edit::value("alpha/beta");
     });
-    let o = cascade()
-        .args([
-            "fly",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--duration",
-            "1",
-            "--out",
-            dir.join("o").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = fly_1s(&cfg, &dir);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("telemetry.zenoh.vehicle"),

@@ -5,14 +5,14 @@
 use iceoryx2::prelude::ZeroCopySend;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
 mod common;
-use common::{cascade, iceoryx_files, root, summary};
+use common::{cascade, iceoryx_files, ok, root, summary};
 
 fn tmp(name: &str) -> PathBuf {
     common::tmp("pipe", name)
@@ -38,16 +38,6 @@ fn wait_for_process(pgid: i32, pattern: &str) -> i32 {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "status {}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
 }
 
 /// Runs `simulate` and `fly --lockstep` of `config` for `duration` s in `dir`; returns both

@@ -66,11 +66,6 @@ pub fn is_plain_type(name: &str) -> bool {
     .contains(&name)
 }
 
-/// The bytes of `value`.
-pub fn encode<T: Plain>(value: &T) -> &[u8] {
-    value.as_bytes()
-}
-
 /// `T` from bytes that arrived with `encoding`: refused unless the encoding is `T`'s type
 /// name and the size is exactly `T`'s.
 pub fn decode<T: Plain + ZeroCopySend>(encoding: &str, bytes: &[u8]) -> Result<T, Refusal> {
@@ -97,17 +92,17 @@ mod tests {
             name,
             format!("cascade.StateEstimate.v{}", protocol::PROTOCOL_VERSION)
         );
-        let back: StateEstimate = decode(name, encode(&s)).unwrap();
+        let back: StateEstimate = decode(name, s.as_bytes()).unwrap();
         assert_eq!(back, s);
         assert_eq!(
-            decode::<StateEstimate>("cascade.StateEstimate.v4", encode(&s)),
+            decode::<StateEstimate>("cascade.StateEstimate.v4", s.as_bytes()),
             Err(Refusal::WrongType)
         );
         assert_eq!(
-            decode::<StateEstimate>(type_name::<AttitudeSetpoint>(), encode(&s)),
+            decode::<StateEstimate>(type_name::<AttitudeSetpoint>(), s.as_bytes()),
             Err(Refusal::WrongType)
         );
-        let b = encode(&s);
+        let b = s.as_bytes();
         assert_eq!(
             decode::<StateEstimate>(name, &b[..b.len() - 1]),
             Err(Refusal::WrongSize)

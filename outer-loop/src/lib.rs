@@ -501,13 +501,7 @@ mod tests {
 
     #[test]
     fn a_retarget_from_rest_peaks_at_the_asked_speed_and_arrives() {
-        let law = Box::new(Quad1Level {
-            mass: 2.335,
-            g: 9.81,
-            gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
-            drag: 0.0,
-            thrust: quad_1level::ThrustRule::Norm,
-        });
+        let law = quad(PdGains::diagonal([20.0; 3], [10.0; 3]));
         let mut stage = OuterLoop::new(
             law,
             Trajectory::Hover {
@@ -535,13 +529,7 @@ mod tests {
 
     #[test]
     fn nan_state_gives_flagged_finite_setpoint() {
-        let law = Box::new(Quad1Level {
-            mass: 2.335,
-            g: 9.81,
-            gains: PdGains::diagonal([20.0; 3], [10.0; 3]),
-            drag: 0.0,
-            thrust: quad_1level::ThrustRule::Norm,
-        });
+        let law = quad(PdGains::diagonal([20.0; 3], [10.0; 3]));
         let stage = OuterLoop::new(
             law,
             Trajectory::Hover {
@@ -564,14 +552,19 @@ mod tests {
         assert!((sp.thrust - 2.335 * 9.81).abs() < 1e-12);
     }
 
-    fn hover_stage(limits: CommandLimits) -> OuterLoop {
-        let law = Box::new(Quad1Level {
+    /// The paper's quadrotor (M100 mass, no drag) under the 1-level law with `gains`.
+    fn quad(gains: PdGains) -> Box<Quad1Level> {
+        Box::new(Quad1Level {
             mass: 2.335,
             g: 9.81,
-            gains: PdGains::diagonal([4.0, 4.0, 6.0], [4.0, 4.0, 5.0]),
+            gains,
             drag: 0.0,
             thrust: quad_1level::ThrustRule::Norm,
-        });
+        })
+    }
+
+    fn hover_stage(limits: CommandLimits) -> OuterLoop {
+        let law = quad(PdGains::diagonal([4.0, 4.0, 6.0], [4.0, 4.0, 5.0]));
         let hover = Trajectory::Hover {
             position: Vector3::new(0.0, 0.0, 1.0),
         };

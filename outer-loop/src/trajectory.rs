@@ -202,6 +202,32 @@ impl Trajectory {
     }
 }
 
+/// k!/(k − d)! = k (k − 1) … (k − d + 1): the d-th derivative of τ^k is that times τ^(k−d).
+fn falling(k: usize, d: usize) -> f64 {
+    (0..d).map(|j| (k - j) as f64).product()
+}
+
+/// c₀..c₇ of the septic P(τ) = Σ c_k τ^k on τ ∈ [0, 1] whose c₀..c₃ are `head` and whose
+/// value and first three τ-derivatives at τ = 1 are `end`: four linear conditions per axis on
+/// c₄..c₇.
+fn septic(head: [Vector3<f64>; 4], end: [Vector3<f64>; 4]) -> [Vector3<f64>; 8] {
+    // row d, column j: the d-th derivative of τ^(4+j) at τ = 1
+    let lu = Matrix4::from_fn(|d, j| falling(4 + j, d)).lu();
+    let mut c = [Vector3::zeros(); 8];
+    c[..4].copy_from_slice(&head);
+    for axis in 0..3 {
+        // what c₀..c₃ already give at τ = 1, taken from each condition
+        let rhs = Vector4::from_fn(|d, _| {
+            end[d][axis] - (d..4).map(|k| falling(k, d) * head[k][axis]).sum::<f64>()
+        });
+        let x = lu.solve(&rhs).expect("constant, invertible system");
+        for k in 0..4 {
+            c[4 + k][axis] = x[k];
+        }
+    }
+    c
+}
+
 /// Septic polynomial segments through timed waypoints.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolySegments {
@@ -224,34 +250,14 @@ impl PolySegments {
                 (points[i + 1] - points[i - 1]) / (times[i + 1] - times[i - 1])
             }
         };
-        // τ=1 conditions on c₄..c₇: value and derivatives 1..3 of τ^k
-        let m = Matrix4::new(
-            1.0, 1.0, 1.0, 1.0, //
-            4.0, 5.0, 6.0, 7.0, //
-            12.0, 20.0, 30.0, 42.0, //
-            24.0, 60.0, 120.0, 210.0,
-        );
-        let lu = m.lu();
         let coeffs = (0..n.saturating_sub(1))
             .map(|i| {
                 let big_t = times[i + 1] - times[i];
-                let (c0, c1) = (points[i], vel(i) * big_t);
-                let mut c = [Vector3::zeros(); 8];
-                c[0] = c0;
-                c[1] = c1;
-                for axis in 0..3 {
-                    let rhs = Vector4::new(
-                        points[i + 1][axis] - c0[axis] - c1[axis],
-                        vel(i + 1)[axis] * big_t - c1[axis],
-                        0.0,
-                        0.0,
-                    );
-                    let x = lu.solve(&rhs).expect("constant, invertible system");
-                    for k in 0..4 {
-                        c[4 + k][axis] = x[k];
-                    }
-                }
-                c
+                let z = Vector3::zeros();
+                septic(
+                    [points[i], vel(i) * big_t, z, z],
+                    [points[i + 1], vel(i + 1) * big_t, z, z],
+                )
             })
             .collect();
         Self {
@@ -267,33 +273,16 @@ impl PolySegments {
     pub fn transfer(t0: f64, start: [Vector3<f64>; 4], t1: f64, goal: Vector3<f64>) -> Self {
         let big_t = t1 - t0;
         let [p, v, a, j] = start;
-        // P(τ) = Σ c_k τ^k with τ = (t − t0)/T: c₀..c₃ from the start, c₄..c₇ from the end
-        let c0 = p;
-        let c1 = v * big_t;
-        let c2 = a * (big_t * big_t / 2.0);
-        let c3 = j * (big_t.powi(3) / 6.0);
-        let m = Matrix4::new(
-            1.0, 1.0, 1.0, 1.0, //
-            4.0, 5.0, 6.0, 7.0, //
-            12.0, 20.0, 30.0, 42.0, //
-            24.0, 60.0, 120.0, 210.0,
-        );
-        let lu = m.lu();
-        let mut c = [Vector3::zeros(); 8];
-        (c[0], c[1], c[2], c[3]) = (c0, c1, c2, c3);
-        for axis in 0..3 {
-            // τ = 1: value goal, derivatives 1..3 zero
-            let rhs = Vector4::new(
-                goal[axis] - c0[axis] - c1[axis] - c2[axis] - c3[axis],
-                -c1[axis] - 2.0 * c2[axis] - 3.0 * c3[axis],
-                -2.0 * c2[axis] - 6.0 * c3[axis],
-                -6.0 * c3[axis],
-            );
-            let x = lu.solve(&rhs).expect("constant, invertible system");
-            for k in 0..4 {
-                c[4 + k][axis] = x[k];
-            }
-        }
+        // P(τ) = Σ c_k τ^k with τ = (t − t0)/T: c₀..c₃ from the start (its Taylor terms),
+        // at rest on the goal at τ = 1
+        let head = [
+            p,
+            v * big_t,
+            a * (big_t * big_t / 2.0),
+            j * (big_t.powi(3) / 6.0),
+        ];
+        let z = Vector3::zeros();
+        let c = septic(head, [goal, z, z, z]);
         Self {
             times: vec![t0, t1],
             coeffs: vec![c],
@@ -323,8 +312,7 @@ impl PolySegments {
             // d-th derivative of Σ c_k τ^k, scaled by 1/T^d
             let mut acc = Vector3::zeros();
             for (k, ck) in c.iter().enumerate().skip(d) {
-                let falling: f64 = (0..d).map(|j| (k - j) as f64).product();
-                acc += ck * (falling * tau.powi((k - d) as i32));
+                acc += ck * (falling(k, d) * tau.powi((k - d) as i32));
             }
             *o = acc / big_t.powi(d as i32);
         }

@@ -3,7 +3,7 @@
 #![allow(dead_code)] // each test binary uses its own part
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 /// The repository root (configs are named relative to it).
 pub fn root() -> PathBuf {
@@ -15,6 +15,17 @@ pub fn cascade() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_cascade"));
     c.current_dir(root());
     c
+}
+
+/// Asserts the run succeeded, showing its output when it did not.
+pub fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "status {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// A fresh, empty folder `cascade-<suite>-<pid>-<name>` in the temp dir.
