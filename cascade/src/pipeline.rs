@@ -191,10 +191,12 @@ pub fn run_stage_on<X: Transport>(
     })
 }
 
-/// The outer loop with references from outside: before each step it takes the newest
-/// reference the bridge passed (a polled shared-memory read, no wake-up) and, if it is inside
-/// the envelope (checked again here: the bridge is another process), retargets from that
-/// cycle on ([`outer_loop::OuterLoop::retarget`]).
+/// The outer loop with references from outside: before each step it takes the oldest
+/// reference the bridge passed, if any (a polled shared-memory read, no wake-up; one a cycle, so
+/// that its setpoint's flags answer for exactly one), checks it against the envelope again (the
+/// bridge is another process) and retargets from that cycle on if a transfer to it keeps inside
+/// the envelope ([`outer_loop::OuterLoop::retarget`]). The setpoint of that cycle says which
+/// (`REFERENCE_TAKEN` or `REFERENCE_REFUSED`): the bridge counts its answers from them.
 struct Retargeting {
     outer: outer_loop::OuterLoop,
     inbox: protocol::services::Inbox<protocol::ReferenceCommand>,
@@ -203,22 +205,41 @@ struct Retargeting {
     refused: u64,
 }
 
+impl Retargeting {
+    /// The verdict on `r` at flight time `t`: a flag for the setpoint.
+    fn take(&mut self, t: f64, r: &protocol::ReferenceCommand) -> u32 {
+        let planned = network::bridge::admit(&self.envelope, r)
+            .ok()
+            .filter(|_| t.is_finite())
+            .and_then(|r| {
+                let goal = r.position.into();
+                let plan = self
+                    .outer
+                    .retarget(t, goal, r.yaw, r.speed_m_s, &self.envelope);
+                plan.ok()
+            });
+        if planned.is_some() {
+            self.taken += 1;
+            protocol::flags::REFERENCE_TAKEN
+        } else {
+            self.refused += 1;
+            protocol::flags::REFERENCE_REFUSED
+        }
+    }
+}
+
 impl Stage for Retargeting {
     type Input = StateEstimate;
     type Output = AttitudeSetpoint;
 
     fn step(&mut self, input: &StateEstimate) -> AttitudeSetpoint {
-        while let Ok(Some(r)) = self.inbox.next() {
-            match self.envelope.admit(&r) {
-                Ok(r) if input.header.t.is_finite() => {
-                    self.outer
-                        .retarget(input.header.t, r.position.into(), r.yaw, r.speed_m_s);
-                    self.taken += 1;
-                }
-                _ => self.refused += 1,
-            }
-        }
-        self.outer.step(input)
+        let verdict = match self.inbox.next() {
+            Ok(Some(r)) => self.take(input.header.t, &r),
+            _ => 0,
+        };
+        let mut out = self.outer.step(input);
+        out.header.flags |= verdict;
+        out
     }
 
     fn evaluate(&self, input: &StateEstimate) -> AttitudeSetpoint {
@@ -1036,22 +1057,21 @@ fn logger<X: Transport>(
     // a recording that cannot start or stops (a full disk) is said once; the vehicle flies on
     // and the logger goes on reading, so no stage ever waits on it
     // the live view is fed what the recorder is (and goes on when the disk is full)
-    let live = match args.live.map(crate::live::Live::start).transpose() {
-        Ok(l) => l.map(std::rc::Rc::new),
+    let (live, mut feed) = match args.live.map(crate::live::Live::start).transpose() {
+        Ok(Some((l, f))) => (Some(l), Some(f)),
+        Ok(None) => (None, None),
         Err(e) => bail!("{e}"),
     };
     if let Some(l) = &live {
         eprintln!(
-            "logger: live view for Foxglove on ws://127.0.0.1:{} (Open connection → Foxglove WebSocket)",
-            l.port()
+            "logger: live view for Foxglove on ws://127.0.0.1:{} (Open connection → Foxglove WebSocket; Foxglove Studio 1.x: ws://127.0.0.1:{})",
+            l.port(),
+            l.v1_port()
         );
     }
     let started =
-        recorder::Recorder::start(&out_dir, flight, clock.now_ns()).map(|r| match &live {
-            Some(l) => {
-                let l = l.clone();
-                r.with_tee(Box::new(move |topic, t_ns, data| l.send(topic, t_ns, data)))
-            }
+        recorder::Recorder::start(&out_dir, flight, clock.now_ns()).map(|r| match feed.take() {
+            Some(mut f) => r.with_tee(Box::new(move |topic, t_ns, data| f.send(topic, t_ns, data))),
             None => r,
         });
     let mut rec = match started {
@@ -1162,6 +1182,13 @@ fn logger<X: Transport>(
         let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
         p.run_every(poll, |stats| step(&mut book, &mut rec, stats, true))?
     };
+    // the view sends what is queued and stops; what it could not take is said
+    let live_dropped = live.map(|l| l.finish());
+    if let Some(n) = live_dropped.filter(|&n| n > 0) {
+        eprintln!(
+            "logger: the live view dropped {n} messages (its queue was full); the recording has them"
+        );
+    }
     let Some(mut r) = rec else {
         return Ok(exit);
     };
@@ -1184,6 +1211,9 @@ fn logger<X: Transport>(
     ]);
     if let Some(kib) = peak_rss_kib() {
         end.insert("logger_peak_rss_kib".into(), kib.to_string());
+    }
+    if let Some(n) = live_dropped {
+        end.insert("live_view_dropped".into(), n.to_string());
     }
     match r.finish(&end) {
         Ok(files) => eprintln!(

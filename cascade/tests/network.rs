@@ -557,3 +557,268 @@ fn a_tls_bridge_talks_only_to_certificates_of_its_authority() {
         "plain TCP got through to the TLS endpoint"
     );
 }
+
+/// A small deterministic generator for the hostile bytes (splitmix64).
+struct Mix(u64);
+
+impl Mix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+
+    fn bytes(&mut self, n: usize) -> Vec<u8> {
+        (0..n).map(|_| self.next() as u8).collect()
+    }
+}
+
+/// The numbers of the bridge's last line: `references: N received, N taken, refused: N
+/// wrong_type, …; N dropped, N pending`, by name.
+fn bridge_counts(log: &str) -> std::collections::BTreeMap<String, u64> {
+    let line = log
+        .lines()
+        .find(|l| l.starts_with("bridge:") && l.contains("references:"))
+        .unwrap_or_else(|| panic!("no bridge line in:\n{log}"));
+    let tail = &line[line.find("references:").unwrap() + "references:".len()..];
+    tail.split([',', ';', ':'])
+        .filter_map(|part| {
+            let mut w = part.split_whitespace();
+            let n = w.next()?.parse().ok()?;
+            Some((w.next()?.to_string(), n))
+        })
+        .collect()
+}
+
+#[test]
+fn hostile_references_are_all_accounted_for_and_one_taken_at_speed_keeps_inside_the_envelope() {
+    use protocol::Plain;
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("hostile");
+    let endpoint = "tcp/127.0.0.1:7461";
+    // the docs' envelope; the default flight's circle runs at 4 m/s, twice its speed limit
+    let (min, max, limit) = ([-20.0, -20.0, 0.5], [20.0, 20.0, 10.0], 2.0);
+    let cfg = config(&dir, |d| {
+        d["telemetry"]["zenoh"]["vehicle"] = toml_edit::value("alpha");
+        d["telemetry"]["zenoh"]["listen"] = array(&[endpoint]);
+        let e = &mut d["telemetry"]["zenoh"]["envelope"];
+        e["min_m"] = toml_edit::value(toml_edit::Array::from_iter(min));
+        e["max_m"] = toml_edit::value(toml_edit::Array::from_iter(max));
+        e["max_speed_m_s"] = toml_edit::value(limit);
+    });
+    let out = dir.join("fly");
+    let log = dir.join("fly.log");
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cascade"));
+    c.current_dir(root())
+        .args(["fly", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out);
+    let fly = spawn(c, &log);
+    let link = network::Link {
+        listen: Vec::new(),
+        connect: vec![endpoint.to_string()],
+        tls: None,
+    };
+    let mut ground = network::ground::Ground::open(&link).expect("a ground session");
+    let flight_time = |g: &mut network::ground::Ground| {
+        g.poll();
+        g.vehicles
+            .get("alpha")
+            .and_then(|v| v.state)
+            .map_or(0.0, |s| s.header.t)
+    };
+    let wait_for = |g: &mut network::ground::Ground, t: f64| {
+        let give_up = Instant::now() + Duration::from_secs(40);
+        while flight_time(g) < t {
+            assert!(
+                Instant::now() < give_up,
+                "the flight never reached t = {t} s"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    wait_for(&mut ground, 2.0);
+
+    // 3000 hostile puts as fast as the link takes them: random bytes under random encodings,
+    // the right encoding with the wrong size, NaN and infinities, points outside, absurd
+    // speeds and yaws; spoofed telemetry on the vehicle's other keys between them
+    let name = network::codec::type_name::<protocol::ReferenceCommand>();
+    let size = size_of::<protocol::ReferenceCommand>();
+    let mut rng = Mix(26);
+    let mut sent = 0u64;
+    let inside = protocol::ReferenceCommand {
+        position: [3.0, -2.0, 3.0],
+        yaw: 0.5,
+        speed_m_s: limit,
+        ..Default::default()
+    };
+    for i in 0..3000 {
+        let mut r = inside;
+        let (encoding, bytes): (&str, Vec<u8>) = match i % 7 {
+            0 => {
+                let n = rng.below(400) as usize;
+                let enc = ["text/plain", "cascade.StateEstimate.v5", "", name];
+                (enc[rng.below(4) as usize], rng.bytes(n))
+            }
+            1 => {
+                let n = [0, 1, size - 1, size + 1, 2 * size][rng.below(5) as usize];
+                (name, rng.bytes(n))
+            }
+            2 => {
+                let bad = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][rng.below(3) as usize];
+                match rng.below(5) {
+                    k @ 0..=2 => r.position[k as usize] = bad,
+                    3 => r.yaw = bad,
+                    _ => r.speed_m_s = bad,
+                }
+                (name, r.as_bytes().to_vec())
+            }
+            3 => {
+                let outside = [
+                    (0, -20.001),
+                    (0, 20.001),
+                    (1, -1e9),
+                    (1, 20.001),
+                    (2, 0.49),
+                    (2, 10.001),
+                ];
+                let (axis, x) = outside[rng.below(6) as usize];
+                r.position[axis] = x;
+                (name, r.as_bytes().to_vec())
+            }
+            4 => {
+                r.speed_m_s = [limit + 1e-6, 1e9, -1.0][rng.below(3) as usize];
+                (name, r.as_bytes().to_vec())
+            }
+            5 => {
+                r.yaw = [3.2, -100.0, 1e300][rng.below(3) as usize];
+                (name, r.as_bytes().to_vec())
+            }
+            _ => {
+                // the right type and size, random contents, but never a point inside
+                let mut b = rng.bytes(size);
+                let z = 1e6f64.to_ne_bytes();
+                let at = std::mem::offset_of!(protocol::ReferenceCommand, position) + 16;
+                b[at..at + 8].copy_from_slice(&z);
+                (name, b)
+            }
+        };
+        ground.send_raw("alpha", encoding, &bytes).unwrap();
+        sent += 1;
+        if i % 100 == 0 {
+            for k in [
+                "cascade/alpha/state",
+                "cascade/alpha/status",
+                "cascade/alpha/setpoint",
+            ] {
+                ground.put(k, name, &rng.bytes(64)).unwrap();
+            }
+        }
+    }
+    // then one valid reference, taken while the vehicle flies the circle at 4 m/s
+    wait_for(&mut ground, 7.0);
+    ground.send_reference("alpha", &inside).unwrap();
+    sent += 1;
+    drop(ground);
+    wait_ok(fly, &log);
+
+    // every put accounted for: taken + refused by reason + dropped = received = sent
+    let text = std::fs::read_to_string(&log).unwrap();
+    let n = bridge_counts(&text);
+    eprintln!("sent {sent}; the bridge: {n:?}");
+    assert_eq!(n["received"], sent, "{text}");
+    assert_eq!(n["taken"], 1, "{n:?}");
+    assert_eq!(n["pending"], 0, "{n:?}");
+    let refused: u64 = [
+        "wrong_type",
+        "wrong_size",
+        "non_finite",
+        "outside_envelope",
+        "path_outside_envelope",
+    ]
+    .iter()
+    .map(|k| n[*k])
+    .sum();
+    assert_eq!(n["taken"] + refused + n["dropped"], n["received"], "{n:?}");
+    for k in ["wrong_type", "wrong_size", "non_finite", "outside_envelope"] {
+        assert!(n[k] > 0, "no {k} counted: {n:?}");
+    }
+    assert!(
+        text.contains("references from the bridge: 1 flown, 0 refused"),
+        "{text}"
+    );
+
+    // the whole flown path, every cycle: inside the envelope, no faster than it was going
+    // when it took the reference, and from the longest braking on (15/8 v₀ / 1 m/s²) no
+    // faster than the speed asked; the tolerances are the tracking error's
+    let csv = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (t, flags) = (col("t"), col("flags"));
+    let (p, pd, v) = (
+        [col("x"), col("y"), col("z")],
+        [col("x_d"), col("y_d"), col("z_d")],
+        [col("vx"), col("vy"), col("vz")],
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .filter(|r: &Vec<f64>| pd.iter().chain(&p).all(|&i| r[i].is_finite()))
+        .collect();
+    let taken = rows
+        .iter()
+        .position(|r| r[flags] as u32 & protocol::flags::REFERENCE_TAKEN != 0)
+        .expect("a cycle flagged REFERENCE_TAKEN");
+    let speed = |r: &Vec<f64>| v.iter().map(|&i| r[i] * r[i]).sum::<f64>().sqrt();
+    let (t0, v0) = (rows[taken][t], speed(&rows[taken]));
+    assert!(v0 > 3.5, "taken at speed: {v0} m/s at t = {t0}");
+    let braked = t0 + outer_loop::transfer::STOP_PEAK_TO_MEAN_DECEL * v0 / 1.0;
+    let tol = 0.05;
+    let slack = 1.0 + outer_loop::transfer::SPEED_TOLERANCE;
+    let margin = |r: &Vec<f64>, cols: &[usize; 3]| {
+        (0..3)
+            .map(|k| (r[cols[k]] - min[k]).min(max[k] - r[cols[k]]))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (mut least, mut least_ref, mut peak, mut peak_late) =
+        (f64::INFINITY, f64::INFINITY, 0.0f64, 0.0f64);
+    for r in &rows[taken..] {
+        least = least.min(margin(r, &p));
+        least_ref = least_ref.min(margin(r, &pd));
+        peak = peak.max(speed(r));
+        if r[t] >= braked {
+            peak_late = peak_late.max(speed(r));
+        }
+    }
+    eprintln!(
+        "taken at t = {t0:.3} s at {v0:.2} m/s: least envelope margin {least:.3} m (reference {least_ref:.3} m), peak speed {peak:.2} m/s, after braking {peak_late:.2} m/s (limit {limit})"
+    );
+    assert!(
+        least_ref >= 0.0,
+        "the reference left the envelope by {least_ref} m"
+    );
+    assert!(least >= -tol, "the vehicle left the envelope by {least} m");
+    assert!(peak <= v0 * slack + tol, "peak speed {peak} m/s from {v0}");
+    assert!(
+        peak_late <= limit * slack + tol,
+        "{peak_late} m/s after braking"
+    );
+    // and it arrived
+    let last = rows.last().unwrap();
+    let e = (0..3)
+        .map(|k| (last[p[k]] - inside.position[k]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(e < tol, "final position {e} m from the reference");
+}

@@ -1,8 +1,10 @@
-//! Against the real PX4: the SITL autopilot of ../shared/px4-sitl (SIH quadrotor: commander,
-//! EKF2, PX4's attitude and rate controllers, failsafes), started fresh for each flight with
-//! `run-sih` on its own instance (ports shifted by the instance number), the pipeline flying
-//! it through the MAVLink bridge with configs/px4-sitl.toml: take-off, a square, a circle,
-//! landing. Skipped, saying so, only where the shared folder is absent.
+//! Against the real PX4: a PX4 SITL build (SIH quadrotor: commander, EKF2, PX4's attitude and
+//! rate controllers, failsafes) that the machine provides in `PX4_SITL_DIR`, started fresh for
+//! each flight by ../shared/px4-sitl/start-px4 on its own instance (ports shifted by the
+//! instance number), the pipeline flying it through the MAVLink bridge with
+//! configs/px4-sitl.toml: take-off, a square, a circle, landing. Where no build is provided
+//! (`start-px4` exits 3, or the script is absent) each test prints "SKIPPED: …" with the
+//! reason and returns; any other failure to start PX4 fails the test.
 //!
 //! What is asserted: PX4 reaches OFFBOARD and armed; the attitude setpoint PX4 flies
 //! (its ATTITUDE_TARGET) is ours; the vehicle follows it; the pose streams come at the rate
@@ -57,8 +59,12 @@ fn messages(bytes: &[u8]) -> Vec<MavMessage> {
     }
 }
 
-fn run_sih() -> Option<PathBuf> {
-    let p = root().join("../shared/px4-sitl/run-sih");
+/// `start-px4`'s exit status when the machine provides no PX4 SITL build (`PX4_SITL_DIR`).
+const NO_BUILD: i32 = 3;
+
+/// The start script of ../shared/px4-sitl, if the shared folder has it.
+fn start_px4() -> Option<PathBuf> {
+    let p = root().join("../shared/px4-sitl/start-px4");
     if p.exists() {
         Some(p)
     } else {
@@ -77,7 +83,10 @@ struct Px4 {
 }
 
 impl Px4 {
-    fn start(run_sih: &Path, instance: u16) -> Self {
+    /// PX4 SITL instance `instance`, ready for takeoff; `None` (said, "SKIPPED: …") where the
+    /// machine provides no build.
+    fn start(instance: u16) -> Option<Self> {
+        let script = start_px4()?;
         let work = root().join("target/px4-test");
         let pid_file = work.join(format!("px4-{instance}.pid"));
         // an instance left by an aborted run would hold the ports
@@ -85,26 +94,32 @@ impl Px4 {
             let _ = Command::new("kill").arg(pid.trim()).status();
             std::thread::sleep(Duration::from_millis(500));
         }
-        let ok = Command::new(run_sih)
+        let o = Command::new(&script)
             .arg(&work)
             .arg(instance.to_string())
-            .status()
+            .output()
             .unwrap();
+        let said = String::from_utf8_lossy(&o.stderr);
+        if o.status.code() == Some(NO_BUILD) {
+            eprintln!("SKIPPED: {} says: {}", script.display(), said.trim());
+            return None;
+        }
         let log =
             std::fs::read_to_string(work.join(format!("px4-{instance}.log"))).unwrap_or_default();
         assert!(
-            ok.success(),
-            "PX4 SITL instance {instance} did not start:\n{log}"
+            o.status.success(),
+            "PX4 SITL instance {instance} did not start ({}): {said}\n{log}",
+            o.status
         );
         let pid = std::fs::read_to_string(&pid_file)
             .unwrap()
             .trim()
             .parse()
             .unwrap();
-        Self {
+        Some(Self {
             pid,
             run_dir: work.join(format!("run-{instance}")),
-        }
+        })
     }
 }
 
@@ -202,15 +217,15 @@ fn phases(r: &serde_json::Value) -> Vec<String> {
 }
 
 /// The whole path flown with the config's `edits` on PX4 instance `instance`: the
-/// summary, the bridge's report and the flight's stderr.
+/// summary, the bridge's report and the flight's stderr; `None` where no PX4 build is
+/// provided (said).
 fn fly_path(
     instance: u16,
     name: &str,
     edits: &[(&str, &str)],
-) -> (serde_json::Value, serde_json::Value, String) {
-    let run_sih = run_sih().expect("checked by the caller");
+) -> Option<(serde_json::Value, serde_json::Value, String)> {
+    let _px4 = Px4::start(instance)?;
     let dir = tmp("px4", name);
-    let _px4 = Px4::start(&run_sih, instance);
     let cfg = px4_config(&dir, instance, edits, None);
     let out = dir.join("out");
     let o = fly(&cfg, &out);
@@ -228,7 +243,7 @@ fn fly_path(
         r["attitude_vs_px4_target_deg"],
         r["px4_target_vs_ours_deg"],
     );
-    (s, r, err)
+    Some((s, r, err))
 }
 
 /// What every flight of ours shows: the handshake, the hover throttle read from the vehicle,
@@ -285,12 +300,11 @@ fn truth_rms(report: &serde_json::Value) -> f64 {
 
 #[test]
 fn our_cascade_flies_px4_along_the_path_within_5_cm_and_better_than_px4s_own_controller() {
-    if run_sih().is_none() {
-        return;
-    }
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // the shipped config: on SIH's ground truth (the motion-capture stand-in)
-    let (ours, r, err) = fly_path(0, "mocap", &[]);
+    let Some((ours, r, err)) = fly_path(0, "mocap", &[]) else {
+        return;
+    };
     assert_px4_flies_ours(&r, &err);
     // the logger measures against the pose flown on, here the truth; the bridge against the
     // truth it took at its arrival
@@ -308,7 +322,7 @@ fn our_cascade_flies_px4_along_the_path_within_5_cm_and_better_than_px4s_own_con
         SHIPPED_ARGS,
         r#""--pose", "estimate", "--setpoint", "position"]"#,
     );
-    let (base, r, err) = fly_path(1, "position", &[on_estimate]);
+    let (base, r, err) = fly_path(1, "position", &[on_estimate]).expect("PX4 started before");
     assert!(phases(&r).contains(&"flying".to_string()), "{err}");
     let (base_rms, base_truth) = (rms(&base), truth_rms(&r));
     eprintln!(
@@ -326,7 +340,8 @@ fn our_cascade_flies_px4_along_the_path_within_5_cm_and_better_than_px4s_own_con
         (SHIPPED_ARGS, r#""--pose", "estimate"]"#),
         (SHIPPED_GAINS, ESTIMATE_GAINS),
     );
-    let (est, r, err) = fly_path(2, "estimate", &[on_estimate, moderate]);
+    let (est, r, err) =
+        fly_path(2, "estimate", &[on_estimate, moderate]).expect("PX4 started before");
     assert_px4_flies_ours(&r, &err);
     let est_rms = rms(&est);
     eprintln!(
@@ -341,13 +356,12 @@ fn our_cascade_flies_px4_along_the_path_within_5_cm_and_better_than_px4s_own_con
 
 #[test]
 fn when_our_pipeline_stops_px4_leaves_offboard_within_its_loss_timeout() {
-    let Some(run_sih) = run_sih() else {
-        return;
-    };
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let instance = 3;
+    let Some(_px4) = Px4::start(instance) else {
+        return;
+    };
     let dir = tmp("px4", "loss");
-    let _px4 = Px4::start(&run_sih, instance);
     // take off and stop while hovering at 2 m
     let cfg = px4_config(&dir, instance, &[], Some(11.0));
     let out = dir.join("out");

@@ -490,6 +490,9 @@ fn a_full_disk_stops_the_recording_says_what_was_kept_and_the_vehicle_flies_on()
 
 /// The first word after `marker` on the flight's stderr (read line by line as it comes), and
 /// a thread that reads the rest (so the flight never blocks on a full pipe).
+/// The line [`said`] found last.
+static LAST_SAID: Mutex<String> = Mutex::new(String::new());
+
 fn said(flight: &mut Child, marker: &str) -> (String, std::thread::JoinHandle<()>) {
     let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
     let mut line = String::new();
@@ -502,6 +505,7 @@ fn said(flight: &mut Child, marker: &str) -> (String, std::thread::JoinHandle<()
             .nth(1)
             .and_then(|r| r.split_whitespace().next())
         {
+            *LAST_SAID.lock().unwrap() = line.clone();
             let rest = std::thread::spawn(move || {
                 let _ = std::io::Read::read_to_end(&mut err, &mut Vec::new());
             });
@@ -548,8 +552,29 @@ fn top_shows_every_stage_of_a_running_flight() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A WebSocket client of the live view on `port`, offering `subprotocol`; checks the server
+/// chose it.
+fn live_client(
+    port: u16,
+    subprotocol: &str,
+) -> tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>> {
+    let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
+        "ws://127.0.0.1:{port}"
+    ))
+    .unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", subprotocol.parse().unwrap());
+    let (ws, response) = tungstenite::connect(req).unwrap();
+    assert_eq!(
+        response.headers()["sec-websocket-protocol"],
+        subprotocol,
+        "the server speaks {subprotocol}"
+    );
+    ws
+}
+
 #[test]
-fn the_live_view_streams_the_recorded_channels_to_a_foxglove_websocket_client() {
+fn the_live_view_streams_the_recorded_channels_on_the_flights_clock_to_old_and_new_clients() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("live");
     let base = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
@@ -558,25 +583,42 @@ fn the_live_view_streams_the_recorded_channels_to_a_foxglove_websocket_client() 
         .arg("fly")
         .arg("--config")
         .arg(dir.join("flight.toml"))
-        .args(["--duration", "5", "--live", "0", "--out"])
+        .args(["--duration", "6", "--live", "0", "--out"])
         .arg(&dir)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // the logger says where it listens (port 0: the kernel picked one)
-    let (port, drain) = said(&mut flight, "ws://127.0.0.1:");
+    // the logger says where it listens (port 0: the kernel picked one), and the older
+    // subprotocol's door
+    let (port, drain) = said(&mut flight, "live view for Foxglove on ws://127.0.0.1:");
     let port: u16 = port.parse().unwrap();
-    // a client as Foxglove is one: the SDK's subprotocol, advertise, subscribe, message data
-    let mut req = tungstenite::client::IntoClientRequest::into_client_request(format!(
-        "ws://127.0.0.1:{port}"
-    ))
-    .unwrap();
-    req.headers_mut()
-        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
-    let (mut ws, _) = tungstenite::connect(req).unwrap();
-    let mut truth_channel = None;
-    while truth_channel.is_none() {
+    let v1_port = port_of_v1_door(port);
+    // a current client (the SDK's subprotocol) is served on the main port
+    let mut sdk = live_client(port, "foxglove.sdk.v1");
+    let info = loop {
+        if let tungstenite::Message::Text(t) = sdk.read().unwrap() {
+            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "serverInfo" {
+                break v;
+            }
+        }
+    };
+    // it tells its viewers the flight's time
+    let caps: Vec<&str> = info["capabilities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    assert!(caps.contains(&"time"), "{info}");
+    drop(sdk);
+    // a client as Foxglove Studio 1.x is one: the older subprotocol, through the door; it joins
+    // late, after the stages started
+    std::thread::sleep(Duration::from_millis(1500));
+    let mut ws = live_client(v1_port, "foxglove.websocket.v1");
+    let (mut truth_channel, mut events_channel) = (None, None);
+    while truth_channel.is_none() || events_channel.is_none() {
         if let tungstenite::Message::Text(t) = ws.read().unwrap() {
             let v: serde_json::Value = serde_json::from_str(&t).unwrap();
             if v["op"] == "advertise" {
@@ -586,34 +628,95 @@ fn the_live_view_streams_the_recorded_channels_to_a_foxglove_websocket_client() 
                         assert_eq!(c["schemaName"], "cascade/PlantSample");
                         truth_channel = c["id"].as_u64();
                     }
+                    if c["topic"] == "/events" {
+                        events_channel = c["id"].as_u64();
+                    }
                 }
             }
         }
     }
-    let sub = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": truth_channel}]});
+    let sub = serde_json::json!({"op": "subscribe", "subscriptions": [
+        {"id": 7, "channelId": truth_channel},
+        {"id": 8, "channelId": events_channel},
+    ]});
     ws.send(tungstenite::Message::Text(sub.to_string().into()))
         .unwrap();
-    let mut cycles = Vec::new();
-    while cycles.len() < 200 {
-        if let tungstenite::Message::Binary(b) = ws.read().unwrap() {
-            // opcode 1 (message data), subscription id, log time, the payload
-            assert_eq!(b[0], 1);
-            assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
-            let payload = &b[13..];
-            assert_eq!(payload.len(), size_of::<PlantSample>());
-            let s = PlantSample::from_bytes(payload);
-            assert_eq!(
-                u64::from_le_bytes(b[5..13].try_into().unwrap()),
-                (s.header.t * 1e9).round() as u64,
-                "log time is flight time"
-            );
-            cycles.push(s.header.cycle);
+    let (mut cycles, mut times, mut truth_times, mut events) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    while cycles.len() < 200 || times.len() < 20 {
+        let tungstenite::Message::Binary(b) = ws.read().unwrap() else {
+            continue;
+        };
+        match b[0] {
+            // message data: subscription id, log time, the payload
+            1 => {
+                let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+                let log_time = u64::from_le_bytes(b[5..13].try_into().unwrap());
+                let payload = &b[13..];
+                if sub == 8 {
+                    let e: serde_json::Value = serde_json::from_slice(payload).unwrap();
+                    events.push(e["event"].as_str().unwrap().to_string());
+                    continue;
+                }
+                assert_eq!(sub, 7);
+                assert_eq!(payload.len(), size_of::<PlantSample>());
+                let s = PlantSample::from_bytes(payload);
+                assert_eq!(
+                    log_time,
+                    (s.header.t * 1e9).round() as u64,
+                    "log time is flight time"
+                );
+                cycles.push(s.header.cycle);
+                truth_times.push(log_time);
+            }
+            // time: the flight's, ns
+            2 => times.push(u64::from_le_bytes(b[1..9].try_into().unwrap())),
+            _ => {}
         }
     }
     // the live samples are the flight's, in order (a slow client may miss some)
     assert!(cycles.windows(2).all(|w| w[1] > w[0]), "{cycles:?}");
+    // the time it says is the flight's: increasing, 1.5 s or more in, within the samples'
+    assert!(times.windows(2).all(|w| w[1] >= w[0]), "{times:?}");
+    assert!(
+        times[0] >= 1_000_000_000,
+        "flight time, not the wall clock: {times:?}"
+    );
+    let newest = *truth_times.last().unwrap();
+    assert!(
+        *times.last().unwrap() <= newest + 100_000_000,
+        "time {} ns, newest sample {newest} ns",
+        times.last().unwrap()
+    );
+    // the events so far came to the client that joined late: every stage's start
+    for stage in [
+        "logger",
+        "inner-loop",
+        "outer-loop",
+        "estimator",
+        "plant-sim",
+    ] {
+        let started = format!("{stage} started");
+        assert!(
+            events.iter().any(|e| e.starts_with(&started)),
+            "{started}: {events:?}"
+        );
+    }
     drop(ws);
     let _ = flight.wait();
     drain.join().unwrap();
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The port of the live view's `foxglove.websocket.v1` door: the logger's line names it after
+/// the main port's.
+fn port_of_v1_door(main: u16) -> u16 {
+    let line = LAST_SAID.lock().unwrap().clone();
+    let after = line
+        .split("Foxglove Studio 1.x: ws://127.0.0.1:")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no door in {line:?}"));
+    let port: u16 = after.trim().trim_end_matches(')').parse().unwrap();
+    assert_ne!(port, main);
+    port
 }

@@ -23,6 +23,8 @@ use protocol::{
 use runtime::{Exit, Flow, RuntimeError, StageProcess};
 use serde::Serialize;
 use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -31,37 +33,37 @@ use zenoh::qos::CongestionControl;
 /// The config field of the bridge (in error messages).
 pub const FIELD: &str = "telemetry.zenoh";
 
-/// The box a reference must stay in, and its speed limit.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Envelope {
-    /// Lower corner, world frame, m.
-    pub min_m: [f64; 3],
-    /// Upper corner, world frame, m.
-    pub max_m: [f64; 3],
-    /// Largest transfer speed, m/s (also the speed of a reference that asks for 0).
-    pub max_speed_m_s: f64,
+pub use outer_loop::transfer::Envelope;
+
+/// `r` as the outer loop may take it (a zero speed replaced by the envelope's), or why not: its
+/// point inside the box, its speed within the limit, its yaw within ±π. Whether a transfer to
+/// it keeps inside is the outer loop's to say, from the reference it flies when it takes it.
+pub fn admit(envelope: &Envelope, r: &ReferenceCommand) -> Result<ReferenceCommand, Refusal> {
+    let numbers = r.position.iter().chain([&r.yaw, &r.speed_m_s]);
+    if numbers.clone().any(|x| !x.is_finite()) {
+        return Err(Refusal::NonFinite);
+    }
+    let inside = envelope.contains(&r.position.into());
+    let speed_ok = (0.0..=envelope.max_speed_m_s).contains(&r.speed_m_s);
+    let yaw_ok = r.yaw.abs() <= std::f64::consts::PI;
+    if !(inside && speed_ok && yaw_ok) {
+        return Err(Refusal::OutsideEnvelope);
+    }
+    let mut out = *r;
+    if out.speed_m_s == 0.0 {
+        out.speed_m_s = envelope.max_speed_m_s;
+    }
+    Ok(out)
 }
 
-impl Envelope {
-    /// `r` as the outer loop may take it (a zero speed replaced by the envelope's), or why not.
-    pub fn admit(&self, r: &ReferenceCommand) -> Result<ReferenceCommand, Refusal> {
-        let numbers = r.position.iter().chain([&r.yaw, &r.speed_m_s]);
-        if numbers.clone().any(|x| !x.is_finite()) {
-            return Err(Refusal::NonFinite);
-        }
-        let inside = (0..3).all(|i| (self.min_m[i]..=self.max_m[i]).contains(&r.position[i]));
-        let speed_ok = (0.0..=self.max_speed_m_s).contains(&r.speed_m_s);
-        let yaw_ok = r.yaw.abs() <= std::f64::consts::PI;
-        if !(inside && speed_ok && yaw_ok) {
-            return Err(Refusal::OutsideEnvelope);
-        }
-        let mut out = *r;
-        if out.speed_m_s == 0.0 {
-            out.speed_m_s = self.max_speed_m_s;
-        }
-        Ok(out)
-    }
-}
+/// References the network may queue for the bridge between two of its polls; beyond, they
+/// are dropped and counted.
+pub const REFERENCE_QUEUE: usize = 64;
+
+/// References passed to the outer loop and not yet answered (it takes one a cycle and
+/// answers on its setpoint's flags); the bridge holds the rest back, so the reference
+/// channel's buffer (16) never overwrites one.
+pub const MAX_IN_FLIGHT: u64 = 8;
 
 /// The channels a bridge may publish, by their key suffix.
 pub const CHANNELS: [(&str, Channel); 5] = [
@@ -155,10 +157,17 @@ pub struct Status {
     pub stages: BTreeMap<&'static str, StageHealth>,
     /// Samples published, by channel.
     pub published: BTreeMap<&'static str, u64>,
-    /// References taken to the outer loop.
+    /// References that arrived on `cascade/<vehicle>/reference`.
+    pub references_received: u64,
+    /// References the outer loop took and flies.
     pub references_taken: u64,
-    /// References refused, by reason.
+    /// References refused, by reason (`path_outside_envelope`: by the outer loop).
     pub refused: BTreeMap<&'static str, u64>,
+    /// References dropped because the bridge's queue was full.
+    pub references_dropped: u64,
+    /// References not yet decided: queued in the bridge, or passed and not yet answered.
+    /// received = taken + refused + dropped + pending, always.
+    pub references_pending: u64,
 }
 
 /// The bridge's bookkeeping, pure: what arrives from shared memory and from the network, and
@@ -171,7 +180,13 @@ pub struct Book {
     beats: BTreeMap<u32, (Heartbeat, u64)>,
     published: [u64; 5],
     seen: [u64; 5],
-    /// References taken.
+    /// References that arrived.
+    pub received: u64,
+    /// References dropped, the queue full.
+    pub dropped: u64,
+    /// References passed to the outer loop.
+    pub passed: u64,
+    /// References the outer loop took.
     pub taken: u64,
     /// Refusals by reason.
     pub refused: [u64; REFUSALS],
@@ -232,25 +247,50 @@ impl Book {
                 .map(|(k, c)| (*k, self.published[*c as usize]))
                 .filter(|(_, n)| *n > 0)
                 .collect(),
+            references_received: self.received,
             references_taken: self.taken,
             refused: Refusal::ALL
                 .iter()
                 .map(|r| (r.name(), self.refused[*r as usize]))
                 .collect(),
+            references_dropped: self.dropped,
+            references_pending: self.pending(),
         }
     }
 
-    /// Takes a reference that arrived with `encoding` and `bytes`: the one the outer loop may
-    /// fly, or `None` (counted by reason).
+    /// References neither taken, refused nor dropped yet.
+    pub fn pending(&self) -> u64 {
+        let decided = self.taken + self.refused.iter().sum::<u64>() + self.dropped;
+        self.received.saturating_sub(decided)
+    }
+
+    /// Passed to the outer loop and not yet answered.
+    pub fn in_flight(&self) -> u64 {
+        let answered = self.taken + self.refused[Refusal::PathOutsideEnvelope as usize];
+        self.passed.saturating_sub(answered)
+    }
+
+    /// Reads the outer loop's verdict on a reference from a setpoint's flags.
+    pub fn answer(&mut self, setpoint: &AttitudeSetpoint) {
+        if setpoint.header.has(flags::REFERENCE_TAKEN) {
+            self.taken += 1;
+        }
+        if setpoint.header.has(flags::REFERENCE_REFUSED) {
+            self.refused[Refusal::PathOutsideEnvelope as usize] += 1;
+        }
+    }
+
+    /// Takes a reference that arrived with `encoding` and `bytes` (counted as received by the
+    /// caller): the one to pass to the outer loop, or `None` (counted by reason).
     pub fn reference(
         &mut self,
         encoding: &str,
         bytes: &[u8],
         envelope: &Envelope,
     ) -> Option<ReferenceCommand> {
-        match decode::<ReferenceCommand>(encoding, bytes).and_then(|r| envelope.admit(&r)) {
+        match decode::<ReferenceCommand>(encoding, bytes).and_then(|r| admit(envelope, &r)) {
             Ok(r) => {
-                self.taken += 1;
+                self.passed += 1;
                 Some(r)
             }
             Err(why) => {
@@ -337,9 +377,23 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
         .wait()
         .map_err(|e| zerr(&format!("cannot publish on {status_key}"), e))?;
     let reference_key = key(&s.vehicle, "reference");
-    let references = session
+    // every put is counted as it arrives, on Zenoh's thread; a full queue drops it, counted
+    let arrived = Arc::new(AtomicU64::new(0));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let (queue, references) = std::sync::mpsc::sync_channel::<(String, Vec<u8>)>(REFERENCE_QUEUE);
+    let (a, d) = (arrived.clone(), dropped.clone());
+    let _subscriber = session
         .declare_subscriber(reference_key.clone())
-        .with(zenoh::handlers::RingChannel::new(16))
+        .callback(move |r| {
+            a.fetch_add(1, Ordering::Relaxed);
+            let item = (
+                r.encoding().to_string(),
+                r.payload().to_bytes().into_owned(),
+            );
+            if queue.try_send(item).is_err() {
+                d.fetch_add(1, Ordering::Relaxed);
+            }
+        })
         .wait()
         .map_err(|e| zerr(&format!("cannot subscribe to {reference_key}"), e))?;
     let mut book = Book::default();
@@ -362,7 +416,10 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
             done |= v.header.cycle >= s.last_cycle;
             b.state = Some(*v);
         })?;
-        setpoint.pump(&mut book, d, |b, v| b.setpoint = Some(*v))?;
+        setpoint.pump(&mut book, d, |b, v| {
+            b.setpoint = Some(*v);
+            b.answer(v);
+        })?;
         command.pump(&mut book, d, |b, v| {
             b.failsafe |= v.header.has(flags::FAILSAFE);
         })?;
@@ -371,9 +428,12 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
             done |= h.header.stage == StageId::Plant.wire() && h.state >= lifecycle::DONE;
             book.beats.insert(h.header.stage, (h, now));
         }
-        while let Ok(Some(r)) = references.try_recv() {
-            let encoding = r.encoding().to_string();
-            let bytes = r.payload().to_bytes();
+        // dropped before received: a put is never seen as pending that was already dropped
+        book.dropped = dropped.load(Ordering::Relaxed);
+        book.received = arrived.load(Ordering::Relaxed);
+        while book.in_flight() < MAX_IN_FLIGHT
+            && let Ok((encoding, bytes)) = references.try_recv()
+        {
             if let Some(mut cmd) = book.reference(&encoding, &bytes, &s.envelope) {
                 cmd.header.sequence = sequence;
                 // the flight time it was taken at (its place in the recording)
@@ -384,15 +444,6 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
                 sequence += 1;
                 to_outer.send(&cmd)?;
                 to_outer.prepare();
-                eprintln!(
-                    "bridge: reference {:?} at {:.2} m/s taken to the outer loop",
-                    cmd.position, cmd.speed_m_s
-                );
-            } else {
-                eprintln!(
-                    "bridge: a reference on {reference_key} was refused ({} refused so far)",
-                    book.refused.iter().sum::<u64>()
-                );
             }
         }
         if now >= next_status || done {
@@ -408,11 +459,14 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
         .map(|r| format!("{} {}", book.refused[*r as usize], r.name()))
         .collect();
     eprintln!(
-        "bridge: {} published {} samples; references: {} taken, refused: {}",
+        "bridge: {} published {} samples; references: {} received, {} taken, refused: {}; {} dropped, {} pending",
         s.vehicle,
         book.published.iter().sum::<u64>(),
+        book.received,
         book.taken,
-        refused.join(", ")
+        refused.join(", "),
+        book.dropped,
+        book.pending(),
     );
     Ok(exit)
 }
@@ -440,10 +494,10 @@ mod tests {
     #[test]
     fn the_envelope_takes_what_is_inside_and_refuses_the_rest() {
         let e = envelope();
-        let ok = e.admit(&reference([1.0, 2.0, 3.0], 0.0)).unwrap();
+        let ok = admit(&e, &reference([1.0, 2.0, 3.0], 0.0)).unwrap();
         assert_eq!(ok.speed_m_s, 2.0, "0 = the envelope's speed");
         assert_eq!(
-            e.admit(&reference([10.0, -10.0, 0.5], 2.0))
+            admit(&e, &reference([10.0, -10.0, 0.5], 2.0))
                 .unwrap()
                 .position,
             [10.0, -10.0, 0.5]
@@ -459,17 +513,18 @@ mod tests {
                 Refusal::NonFinite,
             ),
         ] {
-            assert_eq!(e.admit(&r), Err(why), "{r:?}");
+            assert_eq!(admit(&e, &r), Err(why), "{r:?}");
         }
         let mut yaw = reference([0.0, 0.0, 2.0], 1.0);
         yaw.yaw = 4.0;
-        assert_eq!(e.admit(&yaw), Err(Refusal::OutsideEnvelope));
+        assert_eq!(admit(&e, &yaw), Err(Refusal::OutsideEnvelope));
     }
 
     #[test]
-    fn the_book_counts_refusals_by_reason_and_decimates() {
+    fn the_book_accounts_for_every_reference_and_decimates() {
         let e = envelope();
         let mut b = Book::default();
+        b.received = 8;
         let good = reference([1.0, 1.0, 2.0], 1.0);
         let name = type_name::<ReferenceCommand>();
         assert!(b.reference(name, good.as_bytes(), &e).is_some());
@@ -486,13 +541,33 @@ mod tests {
             b.reference(name, reference([f64::NAN; 3], 1.0).as_bytes(), &e)
                 .is_none()
         );
-        assert_eq!(b.taken, 1);
-        assert_eq!(b.refused, [1, 1, 1, 1]);
+        assert_eq!(b.passed, 1);
+        assert_eq!(b.refused, [1, 1, 1, 1, 0]);
+        // passed, not yet answered
+        assert_eq!((b.in_flight(), b.pending()), (1, 4));
+        // the outer loop refuses one (no transfer fits) and takes one, on its setpoints
+        assert!(b.reference(name, good.as_bytes(), &e).is_some());
+        let mut sp = AttitudeSetpoint::default();
+        sp.header.flags = flags::REFERENCE_REFUSED;
+        b.answer(&sp);
+        sp.header.flags = flags::REFERENCE_TAKEN | flags::TILT_SATURATED;
+        b.answer(&sp);
+        b.answer(&AttitudeSetpoint::default());
+        assert_eq!((b.taken, b.in_flight()), (1, 0));
+        // two dropped: 8 = 1 taken + 5 refused + 2 dropped, none pending
+        b.dropped = 2;
+        assert_eq!(b.pending(), 0);
         let due: Vec<bool> = (0..7).map(|_| b.due(Channel::State, 3)).collect();
         assert_eq!(due, [true, false, false, true, false, false, true]);
         let st = b.status("alpha", 0);
         assert_eq!(st.published["state"], 3);
         assert_eq!(st.refused["wrong_size"], 1);
+        assert_eq!(st.refused["path_outside_envelope"], 1);
+        let refused: u64 = st.refused.values().sum();
+        assert_eq!(
+            st.references_taken + refused + st.references_dropped + st.references_pending,
+            st.references_received
+        );
         assert!(valid_vehicle_name("alpha-1_B"));
         assert!(!valid_vehicle_name("a/b") && !valid_vehicle_name("") && !valid_vehicle_name("*"));
     }

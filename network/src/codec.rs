@@ -20,10 +20,14 @@ pub enum Refusal {
     NonFinite = 2,
     /// A reference outside the flight envelope (or a speed beyond its limit).
     OutsideEnvelope = 3,
+    /// A reference whose point is inside, but to which no transfer from where the vehicle's
+    /// reference is when the outer loop takes it keeps inside the envelope and under its
+    /// speed limit (the outer loop's verdict, [`protocol::flags::REFERENCE_REFUSED`]).
+    PathOutsideEnvelope = 4,
 }
 
 /// Number of [`Refusal`] reasons.
-pub const REFUSALS: usize = 4;
+pub const REFUSALS: usize = 5;
 
 impl Refusal {
     /// Every reason, in counter order.
@@ -32,6 +36,7 @@ impl Refusal {
         Refusal::WrongSize,
         Refusal::NonFinite,
         Refusal::OutsideEnvelope,
+        Refusal::PathOutsideEnvelope,
     ];
 
     /// Name in counters and reports.
@@ -41,6 +46,7 @@ impl Refusal {
             Refusal::WrongSize => "wrong_size",
             Refusal::NonFinite => "non_finite",
             Refusal::OutsideEnvelope => "outside_envelope",
+            Refusal::PathOutsideEnvelope => "path_outside_envelope",
         }
     }
 }

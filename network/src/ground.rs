@@ -119,10 +119,18 @@ impl Ground {
     /// Sends any bytes with any encoding to `vehicle`'s reference key (what a faulty or
     /// hostile sender would: the bridge must refuse it).
     pub fn send_raw(&self, vehicle: &str, encoding: &str, bytes: &[u8]) -> Result<(), NetError> {
-        let k = crate::bridge::key(vehicle, "reference");
+        self.put(&crate::bridge::key(vehicle, "reference"), encoding, bytes)
+    }
+
+    /// Puts any bytes with any encoding on any key (a spoofer's telemetry, in tests).
+    pub fn put(&self, key: &str, encoding: &str, bytes: &[u8]) -> Result<(), NetError> {
+        let k = key;
         self.session
-            .put(k.clone(), bytes)
+            .put(k, bytes)
             .encoding(Encoding::from(encoding))
+            // a reference is never dropped on the way out (Zenoh's default for puts is to
+            // drop under congestion): the bridge accounts for every one that arrives
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .wait()
             .map_err(|e| zerr(&format!("cannot send to {k}"), e))
     }

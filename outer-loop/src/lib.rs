@@ -17,6 +17,7 @@ pub mod octo_1level;
 pub mod quad_1level;
 pub mod se3;
 pub mod trajectory;
+pub mod transfer;
 
 use nalgebra::Vector3;
 use protocol::{AttitudeSetpoint, Header, StageId, StateEstimate, flags};
@@ -191,7 +192,7 @@ pub struct OuterLoop {
     trajectory: Trajectory,
     yaw: f64,
     /// ψ_d along a retarget's transfer (its x component), after [`OuterLoop::retarget`].
-    yaw_path: Option<trajectory::PolySegments>,
+    yaw_path: Option<transfer::Segment>,
     sequence: u64,
     limits: CommandLimits,
     integral: Option<Integral>,
@@ -230,16 +231,6 @@ pub struct Integral {
     pub z: Vector3<f64>,
     last_t: Option<f64>,
 }
-
-/// The shortest transfer of [`OuterLoop::retarget`], s.
-pub const MIN_TRANSFER_S: f64 = 1.0;
-
-/// Peak over mean speed of a rest-to-rest septic segment: max of σ'(x) = 35/16 at x = ½.
-pub const PEAK_TO_MEAN_SPEED: f64 = 35.0 / 16.0;
-
-/// The deceleration [`OuterLoop::retarget`] budgets for the speed a transfer starts with,
-/// m/s² (about 0.1 g).
-pub const TRANSFER_DECEL_M_S2: f64 = 1.0;
 
 /// The most acceleration the integral may ask, m/s² (about 0.3 g: a 30 % mass error or a
 /// strong wind).
@@ -310,22 +301,23 @@ impl OuterLoop {
     }
 
     /// From flight time `t0` on, flies from where the reference is then to rest at `goal`
-    /// facing `yaw`, never faster than about `speed` m/s, and holds there: one C³ septic
-    /// segment ([`trajectory::PolySegments::transfer`]) that starts with the reference's
-    /// position, velocity, acceleration and jerk at `t0`. Its duration T is the longest of
-    /// [`MIN_TRANSFER_S`], (35/16) d / speed (a rest-to-rest septic's peak speed is 35/16 of
-    /// its mean d/T), and ‖η̇_d(t0)‖ / [`TRANSFER_DECEL_M_S2`] more to bring the speed it
-    /// starts with down. ψ_d moves along its own septic in the same time. Returns the arrival
-    /// time t0 + T.
-    pub fn retarget(&mut self, t0: f64, goal: Vector3<f64>, yaw: f64, speed: f64) -> f64 {
+    /// facing `yaw`, never faster than about `speed` m/s once braked, inside `envelope`
+    /// throughout, and holds there: the transfer of [`transfer::plan`], which starts with the
+    /// reference's position, velocity, acceleration and jerk at `t0` (nothing the laws
+    /// differentiate jumps). ψ_d moves along its own septic over the same time. Returns the
+    /// plan; where no transfer fits, the reference flown is left as it was.
+    pub fn retarget(
+        &mut self,
+        t0: f64,
+        goal: Vector3<f64>,
+        yaw: f64,
+        speed: f64,
+        envelope: &transfer::Envelope,
+    ) -> Result<transfer::Plan, transfer::NoTransfer> {
         let r = self.reference(t0);
-        let d = (goal - r.pos[0]).norm();
-        let big_t = (PEAK_TO_MEAN_SPEED * d / speed + r.pos[1].norm() / TRANSFER_DECEL_M_S2)
-            .max(MIN_TRANSFER_S);
-        let t1 = t0 + big_t;
         let start = [r.pos[0], r.pos[1], r.pos[2], r.pos[3]];
-        self.trajectory =
-            Trajectory::Waypoints(trajectory::PolySegments::transfer(t0, start, t1, goal));
+        let plan = transfer::plan(t0, start, goal, speed, envelope)?;
+        self.trajectory = Trajectory::Transfer(plan.transfer);
         let y = |v: f64| Vector3::new(v, 0.0, 0.0);
         // ψ_d turns the short way round
         let mut to = yaw;
@@ -336,8 +328,9 @@ impl OuterLoop {
             to += TAU;
         }
         let ystart = [y(r.yaw[0]), y(r.yaw[1]), y(r.yaw[2]), y(0.0)];
-        self.yaw_path = Some(trajectory::PolySegments::transfer(t0, ystart, t1, y(to)));
-        t1
+        let duration = plan.transfer.arrival() - t0;
+        self.yaw_path = Some(transfer::Segment::to_rest(t0, duration, ystart, y(to)));
+        Ok(plan)
     }
 
     /// The setpoint for `state`, without advancing the stage (the continuous-time simulator
@@ -509,9 +502,18 @@ mod tests {
             },
             0.0,
         );
+        let envelope = transfer::Envelope {
+            min_m: [-10.0, -10.0, 0.5],
+            max_m: [10.0, 10.0, 5.0],
+            max_speed_m_s: 2.0,
+        };
         let goal = Vector3::new(6.0, 0.0, 2.0);
         let (t0, speed) = (3.0, 2.0);
-        let t1 = stage.retarget(t0, goal, 1.0, speed);
+        let t1 = stage
+            .retarget(t0, goal, 1.0, speed, &envelope)
+            .unwrap()
+            .transfer
+            .arrival();
         // closed form: T = (35/16) d / v for a start at rest
         assert!((t1 - t0 - 35.0 / 16.0 * 6.0 / speed).abs() < 1e-12);
         let peak = (0..=1000)
@@ -521,10 +523,24 @@ mod tests {
         let end = stage.reference(t1 + 1.0);
         assert!((end.pos[0] - goal).norm() < 1e-9);
         assert!((end.yaw[0] - 1.0).abs() < 1e-9 && end.yaw[1] == 0.0);
-        // before t0 nothing changed; a short hop still takes the shortest transfer
-        assert_eq!(stage.reference(t0).pos[0], Vector3::new(0.0, 0.0, 2.0));
-        let t2 = stage.retarget(t1 + 1.0, goal + Vector3::new(0.01, 0.0, 0.0), 1.0, speed);
-        assert!((t2 - (t1 + 1.0) - MIN_TRANSFER_S).abs() < 1e-12);
+        // a short hop still takes the shortest transfer
+        let t2 = stage
+            .retarget(
+                t1 + 1.0,
+                goal + Vector3::new(0.01, 0.0, 0.0),
+                1.0,
+                speed,
+                &envelope,
+            )
+            .unwrap()
+            .transfer
+            .arrival();
+        assert!((t2 - (t1 + 1.0) - transfer::MIN_TRANSFER_S).abs() < 1e-12);
+        // a goal outside is refused, and the reference flown stays as it was
+        let before = stage.reference(t2 + 1.0);
+        let outside = Vector3::new(0.0, 0.0, 6.0);
+        assert!(stage.retarget(t2, outside, 0.0, speed, &envelope).is_err());
+        assert_eq!(stage.reference(t2 + 1.0), before);
     }
 
     #[test]

@@ -75,6 +75,9 @@ pub enum Trajectory {
     /// Septic (C³) polynomial segments through waypoints, rest at both ends; interior
     /// velocities by Catmull–Rom, accelerations and jerks zero at the waypoints.
     Waypoints(PolySegments),
+    /// A ground station's reference taken in flight: from the reference flown then to rest at
+    /// its goal, inside the envelope ([`crate::transfer::plan`]).
+    Transfer(crate::transfer::Transfer),
 }
 
 /// Phase s(t): zero for `hold` seconds, then a C³ ramp of ṡ from 0 to ω over `entry` seconds.
@@ -192,6 +195,7 @@ impl Trajectory {
                 pos[0] += center;
             }
             Trajectory::Waypoints(p) => pos = p.sample(t),
+            Trajectory::Transfer(p) => pos = p.sample(t),
         }
         Reference {
             pos,
@@ -203,14 +207,14 @@ impl Trajectory {
 }
 
 /// k!/(k − d)! = k (k − 1) … (k − d + 1): the d-th derivative of τ^k is that times τ^(k−d).
-fn falling(k: usize, d: usize) -> f64 {
+pub(crate) fn falling(k: usize, d: usize) -> f64 {
     (0..d).map(|j| (k - j) as f64).product()
 }
 
 /// c₀..c₇ of the septic P(τ) = Σ c_k τ^k on τ ∈ [0, 1] whose c₀..c₃ are `head` and whose
 /// value and first three τ-derivatives at τ = 1 are `end`: four linear conditions per axis on
 /// c₄..c₇.
-fn septic(head: [Vector3<f64>; 4], end: [Vector3<f64>; 4]) -> [Vector3<f64>; 8] {
+pub(crate) fn septic(head: [Vector3<f64>; 4], end: [Vector3<f64>; 4]) -> [Vector3<f64>; 8] {
     // row d, column j: the d-th derivative of τ^(4+j) at τ = 1
     let lu = Matrix4::from_fn(|d, j| falling(4 + j, d)).lu();
     let mut c = [Vector3::zeros(); 8];
@@ -264,29 +268,6 @@ impl PolySegments {
             times: times.to_vec(),
             coeffs,
             end: points[n - 1],
-        }
-    }
-
-    /// One septic segment from `start` = [η, η̇, η̈, η⃛] at `t0` to rest at `goal` at `t1`, held
-    /// there after: C³ at both ends, so a reference taken in flight (a ground station's) joins
-    /// the one being flown without a jump in anything the laws differentiate.
-    pub fn transfer(t0: f64, start: [Vector3<f64>; 4], t1: f64, goal: Vector3<f64>) -> Self {
-        let big_t = t1 - t0;
-        let [p, v, a, j] = start;
-        // P(τ) = Σ c_k τ^k with τ = (t − t0)/T: c₀..c₃ from the start (its Taylor terms),
-        // at rest on the goal at τ = 1
-        let head = [
-            p,
-            v * big_t,
-            a * (big_t * big_t / 2.0),
-            j * (big_t.powi(3) / 6.0),
-        ];
-        let z = Vector3::zeros();
-        let c = septic(head, [goal, z, z, z]);
-        Self {
-            times: vec![t0, t1],
-            coeffs: vec![c],
-            end: goal,
         }
     }
 
@@ -415,45 +396,6 @@ mod tests {
         for tr in &trs {
             check_derivatives(tr, &[0.2, 0.9, 1.7, 2.9, 3.4, 4.8, 7.0, 10.0]);
         }
-    }
-
-    #[test]
-    fn a_transfer_joins_the_flown_reference_and_comes_to_rest_at_its_goal() {
-        // start in flight on the circle (moving, accelerating, with jerk)
-        let circle = Trajectory::Circle {
-            center: Vector3::new(0.0, 0.0, 2.0),
-            radius: 5.0,
-            omega: 0.8,
-            phase: 0.0,
-            ramp: PhaseRamp {
-                hold: 1.0,
-                entry: 6.0,
-            },
-        };
-        let t0 = 5.0;
-        let r0 = circle.sample(t0, 0.0).pos;
-        let goal = Vector3::new(1.0, -2.0, 4.0);
-        let t1 = t0 + 4.0;
-        let tr = Trajectory::Waypoints(PolySegments::transfer(
-            t0,
-            [r0[0], r0[1], r0[2], r0[3]],
-            t1,
-            goal,
-        ));
-        let at = |t: f64| tr.sample(t, 0.0).pos;
-        // C³ at the start: value and three derivatives equal the circle's
-        for (k, (a, b)) in at(t0).iter().zip(&r0).take(4).enumerate() {
-            assert!((a - b).norm() < 1e-9 * (1.0 + b.norm()), "derivative {k}");
-        }
-        // at rest on the goal at the end, and held after
-        assert!((at(t1)[0] - goal).norm() < 1e-9);
-        for k in 1..4 {
-            assert!(at(t1)[k].norm() < 1e-9, "derivative {k} at the end");
-        }
-        assert_eq!(at(t1 + 3.0)[0], goal);
-        assert_eq!(at(t1 + 3.0)[1], Vector3::zeros());
-        // the derivatives are those of the position, by finite differences
-        check_derivatives(&tr, &[t0 + 0.3, t0 + 1.7, t0 + 3.9]);
     }
 
     #[test]

@@ -173,6 +173,13 @@ pub mod flags {
     /// The law's thrust exceeded the configured limit: the vertical part served first, the
     /// horizontal part gets what is left.
     pub const THRUST_SATURATED: u32 = 1 << 10;
+    /// The outer loop took a reference from outside this cycle and flies its transfer from
+    /// here on (at most one reference a cycle).
+    pub const REFERENCE_TAKEN: u32 = 1 << 11;
+    /// The outer loop refused a reference from outside this cycle: no transfer from the
+    /// reference flown to it keeps inside the envelope and its speed limit (or it failed the
+    /// outer loop's own re-check of the envelope); the reference flown is unchanged.
+    pub const REFERENCE_REFUSED: u32 = 1 << 12;
 }
 
 /// The plant's true state at a tick: ground truth, for the logger (and the estimator's

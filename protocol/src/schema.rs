@@ -218,7 +218,7 @@ pub struct Bit {
 }
 
 /// Every bit of [`Header::flags`].
-pub const FLAGS: [Bit; 11] = [
+pub const FLAGS: [Bit; 13] = [
     Bit {
         name: "SINGULAR",
         value: flags::SINGULAR,
@@ -273,6 +273,16 @@ pub const FLAGS: [Bit; 11] = [
         name: "THRUST_SATURATED",
         value: flags::THRUST_SATURATED,
         doc: "outer loop: the demand cut back altitude first to `controller.max_thrust_n` (vertical first, horizontal gets what is left)",
+    },
+    Bit {
+        name: "REFERENCE_TAKEN",
+        value: flags::REFERENCE_TAKEN,
+        doc: "outer loop: took a reference from outside this cycle; its transfer, inside the envelope throughout, is flown from here",
+    },
+    Bit {
+        name: "REFERENCE_REFUSED",
+        value: flags::REFERENCE_REFUSED,
+        doc: "outer loop: refused a reference from outside this cycle (no transfer to it keeps inside the envelope and its speed limit); the reference flown is unchanged",
     },
 ];
 
@@ -329,7 +339,7 @@ size; only these plain types are ever rebuilt from network bytes.
 | key | carries |
 |---|---|
 | `cascade/<vehicle>/state`, `/setpoint`, `/command`, `/truth`, `/sensors` | the bridge's telemetry: every `decimation`-th sample of the channel |
-| `cascade/<vehicle>/status` | the bridge's status document, JSON (`application/json`): `vehicle`, `t`, `cycle`, `position`, `velocity`, `position_d`, `failsafe`, `state_flags`, `stages` (per stage: `state`, `cycles`, `overruns`, `dropped`, `rejected`, `age_s`), `published` (per channel), `references_taken`, `refused` (per reason: `wrong_type`, `wrong_size`, `non_finite`, `outside_envelope`) |
+| `cascade/<vehicle>/status` | the bridge's status document, JSON (`application/json`): `vehicle`, `t`, `cycle`, `position`, `velocity`, `position_d`, `failsafe`, `state_flags`, `stages` (per stage: `state`, `cycles`, `overruns`, `dropped`, `rejected`, `age_s`), `published` (per channel), `references_received`, `references_taken` (flown by the outer loop), `refused` (per reason: `wrong_type`, `wrong_size`, `non_finite`, `outside_envelope`, and `path_outside_envelope` from the outer loop), `references_dropped` (the bridge's queue full), `references_pending` (queued or not yet answered); received = taken + refused + dropped + pending |
 | `cascade/<vehicle>/reference` | in: a `ReferenceCommand` for the bridge, checked against `[telemetry.zenoh.envelope]` |
 | `cascade/<domain>/pipeline/<channel path>` | a flight's own data channels when a stage is remote (or `transport = \"zenoh\"`) |
 | `cascade/<domain>/pipeline/heartbeat/<stage>` | a remote stage's heartbeats, to the supervisor's router |

@@ -49,6 +49,9 @@ pub struct Edge {
     pub qos: Qos,
     /// Recorded by the logger, one sample per cycle (its place in [`RECORDED`]).
     pub recorded: bool,
+    /// Its samples carry the flight time they belong to (`header.t`); the heartbeats, which
+    /// belong to no cycle, do not (recorded at the newest flight time seen).
+    pub flight_time: bool,
 }
 
 const fn r(stage: StageId, take: Take) -> Reader {
@@ -84,6 +87,7 @@ pub const GRAPH: [Edge; 7] = [
         rate: "every tick",
         qos: DATA,
         recorded: true,
+        flight_time: true,
     },
     Edge {
         channel: Channel::Sensors,
@@ -98,6 +102,7 @@ pub const GRAPH: [Edge; 7] = [
         rate: "every tick",
         qos: DATA,
         recorded: true,
+        flight_time: true,
     },
     Edge {
         channel: Channel::State,
@@ -112,6 +117,7 @@ pub const GRAPH: [Edge; 7] = [
         rate: "one per sensor (or truth) sample",
         qos: DATA,
         recorded: true,
+        flight_time: true,
     },
     Edge {
         channel: Channel::Setpoint,
@@ -122,6 +128,7 @@ pub const GRAPH: [Edge; 7] = [
         rate: "one per estimate",
         qos: DATA,
         recorded: true,
+        flight_time: true,
     },
     Edge {
         channel: Channel::Command,
@@ -133,6 +140,7 @@ pub const GRAPH: [Edge; 7] = [
         rate: "one per setpoint; holds when setpoints stop",
         qos: DATA,
         recorded: true,
+        flight_time: true,
     },
     Edge {
         channel: Channel::Heartbeat,
@@ -149,6 +157,7 @@ pub const GRAPH: [Edge; 7] = [
             max_nodes: 32,
         },
         recorded: false,
+        flight_time: false,
     },
     Edge {
         channel: Channel::Reference,
@@ -166,6 +175,8 @@ pub const GRAPH: [Edge; 7] = [
             max_nodes: 32,
         },
         recorded: false,
+        // the bridge stamps the newest state's time
+        flight_time: true,
     },
 ];
 

@@ -336,17 +336,10 @@ impl Recorder {
         let mut w = opts
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(mcap_err)?;
-        let mut ids: Ids = [0; TOPICS.len()];
-        let none = BTreeMap::new();
-        for (i, t) in TOPICS.iter().enumerate() {
-            let (name, encoding, data) = t.schema();
-            let schema = w
-                .add_schema(&name, encoding, data.as_bytes())
-                .map_err(mcap_err)?;
-            ids[i] = w
-                .add_channel(schema, &t.topic(), t.encoding, &none)
-                .map_err(mcap_err)?;
-        }
+        // the metadata first: a metadata record ends the open chunk, and a chunk of schemas and
+        // channels alone (no message, so no message index) is spec-valid but refused by the
+        // readers of @mcap/core before 2.1.7 — Foxglove Studio 1.x, and every viewer on them.
+        // The schemas and channels then open the first chunk, which the first messages join.
         let meta = Metadata {
             name: META_START.into(),
             metadata: BTreeMap::from([
@@ -363,12 +356,21 @@ impl Recorder {
             ]),
         };
         w.write_metadata(&meta).map_err(mcap_err)?;
-        // the header, schemas and metadata on disk before the first sample
-        w.flush().map_err(mcap_err)?;
+        let mut ids: Ids = [0; TOPICS.len()];
+        let none = BTreeMap::new();
+        for (i, t) in TOPICS.iter().enumerate() {
+            let (name, encoding, data) = t.schema();
+            let schema = w
+                .add_schema(&name, encoding, data.as_bytes())
+                .map_err(mcap_err)?;
+            ids[i] = w
+                .add_channel(schema, &t.topic(), t.encoding, &none)
+                .map_err(mcap_err)?;
+        }
         Ok((w, ids))
     }
 
-    fn write(&mut self, topic: usize, t_ns: u64, publish_ns: u64, data: &[u8]) {
+    fn write(&mut self, topic: usize, t_ns: u64, data: &[u8]) {
         if let Some(tee) = self.tee.as_mut() {
             tee(topic, t_ns, data);
         }
@@ -382,8 +384,10 @@ impl Recorder {
         let header = MessageHeader {
             channel_id: seg.ids[topic],
             sequence: self.sequence,
+            // one meaning for both, on every topic: flight time (CLOCK_MONOTONIC stamps are
+            // inside the wire messages, in their headers)
             log_time: t_ns,
-            publish_time: publish_ns,
+            publish_time: t_ns,
         };
         match seg.w.write_to_known_channel(&header, data) {
             Ok(()) => {
@@ -399,11 +403,18 @@ impl Recorder {
     }
 
     /// Records sample `s` of wire channel `ch`, and the Foxglove views of truth and setpoint.
+    /// A sample of a cycle is logged at its cycle's flight time; a heartbeat, which belongs to
+    /// no cycle, at the newest flight time recorded (as events are).
     pub fn record<T: Plain + Sample>(&mut self, ch: Channel, s: &T) {
         let h = *s.header();
-        let t_ns = flight_ns(h.t);
-        self.t_ns = self.t_ns.max(t_ns);
-        self.write(ch as usize, t_ns, h.publish_time_ns, s.as_bytes());
+        let t_ns = if protocol::topology::edge(ch).flight_time {
+            let t = flight_ns(h.t);
+            self.t_ns = self.t_ns.max(t);
+            t
+        } else {
+            self.t_ns
+        };
+        self.write(ch as usize, t_ns, s.as_bytes());
         self.samples += 1;
         if !h.cycle.is_multiple_of(self.view_every) {
             return;
@@ -431,7 +442,7 @@ impl Recorder {
         let mut j = std::mem::take(&mut self.json);
         j.clear();
         fill(&mut j);
-        self.write(topic, t_ns, t_ns, &j);
+        self.write(topic, t_ns, &j);
         self.json = j;
     }
 

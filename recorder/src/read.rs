@@ -18,7 +18,7 @@ pub struct Message<'a> {
     pub channel: Option<Channel>,
     /// MCAP log time: flight time, ns.
     pub log_time: u64,
-    /// MCAP publish time: the sample's CLOCK_MONOTONIC publication, ns.
+    /// MCAP publish time: flight time too, ns (the same as `log_time`).
     pub publish_time: u64,
     /// The bytes.
     pub data: &'a [u8],
