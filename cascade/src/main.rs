@@ -92,6 +92,16 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Turn a recording cut by a crash (a killed logger: no summary, no footer) into a closed,
+    /// indexed MCAP file that every reader opens, as `mcap recover` does: every record that
+    /// reads is kept.
+    Recover {
+        /// The cut .mcap file.
+        file: PathBuf,
+        /// The file to write (default: FILE with `-recovered.mcap`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Watch a running flight: per stage its rate, output latency (last, p50, p99, max),
     /// overruns, dropped and rejected inputs, state; the failsafe. Reads only, never wakes a
     /// stage.
@@ -392,6 +402,34 @@ fn run(cli: Cli) -> Result<()> {
                 live,
             ),
         },
+        Command::Recover { file, out } => {
+            let out = out.unwrap_or_else(|| {
+                let stem = file
+                    .file_stem()
+                    .map_or("recording".into(), |s| s.to_string_lossy());
+                file.with_file_name(format!("{stem}-recovered.mcap"))
+            });
+            if out == file {
+                anyhow::bail!("--out {}: that is the file being recovered", out.display());
+            }
+            let r = recorder::read::recover(&file, &out).map_err(anyhow::Error::msg)?;
+            match &r.cut {
+                Some(why) => println!(
+                    "  {}: cut ({why}); {} messages on {} channels recovered",
+                    file.display(),
+                    r.messages,
+                    r.channels
+                ),
+                None => println!(
+                    "  {}: whole; {} messages on {} channels copied",
+                    file.display(),
+                    r.messages,
+                    r.channels
+                ),
+            }
+            println!("  wrote {} (closed, indexed)", out.display());
+            Ok(())
+        }
         Command::Export { recording, out } => {
             let e = cascade::export::export(&recording, &out)?;
             for s in &e.segments {
