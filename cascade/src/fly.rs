@@ -128,14 +128,19 @@ fn reap(procs: &mut [Proc]) -> Result<()> {
     Ok(())
 }
 
+/// Stops every stage: the others first, the logger once they have exited, so that whatever
+/// they published before stopping is in its buffers when it drains them for the last time.
 fn stop_all(procs: &mut [Proc]) -> Result<()> {
-    for p in procs.iter() {
-        signal(p, libc::SIGTERM);
-    }
     let until = Instant::now() + TERM_TIMEOUT;
-    while procs.iter().any(|p| p.status.is_none()) && Instant::now() < until {
-        std::thread::sleep(Duration::from_millis(20));
-        reap(procs)?;
+    for last in [false, true] {
+        let group = |p: &Proc| (p.id == StageId::Logger) == last;
+        for p in procs.iter().filter(|p| group(p)) {
+            signal(p, libc::SIGTERM);
+        }
+        while procs.iter().any(|p| group(p) && p.status.is_none()) && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(20));
+            reap(procs)?;
+        }
     }
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
         eprintln!(
@@ -784,12 +789,16 @@ fn print_pipeline(v: &serde_json::Value) {
     let p = &v["pipeline"];
     let us = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
     let l = &p["latency_us"];
+    // null: no cycle was logged in the window, and there is no number to give
+    let tracking = match v["rms_position_error_m"].as_f64() {
+        Some(rms) => format!("tracking RMS {rms:.3e} m"),
+        None => "no cycle logged".to_string(),
+    };
     println!(
-        "flight ({}): {} of {} cycles logged; tracking RMS {:.3e} m over [{}, {}] s, final {:.3e} m",
+        "flight ({}): {} of {} cycles logged; {tracking} over [{}, {}] s, final {:.3e} m",
         p["mode"].as_str().unwrap_or("?"),
         p["cycles_logged"],
         p["cycles_expected"],
-        v["rms_position_error_m"].as_f64().unwrap_or(f64::NAN),
         v["window_s"][0],
         v["window_s"][1],
         v["final_position_error_m"].as_f64().unwrap_or(f64::NAN)

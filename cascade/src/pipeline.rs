@@ -29,7 +29,7 @@ use runtime::transport::{
 use runtime::{Exit, Flow, Idle, RuntimeError, StageProcess, Stats, Tick};
 use std::io::Write;
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 pub use runtime::StageArgs;
 
@@ -1012,6 +1012,11 @@ fn peak_rss_kib() -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// After a signal the logger takes what still arrives until nothing has for this long.
+const DRAIN_QUIET: Duration = Duration::from_millis(100);
+/// … and for this long at most.
+const DRAIN_AT_MOST: Duration = Duration::from_secs(2);
+
 /// The logger: streams every sample of every channel, the heartbeats and its events to the
 /// flight's recording (`recorder`) as they arrive. log.csv, the summary and the plots are
 /// derived from the recording afterwards (`cascade export`, which the supervisor runs).
@@ -1182,6 +1187,23 @@ fn logger<X: Transport>(
         let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
         p.run_every(poll, |stats| step(&mut book, &mut rec, stats, true))?
     };
+    if exit == Exit::Signal {
+        // stopped by a signal: what the stages published before they stopped is still in the
+        // buffers, and a stage signalled with it may still be finishing its cycle; take all
+        // of it, until nothing new has come for a while
+        let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
+        let mut stats = Stats::default();
+        let (since, mut quiet_since) = (Instant::now(), Instant::now());
+        let mut seen = rec.as_ref().map_or(0, |r| r.samples);
+        while since.elapsed() < DRAIN_AT_MOST && quiet_since.elapsed() < DRAIN_QUIET {
+            step(&mut book, &mut rec, &mut stats, true)?;
+            let now = rec.as_ref().map_or(0, |r| r.samples);
+            if now != seen {
+                (seen, quiet_since) = (now, Instant::now());
+            }
+            std::thread::sleep(poll);
+        }
+    }
     // the view sends what is queued and stops; what it could not take is said
     let live_dropped = live.map(|l| l.finish());
     if let Some(n) = live_dropped.filter(|&n| n > 0) {

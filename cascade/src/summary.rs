@@ -62,6 +62,9 @@ pub struct Summary {
     pub continuous: bool,
     /// Window of the error statistics, s.
     pub window_s: [f64; 2],
+    /// Cycles logged inside the window; with none, every statistic of the window is NaN (null
+    /// in JSON) and the summary says so instead of a number.
+    pub cycles_in_window: usize,
     /// RMS of ‖e_η‖ over the window, m.
     pub rms_position_error_m: f64,
     /// RMS per axis over the window, m.
@@ -147,7 +150,8 @@ fn wrap_pi(a: f64) -> f64 {
 /// Estimation error of `log` over the window `win` (indices).
 pub fn estimation(cfg: &FlightConfig, log: &FlightLog, win: &[usize]) -> EstimationSummary {
     let r = &log.records;
-    let n = win.len().max(1) as f64;
+    // an empty window gives NaN (0/0): no statistic, not a zero
+    let n = win.len() as f64;
     let rms3 = |f: &dyn Fn(usize) -> [f64; 3]| {
         let mut acc = [0.0; 3];
         for &i in win {
@@ -228,7 +232,8 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
     let in_win: Vec<usize> = (0..r.len())
         .filter(|&i| t[i] >= w0 - 1e-9 && t[i] <= w1 + 1e-9)
         .collect();
-    let n = in_win.len().max(1) as f64;
+    // no cycle in the window: no statistic of it (0/0), not a zero
+    let n = in_win.len() as f64;
     let rms = (in_win.iter().map(|&i| en[i] * en[i]).sum::<f64>() / n).sqrt();
     let rms_axes =
         [0, 1, 2].map(|a| (in_win.iter().map(|&i| e[i][a] * e[i][a]).sum::<f64>() / n).sqrt());
@@ -263,9 +268,14 @@ pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
         rate_hz: cfg.controller.rate_hz,
         continuous: cfg.controller.continuous,
         window_s: cfg.summary.window_s,
+        cycles_in_window: in_win.len(),
         rms_position_error_m: rms,
         rms_position_error_axes_m: rms_axes,
-        max_position_error_m: in_win.iter().map(|&i| en[i]).fold(0.0, f64::max),
+        max_position_error_m: if in_win.is_empty() {
+            f64::NAN
+        } else {
+            in_win.iter().map(|&i| en[i]).fold(0.0, f64::max)
+        },
         final_position_error_m: *en.last().unwrap_or(&0.0),
         settle_1cm_s: settle(&t, &en, 0.01),
         settle_1mm_s: settle(&t, &en, 0.001),
@@ -306,18 +316,26 @@ impl std::fmt::Display for Summary {
             self.rate_hz,
             if self.continuous { " (continuous)" } else { "" }
         )?;
-        writeln!(
-            f,
-            "  tracking error over [{}, {}] s: RMS {:.3e} m (x {:.2e}, y {:.2e}, z {:.2e}), max {:.3e} m, final {:.3e} m",
-            self.window_s[0],
-            self.window_s[1],
-            self.rms_position_error_m,
-            self.rms_position_error_axes_m[0],
-            self.rms_position_error_axes_m[1],
-            self.rms_position_error_axes_m[2],
-            self.max_position_error_m,
-            self.final_position_error_m
-        )?;
+        if self.cycles_in_window == 0 {
+            writeln!(
+                f,
+                "  tracking error over [{}, {}] s: no cycle was logged in that window (final {:.3e} m)",
+                self.window_s[0], self.window_s[1], self.final_position_error_m
+            )?;
+        } else {
+            writeln!(
+                f,
+                "  tracking error over [{}, {}] s: RMS {:.3e} m (x {:.2e}, y {:.2e}, z {:.2e}), max {:.3e} m, final {:.3e} m",
+                self.window_s[0],
+                self.window_s[1],
+                self.rms_position_error_m,
+                self.rms_position_error_axes_m[0],
+                self.rms_position_error_axes_m[1],
+                self.rms_position_error_axes_m[2],
+                self.max_position_error_m,
+                self.final_position_error_m
+            )?;
+        }
         writeln!(
             f,
             "  stays below 1 cm from {}, below 1 mm from {}",
@@ -352,7 +370,9 @@ impl std::fmt::Display for Summary {
             )?;
         }
         let e = &self.estimation;
-        if e.estimator == "eskf" {
+        if e.estimator == "eskf" && self.cycles_in_window == 0 {
+            writeln!(f, "  estimation error (eskf): no cycle in the window")?;
+        } else if e.estimator == "eskf" {
             let deg = |v: [f64; 3]| v.map(f64::to_degrees);
             let [a, b, c] = e.rms_position_axes_m.map(|v| v * 1e3);
             let [va, vb, vc] = e.rms_velocity_axes_m_s.map(|v| v * 1e3);

@@ -201,6 +201,7 @@ fn the_default_flight_flies_in_real_time_on_the_filter_and_noisy_sensors() {
 
 #[test]
 fn ctrl_c_and_the_end_of_a_flight_leave_no_process_and_no_iceoryx2_files() {
+    use protocol::Plain;
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("ctrlc");
     // a first flight creates iceoryx2's machine-wide files; everything after must be transient
@@ -247,6 +248,29 @@ fn ctrl_c_and_the_end_of_a_flight_leave_no_process_and_no_iceoryx2_files() {
     assert!(
         rows > 100,
         "the log of an interrupted flight is written ({rows} rows)"
+    );
+    // the logger took everything the stages published before they stopped: the plant's last
+    // cycle (its final heartbeat's count) is in the recording, and so is that heartbeat
+    let (mut last_truth, mut plant_cycles) = (0, None);
+    let seg = dir.join("int").join("recording-000.mcap");
+    let info = recorder::read::read(&seg, |m| match m.channel {
+        Some(protocol::services::Channel::Truth) => {
+            last_truth = protocol::PlantSample::from_bytes(m.data).header.cycle;
+        }
+        Some(protocol::services::Channel::Heartbeat) => {
+            let h = protocol::Heartbeat::from_bytes(m.data);
+            if h.header.stage == protocol::StageId::Plant.wire() {
+                plant_cycles = Some(h.cycles);
+            }
+        }
+        _ => {}
+    })
+    .unwrap();
+    assert!(info.unfinished.is_none(), "closed: {:?}", info.unfinished);
+    let plant_cycles = plant_cycles.expect("the plant's heartbeats are recorded");
+    assert_eq!(
+        last_truth, plant_cycles,
+        "the recording ends at cycle {last_truth}, the plant's last was {plant_cycles}"
     );
     assert_eq!(iceoryx_files(), before, "files left after Ctrl-C");
     std::fs::remove_dir_all(&dir).ok();

@@ -157,7 +157,8 @@ fn wait_exit(mut c: Child, within: Duration) -> std::process::Output {
 #[test]
 fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let (dir, flight) = flying("logger", "6");
+    // 12 s: the summary window is [10, 12] s, after the kill
+    let (dir, flight) = flying("logger", "12");
     let (logger, _) = children(flight.id())
         .into_iter()
         .find(|(_, c)| c.contains("stage logger"))
@@ -194,7 +195,16 @@ fn kill_9_of_the_logger_loses_at_most_half_a_second_and_the_vehicle_flies_on() {
         .find(|st| st["stage"] == "plant-sim")
         .unwrap()
         .clone();
-    assert_eq!(plant["cycles"], 6000, "{plant}");
+    assert_eq!(plant["cycles"], 12000, "{plant}");
+    // no cycle of the window was logged: no number is given for it
+    assert_eq!(s["cycles_in_window"], 0, "{s}");
+    assert!(s["rms_position_error_m"].is_null(), "{s}");
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("no cycle logged over [10.0, 12.0] s")
+            && out.contains("no cycle was logged in that window"),
+        "{out}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
