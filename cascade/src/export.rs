@@ -138,6 +138,29 @@ fn flight_config(start: &BTreeMap<String, String>, path: &Path) -> Result<Flight
 /// Reads the recording `recording` (a segment file, or a folder of them) and writes the
 /// flight's files to `out`.
 pub fn export(recording: &Path, out: &Path) -> Result<Exported> {
+    let l = load(recording)?;
+    write(&l.cfg, &l.mode, l.records, &l.book, &l.segments, out)
+}
+
+/// A recording read back: the flight's config, its mode, one record per cycle (by cycle
+/// number; which samples each has is in `have`), the segments.
+pub struct Loaded {
+    /// The resolved config the flight flew (from the first segment's metadata), cut to what
+    /// was flown if it flew until stopped.
+    pub cfg: FlightConfig,
+    /// `realtime` or `lockstep`.
+    pub mode: String,
+    /// Per cycle, the samples recorded of it.
+    pub records: Vec<Record>,
+    /// Per cycle, the [`crate::sim::present`] bits of the samples recorded.
+    pub have: Vec<u8>,
+    book: Book,
+    /// The segments read.
+    pub segments: Vec<recorder::read::Segment>,
+}
+
+/// Reads the recording `recording` (a flight's folder or one segment).
+pub fn load(recording: &Path) -> Result<Loaded> {
     let paths = recorder::read::segments(recording)
         .with_context(|| format!("cannot read {}", recording.display()))?;
     if paths.is_empty() {
@@ -197,7 +220,14 @@ pub fn export(recording: &Path, out: &Path) -> Result<Exported> {
         .get("mode")
         .cloned()
         .unwrap_or_else(|| "realtime".into());
-    write(&cfg, &mode, records, &book, &segments, out)
+    Ok(Loaded {
+        cfg,
+        mode,
+        records,
+        have: book.have.clone(),
+        book,
+        segments,
+    })
 }
 
 /// Books one recorded message of wire channel `ch`.

@@ -15,6 +15,7 @@ pub mod live;
 pub mod net;
 pub mod pipeline;
 pub mod plot;
+pub mod replay;
 pub mod sim;
 pub mod summary;
 pub mod top;

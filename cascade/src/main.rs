@@ -92,6 +92,31 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Rerun stages on a recording's inputs and compare their outputs with the recorded ones:
+    /// equal byte for byte with the flight's own config; with another config or law, where
+    /// they differ (per field max and RMS, the first cycle, replay.png).
+    Replay {
+        /// The recording: a flight's folder or one of its .mcap segments.
+        recording: PathBuf,
+        /// The stage to rerun on its recorded inputs.
+        #[arg(
+            long,
+            value_enum,
+            conflicts_with = "chain",
+            required_unless_present = "chain"
+        )]
+        stage: Option<ReplayStage>,
+        /// Rerun estimator, outer loop and inner loop, each on the one before (the plant's
+        /// samples from the recording).
+        #[arg(long)]
+        chain: bool,
+        /// Replay with this config instead of the recording's own (another law, other gains).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where to write replay.json and replay.png.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Turn a recording cut by a crash (a killed logger: no summary, no footer) into a closed,
     /// indexed MCAP file that every reader opens, as `mcap recover` does: every record that
     /// reads is kept.
@@ -402,6 +427,23 @@ fn run(cli: Cli) -> Result<()> {
                 live,
             ),
         },
+        Command::Replay {
+            recording,
+            stage,
+            chain,
+            config,
+            out,
+        } => {
+            let target = match stage {
+                _ if chain => cascade::replay::Target::Chain,
+                Some(s) => cascade::replay::Target::Stage(s.id()),
+                None => anyhow::bail!("replay: give --stage NAME or --chain"),
+            };
+            let r = cascade::replay::replay(&recording, target, config.as_deref(), &out)?;
+            print!("{r}");
+            println!("  wrote {}/{{replay.json, replay.png}}", out.display());
+            Ok(())
+        }
         Command::Recover { file, out } => {
             let out = out.unwrap_or_else(|| {
                 let stem = file
@@ -626,4 +668,22 @@ fn campaign(
     }
     println!("  wrote {}/{{{}}}", out.display(), files.join(", "));
     Ok(())
+}
+
+/// A stage `cascade replay` can rerun.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ReplayStage {
+    Estimator,
+    OuterLoop,
+    InnerLoop,
+}
+
+impl ReplayStage {
+    fn id(self) -> protocol::StageId {
+        match self {
+            ReplayStage::Estimator => protocol::StageId::Estimator,
+            ReplayStage::OuterLoop => protocol::StageId::OuterLoop,
+            ReplayStage::InnerLoop => protocol::StageId::InnerLoop,
+        }
+    }
 }

@@ -887,8 +887,17 @@ struct Book {
     seqs: [Option<u64>; CHANNELS],
     gaps: [u64; CHANNELS],
     invalid: [u64; CHANNELS],
+    /// Samples booked per channel.
+    seen: [u64; CHANNELS],
+    /// Whether a channel's silence was said.
+    silent_said: [bool; CHANNELS],
     limits: Limits,
 }
+
+/// A recorded channel that has delivered nothing while the plant's truth delivered this many
+/// samples is said to be missing (its subscription delivers nothing: a recording must never
+/// lack a channel silently).
+const SILENT_AFTER: u64 = 500;
 
 /// Cycles the logger's window spans (samples of a cycle arrive within a few cycles of each
 /// other; one older than this still goes into the recording, it only cannot complete a cycle).
@@ -907,6 +916,8 @@ impl Book {
             seqs: [None; CHANNELS],
             gaps: [0; CHANNELS],
             invalid: [0; CHANNELS],
+            seen: [0; CHANNELS],
+            silent_said: [false; CHANNELS],
             limits: cfg.limits(),
         }
     }
@@ -920,6 +931,7 @@ impl Book {
             return Err(());
         }
         let i = protocol::topology::recorded_index(ch);
+        self.seen[i] += 1;
         let mut said = None;
         if let Err(e) = checked {
             self.invalid[i] += 1;
@@ -960,6 +972,23 @@ impl Book {
             }
         }
         Ok(said)
+    }
+
+    /// The recorded channels that have delivered nothing while the truth delivered `after`
+    /// samples (at least one), each said once.
+    fn silent(&mut self, after: u64) -> Vec<String> {
+        let truth = self.seen[protocol::topology::recorded_index(Channel::Truth)];
+        let mut out = Vec::new();
+        for (i, ch) in protocol::topology::RECORDED.iter().enumerate() {
+            if truth >= after.max(1) && self.seen[i] == 0 && !self.silent_said[i] {
+                self.silent_said[i] = true;
+                out.push(format!(
+                    "no sample of {} has arrived in {truth} cycles: the recording lacks that channel",
+                    recorder::topic(*ch)
+                ));
+            }
+        }
+        out
     }
 
     /// Whether the flight's last cycle has its true state.
@@ -1143,6 +1172,9 @@ fn logger<X: Transport>(
         if commands_too {
             drain!(commands, Channel::Command);
         }
+        for what in book.silent(SILENT_AFTER) {
+            say(rec, me, what);
+        }
         while let Some(h) = heartbeats.next()? {
             stages.take(&h, &mut |source, what| say(rec, source, what));
             if let Some(r) = rec.as_mut() {
@@ -1204,6 +1236,13 @@ fn logger<X: Transport>(
             std::thread::sleep(poll);
         }
     }
+    // a channel that never delivered is said before the file closes, however short the flight
+    for what in book.silent(1) {
+        eprintln!("logger: {what}");
+        if let Some(r) = rec.as_mut() {
+            r.event(me, &what);
+        }
+    }
     // the view sends what is queued and stops; what it could not take is said
     let live_dropped = live.map(|l| l.finish());
     if let Some(n) = live_dropped.filter(|&n| n > 0) {
@@ -1220,6 +1259,8 @@ fn logger<X: Transport>(
     let samples = r.samples;
     let mut end = std::collections::BTreeMap::from([
         ("cycles_complete".to_string(), book.complete.to_string()),
+        // per recorded channel, in graph order: a channel short of the truth's is visible
+        ("samples".to_string(), format!("{:?}", book.seen)),
         ("gaps".to_string(), format!("{:?}", book.gaps)),
         ("invalid".to_string(), format!("{:?}", book.invalid)),
         (

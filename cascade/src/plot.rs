@@ -453,3 +453,23 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
     root.present()?;
     Ok(())
 }
+
+/// `cascade replay`'s figure: per stage, its headline output as recorded and as replayed.
+pub fn replay(path: &Path, stages: &[(&str, (Vec<f64>, Vec<f64>, Vec<f64>))]) -> Res {
+    register_fonts();
+    let root =
+        BitMapBackend::new(path, (1000, 300 * stages.len().max(1) as u32)).into_drawing_area();
+    root.fill(&WHITE)?;
+    for (a, (title, (t, recorded, replayed))) in root
+        .split_evenly((stages.len().max(1), 1))
+        .iter()
+        .zip(stages)
+    {
+        let step = t.len().div_ceil(MAX_POINTS).max(1);
+        let thin = |v: &Vec<f64>| v.iter().step_by(step).copied().collect::<Vec<f64>>();
+        let series = [("recorded", thin(recorded)), ("replayed", thin(replayed))];
+        panel(a, title, &thin(t), &series)?;
+    }
+    root.present()?;
+    Ok(())
+}
