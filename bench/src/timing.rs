@@ -84,15 +84,25 @@ const COLUMNS: [&str; 13] = [
 /// Writes `timing.csv`.
 pub fn write_csv(rows: &[CycleTiming], out: impl Write) -> io::Result<()> {
     let mut w = io::BufWriter::new(out);
-    writeln!(w, "{}", COLUMNS.join(","))?;
+    write_csv_header(&mut w)?;
     for r in rows {
-        write!(w, "{}", r.cycle)?;
-        for s in &r.stages {
-            write!(w, ",{},{},{}", s.scheduled_ns, s.wake_ns, s.publish_ns)?;
-        }
-        writeln!(w)?;
+        write_csv_row(&mut w, r)?;
     }
     w.flush()
+}
+
+/// The header line of `timing.csv` (a streaming writer writes it, then the rows).
+pub fn write_csv_header(w: &mut impl Write) -> io::Result<()> {
+    writeln!(w, "{}", COLUMNS.join(","))
+}
+
+/// One row of `timing.csv`.
+pub fn write_csv_row(w: &mut impl Write, r: &CycleTiming) -> io::Result<()> {
+    write!(w, "{}", r.cycle)?;
+    for s in &r.stages {
+        write!(w, ",{},{},{}", s.scheduled_ns, s.wake_ns, s.publish_ns)?;
+    }
+    writeln!(w)
 }
 
 /// Reads `timing.csv`; a malformed line is an error naming it.

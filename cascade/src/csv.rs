@@ -130,9 +130,30 @@ pub fn header(rotors: usize) -> Vec<String> {
 
 /// Writes `log` as CSV.
 pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
-    let mut w = io::BufWriter::new(out);
-    writeln!(w, "{}", header(log.rotors).join(","))?;
+    let mut w = Writer::new(out, log.rotors)?;
     for r in &log.records {
+        w.row(r)?;
+    }
+    w.finish()
+}
+
+/// log.csv a row at a time (a streaming export writes it as the cycles come).
+pub struct Writer<W: Write> {
+    w: io::BufWriter<W>,
+    rotors: usize,
+}
+
+impl<W: Write> Writer<W> {
+    /// Writes the header of a log with `rotors` rotors.
+    pub fn new(out: W, rotors: usize) -> io::Result<Self> {
+        let mut w = io::BufWriter::new(out);
+        writeln!(w, "{}", header(rotors).join(","))?;
+        Ok(Self { w, rotors })
+    }
+
+    /// Writes the row of record `r`.
+    pub fn row(&mut self, r: &crate::sim::Record) -> io::Result<()> {
+        let (w, rotors) = (&mut self.w, self.rotors);
         use crate::sim::present::{COMMAND, ESTIMATE, SENSORS, SETPOINT, TRUTH};
         let (p, s, c) = (&r.plant, &r.setpoint, &r.command);
         let (e, m) = (&r.estimate, &r.sensors);
@@ -168,8 +189,8 @@ pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
             (SENSORS, &m.fix_quaternion),
             (SENSORS, &[m.fix_t]),
             (SENSORS, &m.mag),
-            (COMMAND, &c.rotor_speeds[..log.rotors]),
-            (TRUTH, &p.rotor_speeds[..log.rotors]),
+            (COMMAND, &c.rotor_speeds[..rotors]),
+            (TRUTH, &p.rotor_speeds[..rotors]),
         ];
         let mut first = true;
         for (need, values) in cols {
@@ -200,6 +221,11 @@ pub fn write(log: &FlightLog, out: impl Write) -> io::Result<()> {
             field(ESTIMATE, e.header.flags),
             field(COMMAND, c.header.flags)
         )?;
+        Ok(())
     }
-    w.flush()
+
+    /// Flushes what is written.
+    pub fn finish(mut self) -> io::Result<()> {
+        self.w.flush()
+    }
 }

@@ -18,7 +18,8 @@
 //! A cycle whose input was not recorded (the logger was down) is skipped: a stage with state
 //! (the filter, the integral) then diverges from there, which the report shows.
 
-use crate::export::load;
+use crate::export::{Cycles, read_cycles};
+use crate::sim::Record;
 use crate::sim::present;
 use anyhow::{Context, Result, bail};
 use config::FlightConfig;
@@ -152,7 +153,13 @@ struct Compare {
     trace: (Vec<f64>, Vec<f64>, Vec<f64>),
     /// Byte offset of the headline value (an f64).
     headline: usize,
+    /// Every how many outputs the trace keeps one (doubling as the flight grows: memory stays
+    /// flat).
+    every: u64,
 }
+
+/// Most points a trace keeps.
+const TRACE_POINTS: usize = 8000;
 
 impl Compare {
     fn new(stage: StageId, type_name: &str, headline: &str) -> Self {
@@ -170,6 +177,7 @@ impl Compare {
             layout,
             trace: Default::default(),
             headline,
+            every: 1,
         }
     }
 
@@ -183,11 +191,20 @@ impl Compare {
         h.wake_time_ns = r.wake_time_ns;
         h.flags = (h.flags & !SHELL_FLAGS) | (r.flags & SHELL_FLAGS);
         let (a, b) = (replayed.as_bytes(), recorded.as_bytes());
-        self.report.compared += 1;
         let t = r.t;
-        self.trace.0.push(t);
-        self.trace.1.push(f64_at(b, self.headline));
-        self.trace.2.push(f64_at(a, self.headline));
+        if self.report.compared.is_multiple_of(self.every) {
+            self.trace.0.push(t);
+            self.trace.1.push(f64_at(b, self.headline));
+            self.trace.2.push(f64_at(a, self.headline));
+            if self.trace.0.len() >= 2 * TRACE_POINTS {
+                let thin = |v: &mut Vec<f64>| *v = v.iter().step_by(2).copied().collect();
+                thin(&mut self.trace.0);
+                thin(&mut self.trace.1);
+                thin(&mut self.trace.2);
+                self.every *= 2;
+            }
+        }
+        self.report.compared += 1;
         if a == b {
             self.report.identical += 1;
         }
@@ -269,19 +286,6 @@ pub fn replay(
     config: Option<&Path>,
     out: &Path,
 ) -> Result<Report> {
-    let l = load(recording)?;
-    let cfg = match config {
-        Some(p) => FlightConfig::load(p).with_context(|| format!("cannot load {}", p.display()))?,
-        None => l.cfg.clone(),
-    };
-    if cfg.controller.rate_hz != l.cfg.controller.rate_hz {
-        bail!(
-            "--config {}: controller.rate_hz = {}, the recording's is {}: a replay reruns the recorded cycles",
-            config.map_or(String::new(), |p| p.display().to_string()),
-            cfg.controller.rate_hz,
-            l.cfg.controller.rate_hz
-        );
-    }
     let which = |s: StageId| target == Target::Chain || target == Target::Stage(s);
     let (est_on, outer_on, inner_on) = (
         which(StageId::Estimator),
@@ -291,72 +295,30 @@ pub fn replay(
     if !(est_on || outer_on || inner_on) {
         bail!("replay: only the estimator, the outer loop and the inner loop can be replayed");
     }
-    let mut stages = cfg.build();
+    let other = match config {
+        Some(p) => {
+            Some(FlightConfig::load(p).with_context(|| format!("cannot load {}", p.display()))?)
+        }
+        None => None,
+    };
     // each with a headline value, drawn recorded against replayed: the first element of
     // the field named
-    let mut est = Compare::new(StageId::Estimator, "StateEstimate", "position");
-    let mut outer = Compare::new(StageId::OuterLoop, "AttitudeSetpoint", "thrust");
-    let mut inner = Compare::new(StageId::InnerLoop, "ActuatorCommand", "torque_body");
-    let truth_in = cfg.estimator.kind == config::EstimatorKind::Truth;
-    let plant_bit = if truth_in {
-        present::TRUTH
-    } else {
-        present::SENSORS
+    let est = Compare::new(StageId::Estimator, "StateEstimate", "position");
+    let outer = Compare::new(StageId::OuterLoop, "AttitudeSetpoint", "thrust");
+    let inner = Compare::new(StageId::InnerLoop, "ActuatorCommand", "torque_body");
+    let mut r = Replayer {
+        target,
+        on: [est_on, outer_on, inner_on],
+        other,
+        built: None,
+        est,
+        outer,
+        inner,
     };
-    for (r, &have) in l.records.iter().zip(&l.have) {
-        let has = |bit: u8| have & bit != 0;
-        // the estimate the outer and inner loops take: replayed in a chain, else recorded
-        let mut estimate = has(present::ESTIMATE).then_some(r.estimate);
-        if est_on {
-            if has(plant_bit) {
-                let e = stages.estimator.step(&r.plant, &r.sensors);
-                if has(present::ESTIMATE) {
-                    est.compare(e, &r.estimate);
-                } else {
-                    est.report.skipped += 1;
-                }
-                if target == Target::Chain {
-                    estimate = Some(e);
-                }
-            } else {
-                est.report.skipped += 1;
-                if target == Target::Chain {
-                    estimate = None;
-                }
-            }
-        }
-        let mut setpoint = has(present::SETPOINT).then_some(r.setpoint);
-        if outer_on {
-            match estimate {
-                Some(e) => {
-                    let s = stages.outer.step(&e);
-                    if has(present::SETPOINT) {
-                        outer.compare(s, &r.setpoint);
-                    } else {
-                        outer.report.skipped += 1;
-                    }
-                    if target == Target::Chain {
-                        setpoint = Some(s);
-                    }
-                }
-                None => {
-                    outer.report.skipped += 1;
-                    if target == Target::Chain {
-                        setpoint = None;
-                    }
-                }
-            }
-        }
-        if inner_on {
-            match (estimate, setpoint) {
-                (Some(e), Some(s)) if has(present::COMMAND) => {
-                    let c = stages.inner.step(&e, &s);
-                    inner.compare(c, &r.command);
-                }
-                _ => inner.report.skipped += 1,
-            }
-        }
-    }
+    let read = read_cycles(recording, &mut r)?;
+    let Replayer {
+        est, outer, inner, ..
+    } = r;
     let mut reports = Vec::new();
     let mut traces = Vec::new();
     for (on, c, what) in [
@@ -373,7 +335,7 @@ pub fn replay(
     let report = Report {
         recording: recording.to_path_buf(),
         config: config.map_or("the recording's".into(), |p| p.display().to_string()),
-        mode: l.mode.clone(),
+        mode: read.mode.clone(),
         stages: reports,
     };
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -419,6 +381,98 @@ impl std::fmt::Display for Report {
                         x.field, x.cycles, x.max_abs, x.rms
                     )?;
                 }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The stages rerun, a cycle at a time.
+struct Replayer {
+    target: Target,
+    /// Estimator, outer loop, inner loop.
+    on: [bool; 3],
+    other: Option<FlightConfig>,
+    /// The stages, and the bit of the estimator's plant input.
+    built: Option<(config::Stages, u8)>,
+    est: Compare,
+    outer: Compare,
+    inner: Compare,
+}
+
+impl Cycles for Replayer {
+    fn config(&mut self, recorded: &FlightConfig, _: &str) -> Result<()> {
+        let cfg = self.other.as_ref().unwrap_or(recorded);
+        if cfg.controller.rate_hz != recorded.controller.rate_hz {
+            bail!(
+                "--config: controller.rate_hz = {}, the recording's is {}: a replay reruns the recorded cycles",
+                cfg.controller.rate_hz,
+                recorded.controller.rate_hz
+            );
+        }
+        let plant_bit = if cfg.estimator.kind == config::EstimatorKind::Truth {
+            present::TRUTH
+        } else {
+            present::SENSORS
+        };
+        self.built = Some((cfg.build(), plant_bit));
+        Ok(())
+    }
+
+    fn cycle(&mut self, r: &Record) -> Result<()> {
+        let chain = self.target == Target::Chain;
+        let [est_on, outer_on, inner_on] = self.on;
+        let (stages, plant_bit) = self.built.as_mut().expect("the config comes first");
+        let has = |bit: u8| r.present & bit != 0;
+        // the estimate the outer and inner loops take: replayed in a chain, else recorded
+        let mut estimate = has(present::ESTIMATE).then_some(r.estimate);
+        if est_on {
+            if has(*plant_bit) {
+                let e = stages.estimator.step(&r.plant, &r.sensors);
+                if has(present::ESTIMATE) {
+                    self.est.compare(e, &r.estimate);
+                } else {
+                    self.est.report.skipped += 1;
+                }
+                if chain {
+                    estimate = Some(e);
+                }
+            } else {
+                self.est.report.skipped += 1;
+                if chain {
+                    estimate = None;
+                }
+            }
+        }
+        let mut setpoint = has(present::SETPOINT).then_some(r.setpoint);
+        if outer_on {
+            match estimate {
+                Some(e) => {
+                    let s = stages.outer.step(&e);
+                    if has(present::SETPOINT) {
+                        self.outer.compare(s, &r.setpoint);
+                    } else {
+                        self.outer.report.skipped += 1;
+                    }
+                    if chain {
+                        setpoint = Some(s);
+                    }
+                }
+                None => {
+                    self.outer.report.skipped += 1;
+                    if chain {
+                        setpoint = None;
+                    }
+                }
+            }
+        }
+        if inner_on {
+            match (estimate, setpoint) {
+                (Some(e), Some(s)) if has(present::COMMAND) => {
+                    let c = stages.inner.step(&e, &s);
+                    self.inner.compare(c, &r.command);
+                }
+                _ => self.inner.report.skipped += 1,
             }
         }
         Ok(())

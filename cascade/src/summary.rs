@@ -1,7 +1,7 @@
 //! The flight summary: tracking error over a window, convergence times, peak inputs, tilt,
 //! rotor limits, flags and the controller's compute time.
 
-use crate::sim::FlightLog;
+use crate::sim::{FlightLog, Record};
 use config::FlightConfig;
 use nalgebra::Vector3;
 use protocol::flags;
@@ -120,189 +120,334 @@ pub struct FailsafeSummary {
     pub final_altitude_m: f64,
 }
 
+/// The failsafe part of the summary, from every logged cycle (complete or not), a cycle at a
+/// time.
+#[derive(Clone, Debug)]
+pub struct FailsafeAccumulator {
+    hold_s: f64,
+    out: Option<FailsafeSummary>,
+}
+
+impl FailsafeAccumulator {
+    /// For the flight `cfg`.
+    pub fn new(cfg: &FlightConfig) -> Self {
+        Self {
+            hold_s: cfg.failsafe.hold_s,
+            out: None,
+        }
+    }
+
+    /// Takes the next cycle.
+    pub fn push(&mut self, x: &Record) {
+        if x.plant.header.flags & flags::FAILSAFE == 0 {
+            return;
+        }
+        let (t, z) = (x.plant.header.t, x.plant.position[2]);
+        let f = self.out.get_or_insert(FailsafeSummary {
+            engaged_at_s: t,
+            cycles: 0,
+            altitude_at_engagement_m: z,
+            min_altitude_during_hold_m: f64::INFINITY,
+            final_altitude_m: z,
+        });
+        f.cycles += 1;
+        if t <= f.engaged_at_s + self.hold_s {
+            f.min_altitude_during_hold_m = f.min_altitude_during_hold_m.min(z);
+        }
+        f.final_altitude_m = z;
+    }
+
+    /// The summary, if the failsafe engaged.
+    pub fn finish(self) -> Option<FailsafeSummary> {
+        self.out
+    }
+}
+
 /// The failsafe part of the summary, from every logged cycle (complete or not).
 pub fn failsafe_summary(cfg: &FlightConfig, log: &FlightLog) -> Option<FailsafeSummary> {
-    let r = &log.records;
-    let on: Vec<&crate::sim::Record> = r
-        .iter()
-        .filter(|x| x.plant.header.flags & flags::FAILSAFE != 0)
-        .collect();
-    let first = on.first()?;
-    let t0 = first.plant.header.t;
-    let hold_end = t0 + cfg.failsafe.hold_s;
-    Some(FailsafeSummary {
-        engaged_at_s: t0,
-        cycles: on.len(),
-        altitude_at_engagement_m: first.plant.position[2],
-        min_altitude_during_hold_m: on
-            .iter()
-            .filter(|x| x.plant.header.t <= hold_end)
-            .map(|x| x.plant.position[2])
-            .fold(f64::INFINITY, f64::min),
-        final_altitude_m: on.last().map_or(f64::NAN, |x| x.plant.position[2]),
-    })
+    let mut a = FailsafeAccumulator::new(cfg);
+    for r in &log.records {
+        a.push(r);
+    }
+    a.finish()
 }
 
 fn wrap_pi(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
-/// Estimation error of `log` over the window `win` (indices).
-pub fn estimation(cfg: &FlightConfig, log: &FlightLog, win: &[usize]) -> EstimationSummary {
-    let r = &log.records;
-    // an empty window gives NaN (0/0): no statistic, not a zero
-    let n = win.len() as f64;
-    let rms3 = |f: &dyn Fn(usize) -> [f64; 3]| {
-        let mut acc = [0.0; 3];
-        for &i in win {
-            let v = f(i);
-            for a in 0..3 {
-                acc[a] += v[a] * v[a];
-            }
+/// Sums of squares per axis.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sq3([f64; 3]);
+
+impl Sq3 {
+    fn add(&mut self, v: [f64; 3]) {
+        for a in 0..3 {
+            self.0[a] += v[a] * v[a];
         }
-        acc.map(|s| (s / n).sqrt())
-    };
-    let sub = |a: &[f64; 3], b: &[f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    let pos = |i: usize| sub(&r[i].estimate.position, &r[i].plant.position);
-    let pos_n: Vec<f64> = win.iter().map(|&i| Vector3::from(pos(i)).norm()).collect();
-    let att = |i: usize| -> Vector3<f64> {
-        (quaternion(&r[i].estimate.quaternion).inverse() * quaternion(&r[i].plant.quaternion))
-            .scaled_axis()
-    };
-    let eskf = cfg.estimator.kind == config::EstimatorKind::Eskf;
-    let nees = (eskf && !win.is_empty()).then(|| {
-        let mut acc = [0.0; 3];
-        for &i in win {
-            let (e, var) = (&r[i].estimate, &r[i].estimate.variance);
-            let errs = [
-                Vector3::from(pos(i)),
-                Vector3::from(sub(&e.velocity, &r[i].plant.velocity)),
-                att(i),
-            ];
-            for (b, err) in errs.iter().enumerate() {
-                for a in 0..3 {
-                    acc[b] += err[a] * err[a] / var[3 * b + a].max(f64::MIN_POSITIVE) / 3.0;
-                }
-            }
-        }
-        acc.map(|s| s / n)
-    });
-    EstimationSummary {
-        estimator: if eskf { "eskf" } else { "truth" },
-        rms_position_m: (pos_n.iter().map(|v| v * v).sum::<f64>() / n).sqrt(),
-        rms_position_axes_m: rms3(&pos),
-        rms_velocity_axes_m_s: rms3(&|i| sub(&r[i].estimate.velocity, &r[i].plant.velocity)),
-        rms_euler_rad: rms3(&|i| sub(&r[i].estimate.euler, &r[i].plant.euler).map(wrap_pi)),
-        rms_euler_rates_rad_s: rms3(&|i| sub(&r[i].estimate.euler_rates, &r[i].plant.euler_rates)),
-        max_position_m: pos_n.iter().copied().fold(0.0, f64::max),
-        normalized_error_squared: nees,
-        dead_reckoning_cycles: r
-            .iter()
-            .filter(|x| x.estimate.header.flags & flags::DEAD_RECKONING != 0)
-            .count(),
-        fixes: r
-            .iter()
-            .filter(|x| x.sensors.has(protocol::sensor::POSITION))
-            .count(),
+    }
+
+    fn rms(&self, n: f64) -> [f64; 3] {
+        self.0.map(|s| (s / n).sqrt())
     }
 }
 
-/// Time from which `err` stays below `bound` (None when the last sample is not below it).
-fn settle(t: &[f64], err: &[f64], bound: f64) -> Option<f64> {
-    match err.iter().rposition(|e| e.is_nan() || *e >= bound) {
-        None => t.first().copied(),
-        Some(i) if i + 1 < t.len() => Some(t[i + 1]),
-        Some(_) => None,
+/// When an error last came below a bound and stayed there ([`Summary::settle_1cm_s`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct Settle {
+    bound: f64,
+    first_t: Option<f64>,
+    /// A sample at or above the bound (or NaN) was seen.
+    bad: bool,
+    /// The newest sample was one.
+    bad_last: bool,
+    /// The time of the sample after the newest bad one.
+    after: Option<f64>,
+}
+
+impl Settle {
+    fn push(&mut self, t: f64, e: f64) {
+        self.first_t.get_or_insert(t);
+        if e.is_nan() || e >= self.bound {
+            (self.bad, self.bad_last, self.after) = (true, true, None);
+        } else if self.bad_last {
+            (self.bad_last, self.after) = (false, Some(t));
+        }
+    }
+
+    /// Time from which the error stays below the bound (None when the last sample is not).
+    fn finish(&self) -> Option<f64> {
+        if self.bad { self.after } else { self.first_t }
+    }
+}
+
+/// The summary of a flight, a cycle at a time, in cycle order: memory stays flat however
+/// long the flight ([`summarize`] folds a whole log through it). The window is
+/// `summary.window_s`, or `window` where given.
+pub struct Summarizer {
+    window: [f64; 2],
+    eskf: bool,
+    rotors: usize,
+    limits_after_s: f64,
+    rotor_limits: [f64; 2],
+    n: usize,
+    sq: f64,
+    sq_axes: Sq3,
+    max_in_win: f64,
+    last_err: Option<f64>,
+    settle: [Settle; 2],
+    diverged_at_s: Option<f64>,
+    peaks: [f64; 9],
+    flagged: [usize; 5],
+    rot: (f64, f64, usize),
+    compute: hdrhistogram::Histogram<u64>,
+    est: Estimation,
+}
+
+/// The estimation error's sums over the window, and its counts over every cycle.
+#[derive(Clone, Debug, Default)]
+struct Estimation {
+    pos_sq: f64,
+    pos_axes: Sq3,
+    vel: Sq3,
+    euler: Sq3,
+    rates: Sq3,
+    pos_max: f64,
+    nees: [f64; 3],
+    dead_reckoning: usize,
+    fixes: usize,
+}
+
+/// The flags counted in [`Summary::flagged_cycles`], in its order.
+const FLAGGED: [u32; 5] = [
+    flags::SINGULAR,
+    flags::NEGATIVE_THRUST,
+    flags::INVALID_INPUT,
+    flags::TILT_SATURATED,
+    flags::THRUST_SATURATED,
+];
+
+impl Summarizer {
+    /// For the flight `cfg` with `rotors` rotors, over `window` (default: the config's).
+    pub fn new(cfg: &FlightConfig, rotors: usize, window: Option<[f64; 2]>) -> Self {
+        let rp = cfg.vehicle_params().rotors;
+        let settle = |bound| Settle {
+            bound,
+            ..Default::default()
+        };
+        Self {
+            window: window.unwrap_or(cfg.summary.window_s),
+            eskf: cfg.estimator.kind == config::EstimatorKind::Eskf,
+            rotors,
+            limits_after_s: cfg.summary.limits_after_s,
+            rotor_limits: [rp.speed_min_rad_s, rp.speed_max_rad_s],
+            n: 0,
+            sq: 0.0,
+            sq_axes: Sq3::default(),
+            max_in_win: 0.0,
+            last_err: None,
+            settle: [settle(0.01), settle(0.001)],
+            diverged_at_s: None,
+            peaks: [0.0; 9],
+            flagged: [0; 5],
+            rot: (f64::INFINITY, 0.0, 0),
+            compute: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
+                .expect("valid bounds"),
+            est: Estimation::default(),
+        }
+    }
+
+    /// Takes the next cycle.
+    pub fn push(&mut self, x: &Record) {
+        let t = x.plant.header.t;
+        // from the plant's truth, not the stage's (sanitised) error field: a diverged flight
+        // must show as diverged
+        let e = Vector3::from(x.setpoint.position_d) - Vector3::from(x.plant.position);
+        let en = e.norm();
+        if !en.is_finite() && self.diverged_at_s.is_none() {
+            self.diverged_at_s = Some(t);
+        }
+        self.last_err = Some(en);
+        for s in &mut self.settle {
+            s.push(t, en);
+        }
+        let [w0, w1] = self.window;
+        if t >= w0 - 1e-9 && t <= w1 + 1e-9 {
+            self.n += 1;
+            self.sq += en * en;
+            self.sq_axes.add([e[0], e[1], e[2]]);
+            self.max_in_win = self.max_in_win.max(en);
+            self.estimation_in_window(x);
+        }
+        let tilt = (x.plant.euler[1].cos() * x.plant.euler[2].cos())
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        let c = &x.command;
+        let values = [
+            x.setpoint.thrust,
+            Vector3::from(c.force_body).norm(),
+            c.tau_tilde[0],
+            c.tau_tilde[1],
+            c.tau_tilde[2],
+            c.tau[0],
+            c.tau[1],
+            c.tau[2],
+            tilt,
+        ];
+        for (p, v) in self.peaks.iter_mut().zip(values) {
+            *p = p.max(v.abs());
+        }
+        for (n, f) in self.flagged.iter_mut().zip(FLAGGED) {
+            *n += usize::from(c.header.flags & f != 0);
+        }
+        if self.rotors > 0 && t >= self.limits_after_s {
+            for w in &x.plant.rotor_speeds[..self.rotors] {
+                self.rot.0 = self.rot.0.min(*w);
+                self.rot.1 = self.rot.1.max(*w);
+            }
+            self.rot.2 += usize::from(c.header.flags & flags::ROTOR_SATURATED != 0);
+        }
+        self.compute.saturating_record(x.compute_ns);
+        self.est.dead_reckoning +=
+            usize::from(x.estimate.header.flags & flags::DEAD_RECKONING != 0);
+        self.est.fixes += usize::from(x.sensors.has(protocol::sensor::POSITION));
+    }
+
+    fn estimation_in_window(&mut self, x: &Record) {
+        let sub = |a: &[f64; 3], b: &[f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        let e = &x.estimate;
+        let pos = sub(&e.position, &x.plant.position);
+        let pos_n = Vector3::from(pos).norm();
+        let s = &mut self.est;
+        s.pos_sq += pos_n * pos_n;
+        s.pos_max = s.pos_max.max(pos_n);
+        s.pos_axes.add(pos);
+        s.vel.add(sub(&e.velocity, &x.plant.velocity));
+        s.euler.add(sub(&e.euler, &x.plant.euler).map(wrap_pi));
+        s.rates.add(sub(&e.euler_rates, &x.plant.euler_rates));
+        if self.eskf {
+            let att = (quaternion(&e.quaternion).inverse() * quaternion(&x.plant.quaternion))
+                .scaled_axis();
+            let errs = [
+                Vector3::from(pos),
+                Vector3::from(sub(&e.velocity, &x.plant.velocity)),
+                att,
+            ];
+            for (b, err) in errs.iter().enumerate() {
+                for a in 0..3 {
+                    s.nees[b] +=
+                        err[a] * err[a] / e.variance[3 * b + a].max(f64::MIN_POSITIVE) / 3.0;
+                }
+            }
+        }
+    }
+
+    /// The summary of the cycles taken, of the flight `cfg` named `case`.
+    pub fn finish(self, case: &str, cfg: &FlightConfig) -> Summary {
+        // no cycle in the window: no statistic of it (0/0), not a zero
+        let n = self.n as f64;
+        let e = &self.est;
+        let estimation = EstimationSummary {
+            estimator: if self.eskf { "eskf" } else { "truth" },
+            rms_position_m: (e.pos_sq / n).sqrt(),
+            rms_position_axes_m: e.pos_axes.rms(n),
+            rms_velocity_axes_m_s: e.vel.rms(n),
+            rms_euler_rad: e.euler.rms(n),
+            rms_euler_rates_rad_s: e.rates.rms(n),
+            max_position_m: e.pos_max,
+            normalized_error_squared: (self.eskf && self.n > 0).then(|| e.nees.map(|s| s / n)),
+            dead_reckoning_cycles: e.dead_reckoning,
+            fixes: e.fixes,
+        };
+        let p = self.peaks;
+        Summary {
+            case: case.to_string(),
+            duration_s: cfg.simulation.duration_s,
+            rate_hz: cfg.controller.rate_hz,
+            continuous: cfg.controller.continuous,
+            window_s: self.window,
+            cycles_in_window: self.n,
+            rms_position_error_m: (self.sq / n).sqrt(),
+            rms_position_error_axes_m: self.sq_axes.rms(n),
+            max_position_error_m: if self.n == 0 {
+                f64::NAN
+            } else {
+                self.max_in_win
+            },
+            final_position_error_m: self.last_err.unwrap_or(0.0),
+            settle_1cm_s: self.settle[0].finish(),
+            settle_1mm_s: self.settle[1].finish(),
+            peak_thrust_n: p[0],
+            peak_force_n: p[1],
+            peak_tau_tilde: [p[2], p[3], p[4]],
+            peak_tau_nm: [p[5], p[6], p[7]],
+            max_tilt_deg: p[8],
+            flagged_cycles: self.flagged,
+            diverged_at_s: self.diverged_at_s,
+            rotors: (self.rotors > 0 && self.rot.0 <= self.rot.1).then_some(RotorSummary {
+                min_speed_rad_s: self.rot.0,
+                max_speed_rad_s: self.rot.1,
+                limits_rad_s: self.rotor_limits,
+                saturated_cycles: self.rot.2,
+            }),
+            compute_us: Percentiles::of(&self.compute),
+            timing: "controller compute per cycle (in-process)",
+            estimation,
+            failsafe: None,
+        }
     }
 }
 
 /// Summarises `log` of the flight `cfg` named `case`.
 pub fn summarize(case: &str, cfg: &FlightConfig, log: &FlightLog) -> Summary {
-    let r = &log.records;
-    let t: Vec<f64> = r.iter().map(|x| x.plant.header.t).collect();
-    // from the plant's truth, not the stage's (sanitised) error field: a diverged flight must
-    // show as diverged
-    let e: Vec<Vector3<f64>> = r
-        .iter()
-        .map(|x| Vector3::from(x.setpoint.position_d) - Vector3::from(x.plant.position))
-        .collect();
-    let en: Vec<f64> = e.iter().map(|v| v.norm()).collect();
-    let diverged_at_s = en.iter().position(|v| !v.is_finite()).map(|i| t[i]);
-    let [w0, w1] = cfg.summary.window_s;
-    let in_win: Vec<usize> = (0..r.len())
-        .filter(|&i| t[i] >= w0 - 1e-9 && t[i] <= w1 + 1e-9)
-        .collect();
-    // no cycle in the window: no statistic of it (0/0), not a zero
-    let n = in_win.len() as f64;
-    let rms = (in_win.iter().map(|&i| en[i] * en[i]).sum::<f64>() / n).sqrt();
-    let rms_axes =
-        [0, 1, 2].map(|a| (in_win.iter().map(|&i| e[i][a] * e[i][a]).sum::<f64>() / n).sqrt());
-    let max_abs =
-        |f: &dyn Fn(usize) -> f64| (0..r.len()).map(f).fold(0.0, |m: f64, v| m.max(v.abs()));
-    let count = |f: u32| r.iter().filter(|x| x.command.header.flags & f != 0).count();
-    let rotors = (log.rotors > 0)
-        .then(|| {
-            let rp = cfg.vehicle_params().rotors;
-            let after = r
-                .iter()
-                .filter(|x| x.plant.header.t >= cfg.summary.limits_after_s);
-            let (mut lo, mut hi, mut sat) = (f64::INFINITY, 0.0f64, 0);
-            for x in after {
-                for w in &x.plant.rotor_speeds[..log.rotors] {
-                    lo = lo.min(*w);
-                    hi = hi.max(*w);
-                }
-                sat += usize::from(x.command.header.flags & flags::ROTOR_SATURATED != 0);
-            }
-            (lo <= hi).then_some(RotorSummary {
-                min_speed_rad_s: lo,
-                max_speed_rad_s: hi,
-                limits_rad_s: [rp.speed_min_rad_s, rp.speed_max_rad_s],
-                saturated_cycles: sat,
-            })
-        })
-        .flatten();
-    Summary {
-        case: case.to_string(),
-        duration_s: cfg.simulation.duration_s,
-        rate_hz: cfg.controller.rate_hz,
-        continuous: cfg.controller.continuous,
-        window_s: cfg.summary.window_s,
-        cycles_in_window: in_win.len(),
-        rms_position_error_m: rms,
-        rms_position_error_axes_m: rms_axes,
-        max_position_error_m: if in_win.is_empty() {
-            f64::NAN
-        } else {
-            in_win.iter().map(|&i| en[i]).fold(0.0, f64::max)
-        },
-        final_position_error_m: *en.last().unwrap_or(&0.0),
-        settle_1cm_s: settle(&t, &en, 0.01),
-        settle_1mm_s: settle(&t, &en, 0.001),
-        peak_thrust_n: max_abs(&|i| r[i].setpoint.thrust),
-        peak_force_n: max_abs(&|i| Vector3::from(r[i].command.force_body).norm()),
-        peak_tau_tilde: [0, 1, 2].map(|a| max_abs(&|i| r[i].command.tau_tilde[a])),
-        peak_tau_nm: [0, 1, 2].map(|a| max_abs(&|i| r[i].command.tau[a])),
-        max_tilt_deg: max_abs(&|i| {
-            (r[i].plant.euler[1].cos() * r[i].plant.euler[2].cos())
-                .clamp(-1.0, 1.0)
-                .acos()
-                .to_degrees()
-        }),
-        flagged_cycles: [
-            count(flags::SINGULAR),
-            count(flags::NEGATIVE_THRUST),
-            count(flags::INVALID_INPUT),
-            count(flags::TILT_SATURATED),
-            count(flags::THRUST_SATURATED),
-        ],
-        diverged_at_s,
-        rotors,
-        compute_us: Percentiles::of_ns(r.iter().map(|x| x.compute_ns)),
-        timing: "controller compute per cycle (in-process)",
-        estimation: estimation(cfg, log, &in_win),
-        failsafe: failsafe_summary(cfg, log),
+    let mut s = Summarizer::new(cfg, log.rotors, None);
+    for r in &log.records {
+        s.push(r);
     }
+    let mut out = s.finish(case, cfg);
+    out.failsafe = failsafe_summary(cfg, log);
+    out
 }
 
 impl std::fmt::Display for Summary {

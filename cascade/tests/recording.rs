@@ -730,3 +730,69 @@ fn port_of_v1_door(main: u16) -> u16 {
     assert_ne!(port, main);
     port
 }
+
+#[test]
+fn a_live_client_that_subscribes_to_everything_and_stops_reading_never_stalls_the_recorder() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("stalled");
+    let base = std::fs::read_to_string(common::root().join("configs/default.toml")).unwrap();
+    std::fs::write(dir.join("flight.toml"), base).unwrap();
+    let flight = cascade()
+        .arg("fly")
+        .arg("--config")
+        .arg(dir.join("flight.toml"))
+        .args(["--duration", "8", "--live", "0", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut flight = flight;
+    let (port, drain) = said(&mut flight, "live view for Foxglove on ws://127.0.0.1:");
+    let mut ws = live_client(port.parse().unwrap(), "foxglove.sdk.v1");
+    // every channel the server advertises, at full rate
+    let mut ids = Vec::new();
+    let since = Instant::now();
+    while ids.len() < recorder::TOPICS.len() && since.elapsed() < Duration::from_secs(5) {
+        if let tungstenite::Message::Text(t) = ws.read().unwrap() {
+            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "advertise" {
+                ids.extend(
+                    v["channels"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|c| c["id"].clone()),
+                );
+            }
+        }
+    }
+    assert_eq!(ids.len(), recorder::TOPICS.len());
+    let subs: Vec<serde_json::Value> = ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| serde_json::json!({"id": i, "channelId": id}))
+        .collect();
+    let sub = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+    ws.send(tungstenite::Message::Text(sub.to_string().into()))
+        .unwrap();
+    // … and never reads again: the socket stays open, its buffers fill
+    let o = flight.wait_with_output().unwrap();
+    drop(ws);
+    drain.join().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}");
+    // the recorder went on: every cycle is in the file, the logger was never taken for hung
+    let s = summary(&dir);
+    assert_eq!(s["pipeline"]["cycles_in_log"], 8001, "{out}");
+    assert_eq!(s["pipeline"]["gaps"], serde_json::json!([0, 0, 0, 0, 0]));
+    let logger = s["pipeline"]["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|st| st["stage"] == "logger")
+        .unwrap()
+        .clone();
+    assert_eq!(logger["exit"], "exit status: 0", "{logger}");
+    std::fs::remove_dir_all(&dir).ok();
+}

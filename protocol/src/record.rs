@@ -40,13 +40,19 @@ const HEADER: usize = 16;
 
 /// Writes a recording of `cycles`.
 pub fn write(mut out: impl Write, cycles: &[Cycle]) -> io::Result<()> {
-    out.write_all(MAGIC)?;
-    out.write_all(&PROTOCOL_VERSION.to_le_bytes())?;
-    out.write_all(&(size_of::<Cycle>() as u32).to_le_bytes())?;
+    write_header(&mut out)?;
     for c in cycles {
         out.write_all(c.as_bytes())?;
     }
     out.flush()
+}
+
+/// The header of a recording: a streaming writer writes it, then each cycle's bytes
+/// (`Cycle::as_bytes`) in order.
+pub fn write_header(out: &mut impl Write) -> io::Result<()> {
+    out.write_all(MAGIC)?;
+    out.write_all(&PROTOCOL_VERSION.to_le_bytes())?;
+    out.write_all(&(size_of::<Cycle>() as u32).to_le_bytes())
 }
 
 /// Reads a recording, refusing one of another protocol or layout with a message that says so.
