@@ -794,5 +794,33 @@ fn a_live_client_that_subscribes_to_everything_and_stops_reading_never_stalls_th
         .unwrap()
         .clone();
     assert_eq!(logger["exit"], "exit status: 0", "{logger}");
+    // what the strict readers need, read back with the MCAP crate: every chunk has messages
+    // (so message indexes), every message is at flight time (publish = log time), and the
+    // heartbeats are placed across the flight, not at 0
+    let bytes = std::fs::read(dir.join("recording-000.mcap")).unwrap();
+    let sum = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    assert!(!sum.chunk_indexes.is_empty());
+    for c in &sum.chunk_indexes {
+        assert!(
+            !c.message_index_offsets.is_empty(),
+            "a chunk without messages at {}",
+            c.chunk_start_offset
+        );
+    }
+    let mut beats = Vec::new();
+    for m in mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(Result::unwrap)
+    {
+        assert_eq!(m.publish_time, m.log_time, "{}", m.channel.topic);
+        if m.channel.topic == "/heartbeat" {
+            beats.push(m.log_time as f64 * 1e-9);
+        }
+    }
+    let (first, last) = (beats[0], *beats.last().unwrap());
+    assert!(
+        first < 1.0 && last > 7.0 && beats.windows(2).all(|w| w[1] >= w[0]),
+        "heartbeats at {first} .. {last} s of an 8-s flight"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
