@@ -10,7 +10,9 @@
 //! In: `cascade/<vehicle>/reference` ([`protocol::ReferenceCommand`] bytes). A reference of the
 //! wrong type or size, with a non-finite number, or outside the flight envelope is refused and
 //! counted by reason ([`Refusal`]); one that passes goes to the outer loop on the reference
-//! channel, which checks it against the same envelope again.
+//! channel, which checks it against the same envelope again and plans its whole transfer
+//! inside it, or refuses it (`path_outside_envelope`), answering on that cycle's setpoint.
+//! Every put is accounted for: received = taken + refused by reason + dropped + pending.
 
 use crate::codec::{REFUSALS, Refusal, decode, type_name};
 use crate::link::{Link, Mode};
