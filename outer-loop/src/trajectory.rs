@@ -32,6 +32,10 @@ pub struct Harmonic {
 }
 
 /// A reference trajectory.
+// A transfer is two septic segments held in place (~450 bytes), the other variants less than
+// 100: boxing it would allocate in the cycle that takes a reference, which the hot loop must
+// not; one trajectory per outer loop, so the size costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Trajectory {
     /// Hold a point.
