@@ -455,7 +455,7 @@ pub fn campaign(r: &crate::campaign::Report, dir: &Path) -> Res {
 }
 
 /// `cascade replay`'s figure: per stage, its headline output as recorded and as replayed.
-pub fn replay(path: &Path, stages: &[(&str, (Vec<f64>, Vec<f64>, Vec<f64>))]) -> Res {
+pub fn replay(path: &Path, stages: &[(&str, crate::replay::Trace)]) -> Res {
     register_fonts();
     let root =
         BitMapBackend::new(path, (1000, 300 * stages.len().max(1) as u32)).into_drawing_area();

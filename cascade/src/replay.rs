@@ -149,14 +149,17 @@ fn element(ty: &str) -> (usize, bool) {
 struct Compare {
     report: StageReport,
     layout: Vec<(String, usize, usize, bool, usize)>,
-    /// (t, recorded, replayed) of the headline value, for the plot.
-    trace: (Vec<f64>, Vec<f64>, Vec<f64>),
+    /// The headline value, for the plot.
+    trace: Trace,
     /// Byte offset of the headline value (an f64).
     headline: usize,
     /// Every how many outputs the trace keeps one (doubling as the flight grows: memory stays
     /// flat).
     every: u64,
 }
+
+/// A stage's headline value over the flight: (t, recorded, replayed).
+pub type Trace = (Vec<f64>, Vec<f64>, Vec<f64>);
 
 /// Most points a trace keeps.
 const TRACE_POINTS: usize = 8000;
@@ -261,7 +264,7 @@ impl Compare {
         }
     }
 
-    fn finish(mut self) -> (StageReport, (Vec<f64>, Vec<f64>, Vec<f64>)) {
+    fn finish(mut self) -> (StageReport, Trace) {
         // the RMS over every element compared, counting the cycles where it was equal too
         let per_cycle: std::collections::HashMap<String, usize> =
             self.layout.iter().map(|l| (l.0.clone(), l.4)).collect();

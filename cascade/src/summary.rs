@@ -182,8 +182,8 @@ struct Sq3([f64; 3]);
 
 impl Sq3 {
     fn add(&mut self, v: [f64; 3]) {
-        for a in 0..3 {
-            self.0[a] += v[a] * v[a];
+        for (s, x) in self.0.iter_mut().zip(v) {
+            *s += x * x;
         }
     }
 
