@@ -525,8 +525,10 @@ mod tests {
     #[test]
     fn the_book_accounts_for_every_reference_and_decimates() {
         let e = envelope();
-        let mut b = Book::default();
-        b.received = 8;
+        let mut b = Book {
+            received: 8,
+            ..Default::default()
+        };
         let good = reference([1.0, 1.0, 2.0], 1.0);
         let name = type_name::<ReferenceCommand>();
         assert!(b.reference(name, good.as_bytes(), &e).is_some());
