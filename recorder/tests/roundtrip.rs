@@ -60,9 +60,11 @@ fn every_sample_comes_back_bit_for_bit_with_its_metadata() {
     let seg = read::read(&files[0], |m| {
         if m.channel == Some(Channel::Truth) {
             let s = PlantSample::from_bytes(m.data);
-            // log time is flight time, publish time the sample's own
+            // log time and publish time are both flight time; the sample's own
+            // CLOCK_MONOTONIC publication is in its bytes (compared whole below)
             assert_eq!(m.log_time, s.header.cycle * 1_000_000);
-            assert_eq!(m.publish_time, s.header.publish_time_ns);
+            assert_eq!(m.publish_time, m.log_time);
+            assert_ne!(s.header.publish_time_ns, m.publish_time);
             got.push(s);
         }
     })
