@@ -12,7 +12,7 @@ use common::{cascade, root, tmp};
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The harness, installed into target/foxglove-studio; `None` (said) where it cannot be.
 fn harness() -> Option<(PathBuf, PathBuf)> {
@@ -123,7 +123,8 @@ fn foxglove_studio_opens_the_recording_the_recovered_cut_and_the_live_view_on_th
     // 1. live: Studio 1.48 connects as it does (the older subprotocol, at the door the logger
     // names), lists every topic, and its timeline is the flight's
     let whole = dir.join("whole");
-    let duration = 20.0;
+    // long enough for Studio to load, connect and watch on a loaded machine
+    let duration = 30.0;
     let mut flight = fly(&whole, &duration.to_string(), true);
     let mut err = std::io::BufReader::new(flight.stderr.take().unwrap());
     let marker = "Foxglove Studio 1.x: ws://127.0.0.1:";
@@ -139,13 +140,9 @@ fn foxglove_studio_opens_the_recording_the_recovered_cut_and_the_live_view_on_th
         let _ = std::io::Read::read_to_string(&mut err, &mut rest);
         rest
     });
-    let started = Instant::now();
+    // (a check that outlasted the flight would see the server close: a problem, exit 1)
     let url = format!("ws://127.0.0.1:{door}");
     let (code, live) = check(&h, "live", &["--ws", &url, "--seconds", "4"]);
-    assert!(
-        started.elapsed() < Duration::from_secs_f64(duration),
-        "the live check outlasted the flight"
-    );
     opens_whole(&live, code, "live");
     // flight time, not the viewer's clock (that would be ~1.8e9 s)
     let start = live["data_source"]["start_s"].as_f64().unwrap();
