@@ -215,9 +215,12 @@ pub struct ControllerStats {
     pub controller: String,
     /// Runs that lost control ([`Outcome::lost`]).
     pub lost: usize,
-    /// RMS error percentiles over the runs that did not: p50, p90, p99, max (m).
+    /// RMS error percentiles over every run, a lost one's error infinite: p50, p90, p99, max
+    /// (m; JSON `null` for infinite).
+    #[serde(with = "infinite_as_null")]
     pub rms_error_m: [f64; 4],
     /// Max error percentiles likewise (m).
+    #[serde(with = "infinite_as_null")]
     pub max_error_m: [f64; 4],
     /// Max tilt p50, p99 (deg).
     pub max_tilt_deg: [f64; 2],
@@ -228,6 +231,21 @@ pub struct ControllerStats {
     /// Runs where it kept control with the lowest RMS error of all controllers (a tie counts
     /// for each).
     pub best_on: usize,
+}
+
+/// Percentiles in JSON, which has no infinity: an infinite one (a lost run's error) as `null`,
+/// and back.
+mod infinite_as_null {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64; 4], s: S) -> Result<S::Ok, S::Error> {
+        v.map(|x| (x != f64::INFINITY).then_some(x)).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
+        let v = <[Option<f64>; 4]>::deserialize(d)?;
+        Ok(v.map(|x| x.unwrap_or(f64::INFINITY)))
+    }
 }
 
 /// campaign.json: the same bytes for the same campaign file, runs and seed.
@@ -587,19 +605,21 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
         .iter()
         .enumerate()
         .map(|(j, name)| {
-            let ok: Vec<&Outcome> = runs
-                .iter()
-                .map(|r| &r.results[j].1)
-                .filter(|o| !o.lost)
-                .collect();
+            let all: Vec<&Outcome> = runs.iter().map(|r| &r.results[j].1).collect();
+            let ok: Vec<&Outcome> = all.iter().copied().filter(|o| !o.lost).collect();
+            // every run counts in every percentile: a lost run's errors as infinite (it left
+            // its path for good), its tilt and thrust as flown
             let sorted = |f: fn(&Outcome) -> f64| {
-                let mut v: Vec<f64> = ok.iter().map(|o| f(o)).collect();
+                let mut v: Vec<f64> = all.iter().map(|o| f(o)).collect();
                 v.sort_by(f64::total_cmp);
                 v
             };
+            fn error(e: f64, o: &Outcome) -> f64 {
+                if o.lost { f64::INFINITY } else { e }
+            }
             let (rms, max, tilt, thrust) = (
-                sorted(|o| o.rms_error_m),
-                sorted(|o| o.max_error_m),
+                sorted(|o| error(o.rms_error_m, o)),
+                sorted(|o| error(o.max_error_m, o)),
                 sorted(|o| o.max_tilt_deg),
                 sorted(|o| o.peak_thrust_n),
             );
@@ -637,7 +657,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
 /// The summary table (Markdown).
 pub fn table(r: &Report) -> String {
     let mut s = String::from(
-        "| controller | lost control | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | best on |\n|---|---|---|---|---|---|---|---|\n",
+        "Every run counts in every percentile: a lost run's errors as inf, its tilt and thrust as flown.\n\n| controller | lost control | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | best on |\n|---|---|---|---|---|---|---|---|\n",
     );
     let n = r.runs.len();
     for c in &r.summary {

@@ -140,3 +140,25 @@ fn a_mass_error_and_a_wind_leave_the_closed_form_hover_offsets_which_integral_an
         }
     }
 }
+
+#[test]
+fn a_lost_runs_error_counts_as_infinite_and_survives_campaign_json() {
+    let s = campaign::ControllerStats {
+        controller: "x".into(),
+        lost: 1,
+        rms_error_m: [0.05, 0.2, f64::INFINITY, f64::INFINITY],
+        max_error_m: [0.1, f64::INFINITY, f64::INFINITY, f64::INFINITY],
+        max_tilt_deg: [20.0, 170.0],
+        peak_thrust_n: [25.0, 40.0],
+        saturated_runs: 0,
+        best_on: 0,
+    };
+    let json = serde_json::to_string(&s).unwrap();
+    // JSON has no infinity: null, and back
+    assert!(
+        json.contains("\"rms_error_m\":[0.05,0.2,null,null]"),
+        "{json}"
+    );
+    let back: campaign::ControllerStats = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, s);
+}
