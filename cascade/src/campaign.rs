@@ -47,6 +47,10 @@ pub struct CampaignSection {
     /// The bandwidth of the `+observer` controllers' observer, rad/s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observer_rad_s: Option<f64>,
+    /// `[campaign.motor]`: the motor model and gains of the `+motor` controllers (the
+    /// attitude law `motor`); absent: the flight's `[controller.motor]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motor: Option<config::MotorLawConfig>,
     /// Runs (draws); `--runs` overrides it.
     pub runs: usize,
     /// Seed of the draws; `--seed` overrides it.
@@ -165,20 +169,30 @@ impl Draw {
 /// What a controller did on one run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Outcome {
-    /// RMS ‖e‖ over the window, m.
+    /// RMS ‖e‖ over the window, m (JSON `null` when not finite, as serde_json writes it).
+    #[serde(deserialize_with = "nan_if_null")]
     pub rms_error_m: f64,
     /// Max ‖e‖ over the window, m.
+    #[serde(deserialize_with = "nan_if_null")]
     pub max_error_m: f64,
     /// Max tilt over the flight, deg.
+    #[serde(deserialize_with = "nan_if_null")]
     pub max_tilt_deg: f64,
     /// Cycles with a rotor at a speed limit.
     pub saturated_cycles: usize,
     /// Peak thrust, N.
+    #[serde(deserialize_with = "nan_if_null")]
     pub peak_thrust_n: f64,
     /// When the flight diverged (non-finite), if it did (s).
     pub diverged_at_s: Option<f64>,
     /// Lost control ([`Outcome::is_lost`]).
     pub lost: bool,
+}
+
+/// A number serde_json wrote as `null` (it was not finite) read back as NaN: a shard's lost
+/// runs read back, and merged, serialise to the same bytes.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// A run whose vehicle tilts this far has lost control (it is upside down), deg.
@@ -373,8 +387,8 @@ impl CampaignFile {
         Ok(())
     }
 
-    /// The nominal flight `cfg` flown by controller `name` (`LAW`, `LAW+integral`,
-    /// `LAW+observer`, `LAW+integral+observer`).
+    /// The nominal flight `cfg` flown by controller `name` (`LAW`, then any of `+motor` (the
+    /// motor-level attitude law), `+integral`, `+observer`, e.g. `quad_1level+motor+integral`).
     pub fn flight_of(&self, cfg: &FlightConfig, name: &str) -> Result<FlightConfig> {
         let mut f = cfg.clone();
         let mut parts = name.split('+');
@@ -383,6 +397,12 @@ impl CampaignFile {
         f.controller.disturbance_observer_rad_s = None;
         for addition in parts {
             match addition {
+                "motor" => {
+                    f.controller.inner = Some("motor".into());
+                    if let Some(m) = self.campaign.motor {
+                        f.controller.motor = Some(m);
+                    }
+                }
                 "integral" => {
                     let Some(ki) = self.campaign.integral_ki else {
                         bail!(
@@ -400,7 +420,7 @@ impl CampaignFile {
                     f.controller.disturbance_observer_rad_s = Some(l);
                 }
                 other => bail!(
-                    "campaign.controllers: {name}: unknown addition +{other} (allowed: +integral, +observer)"
+                    "campaign.controllers: {name}: unknown addition +{other} (allowed: +motor, +integral, +observer)"
                 ),
             }
         }
@@ -563,24 +583,97 @@ fn quantile(v: &[f64], p: f64) -> f64 {
     v[i]
 }
 
-/// Runs the campaign (`runs`, `seed` as given), `progress` called after each flight.
-pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -> Result<Report> {
+/// A shard of a campaign: the runs i with i mod `count` = `index` (`--shard K/N`, K from 0,
+/// as the array indices of Slurm, Kubernetes Indexed Jobs and AWS Batch count). Every run is
+/// seeded by its own index, so a shard flies exactly what the whole campaign flies of it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// K, 0 ≤ K < N.
+    pub index: usize,
+    /// N ≥ 1.
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let (k, n) = s
+            .split_once('/')
+            .with_context(|| format!("--shard {s}: allowed K/N, e.g. 0/8"))?;
+        let (index, count): (usize, usize) = (
+            k.trim()
+                .parse()
+                .with_context(|| format!("--shard {s}: K = {k:?} is not a whole number"))?,
+            n.trim()
+                .parse()
+                .with_context(|| format!("--shard {s}: N = {n:?} is not a whole number"))?,
+        );
+        ensure!(count >= 1, "--shard {s}: N = 0, allowed N >= 1");
+        ensure!(
+            index < count,
+            "--shard {s}: K = {index}, allowed 0 <= K < N = {count}"
+        );
+        Ok(Self { index, count })
+    }
+}
+
+impl Shard {
+    /// The runs of `0..runs` this shard flies.
+    pub fn runs(&self, runs: usize) -> impl Iterator<Item = usize> + use<> {
+        let (k, n) = (self.index, self.count);
+        (k..runs).step_by(n)
+    }
+
+    /// The file a shard writes: `shard-K-of-N.json`.
+    pub fn file_name(&self) -> String {
+        format!("shard-{}-of-{}.json", self.index, self.count)
+    }
+}
+
+/// What one shard flew (`shard-K-of-N.json`); [`merge`] joins the N of them into the report
+/// a single run gives.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShardReport {
+    /// The campaign as flown (with `--runs`, `--seed` applied), the same in every shard.
+    pub campaign: CampaignFile,
+    /// The nominal flight config, resolved.
+    pub flight_config: String,
+    /// Which shard.
+    pub shard: Shard,
+    /// Its runs, in order.
+    pub runs: Vec<Run>,
+}
+
+/// The nominal flight of a campaign: its duration and window set.
+fn nominal(c: &CampaignFile, cfg: &FlightConfig) -> FlightConfig {
     let mut cfg = cfg.clone();
     cfg.simulation.duration_s = c.campaign.duration_s;
     cfg.summary.window_s = c.campaign.window_s;
+    cfg
+}
+
+/// Flies runs `which` of the campaign, every controller on each, `progress` called after each
+/// flight.
+fn fly_runs(
+    c: &CampaignFile,
+    cfg: &FlightConfig,
+    which: &[usize],
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<Run>> {
     let p = cfg.vehicle_params();
     let (rotors, lag) = (p.rotors.layout.count(), p.rotors.time_constant_s);
     let u = &c.uncertainty;
     let names = &c.campaign.controllers;
-    let draws: Vec<Draw> = (0..c.campaign.runs)
-        .map(|i| u.draw(c.campaign.seed, i, rotors, lag))
+    let draws: Vec<Draw> = which
+        .iter()
+        .map(|&i| u.draw(c.campaign.seed, i, rotors, lag))
         .collect();
     let flights: Vec<(usize, usize)> = (0..draws.len())
         .flat_map(|i| (0..names.len()).map(move |j| (i, j)))
         .collect();
     let configs = names
         .iter()
-        .map(|n| c.flight_of(&cfg, n))
+        .map(|n| c.flight_of(cfg, n))
         .collect::<Result<Vec<_>>>()?;
     let outcomes: Vec<Outcome> = flights
         .par_iter()
@@ -590,18 +683,111 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
             o
         })
         .collect();
-    let runs: Vec<Run> = draws
+    Ok(draws
         .into_iter()
         .enumerate()
         .map(|(i, d)| Run {
-            run: i,
+            run: which[i],
             parameters: d,
             results: (0..names.len())
                 .map(|j| (names[j].clone(), outcomes[i * names.len() + j].clone()))
                 .collect(),
         })
+        .collect())
+}
+
+/// Runs the campaign (`runs`, `seed` as given), `progress` called after each flight.
+pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -> Result<Report> {
+    let cfg = nominal(c, cfg);
+    let all: Vec<usize> = (0..c.campaign.runs).collect();
+    let runs = fly_runs(c, &cfg, &all, progress)?;
+    report(c, &cfg, runs)
+}
+
+/// Runs shard `shard` of the campaign.
+pub fn run_shard(
+    c: &CampaignFile,
+    cfg: &FlightConfig,
+    shard: Shard,
+    progress: &(dyn Fn() + Sync),
+) -> Result<ShardReport> {
+    let cfg = nominal(c, cfg);
+    let which: Vec<usize> = shard.runs(c.campaign.runs).collect();
+    Ok(ShardReport {
+        campaign: c.clone(),
+        flight_config: toml::to_string(&cfg).context("writing the resolved flight config")?,
+        shard,
+        runs: fly_runs(c, &cfg, &which, progress)?,
+    })
+}
+
+/// Joins the N shards of one campaign (in any order) into the report one run of it gives.
+pub fn merge(mut shards: Vec<ShardReport>) -> Result<Report> {
+    ensure!(!shards.is_empty(), "campaign merge: no shards given");
+    shards.sort_by_key(|s| s.shard.index);
+    let first = &shards[0];
+    let n = first.shard.count;
+    for s in &shards {
+        ensure!(
+            s.campaign == first.campaign && s.flight_config == first.flight_config,
+            "campaign merge: shard {} of {} is of another campaign (file, runs, seed or flight differ)",
+            s.shard.index,
+            s.shard.count
+        );
+        ensure!(
+            s.shard.count == n,
+            "campaign merge: shard {} is one of {}, another one of {n}",
+            s.shard.index,
+            s.shard.count
+        );
+    }
+    let have: Vec<usize> = shards.iter().map(|s| s.shard.index).collect();
+    let missing: Vec<String> = (0..n)
+        .filter(|k| !have.contains(k))
+        .map(|k| k.to_string())
         .collect();
-    let summary = names
+    ensure!(
+        missing.is_empty(),
+        "campaign merge: shards {} of {n} are missing",
+        missing.join(", ")
+    );
+    ensure!(
+        have.len() == n,
+        "campaign merge: a shard is given twice ({:?})",
+        have
+    );
+    let c = first.campaign.clone();
+    let flight_config = first.flight_config.clone();
+    let mut runs: Vec<Run> = shards.into_iter().flat_map(|s| s.runs).collect();
+    runs.sort_by_key(|r| r.run);
+    let expect: Vec<usize> = (0..c.campaign.runs).collect();
+    ensure!(
+        runs.iter().map(|r| r.run).eq(expect.iter().copied()),
+        "campaign merge: the shards' runs are not exactly 0..{} once each",
+        c.campaign.runs
+    );
+    let summary = controller_stats(&c.campaign.controllers, &runs);
+    Ok(Report {
+        campaign: c,
+        flight_config,
+        summary,
+        runs,
+    })
+}
+
+/// The report of `runs` flown on nominal flight `cfg`.
+fn report(c: &CampaignFile, cfg: &FlightConfig, runs: Vec<Run>) -> Result<Report> {
+    Ok(Report {
+        campaign: c.clone(),
+        flight_config: toml::to_string(cfg).context("writing the resolved flight config")?,
+        summary: controller_stats(&c.campaign.controllers, &runs),
+        runs,
+    })
+}
+
+/// Per controller over `runs`.
+fn controller_stats(names: &[String], runs: &[Run]) -> Vec<ControllerStats> {
+    names
         .iter()
         .enumerate()
         .map(|(j, name)| {
@@ -645,13 +831,7 @@ pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -
                     .count(),
             }
         })
-        .collect();
-    Ok(Report {
-        campaign: c.clone(),
-        flight_config: toml::to_string(&cfg).context("writing the resolved flight config")?,
-        summary,
-        runs,
-    })
+        .collect()
 }
 
 /// The summary table (Markdown).

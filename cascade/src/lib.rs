@@ -16,6 +16,8 @@ pub mod net;
 pub mod pipeline;
 pub mod plot;
 pub mod replay;
+#[cfg(feature = "lmi")]
+pub mod robust_cli;
 pub mod sim;
 pub mod summary;
 pub mod top;

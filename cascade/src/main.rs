@@ -16,6 +16,24 @@ struct Cli {
     command: Command,
 }
 
+/// `cascade campaign merge`.
+#[derive(Subcommand)]
+enum CampaignMerge {
+    /// Join the shards of one campaign (`--shard K/N` outputs: folders holding
+    /// shard-K-of-N.json, or the files) into the campaign.json, table and plots one run gives.
+    Merge {
+        /// The shards: folders or shard-K-of-N.json files, in any order.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(long, default_value = "out/campaign")]
+        out: PathBuf,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+    },
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Fly a configuration in the offline, deterministic, in-process simulator.
@@ -65,7 +83,14 @@ enum Command {
     },
     /// A seeded Monte Carlo robustness campaign: every run's draw of the declared
     /// uncertainties flown by every controller, in parallel over the cores (docs/campaign.md).
+    #[command(args_conflicts_with_subcommands = true)]
     Campaign {
+        #[command(subcommand)]
+        merge: Option<CampaignMerge>,
+        /// Fly only shard K of N (K from 0): the runs i with i mod N = K, each seeded by its
+        /// index as in the whole campaign; writes OUT/shard-K-of-N.json for `campaign merge`.
+        #[arg(long, value_name = "K/N")]
+        shard: Option<cascade::campaign::Shard>,
         /// Campaign file (TOML): the nominal flight, the controllers, the uncertainties.
         #[arg(long, default_value = "configs/campaign.toml")]
         config: PathBuf,
@@ -208,10 +233,22 @@ enum Command {
 #[derive(Subcommand)]
 enum GainsCommand {
     /// Find X > 0 satisfying Theorem 1 (23) for each loop's gains in a config; exit 1 if none.
+    /// With --robust, prove a campaign's controllers stable over its box of uncertainties.
     Certify {
         /// Flight configuration (TOML).
-        #[arg(long)]
-        config: PathBuf,
+        #[arg(long, required_unless_present = "robust")]
+        config: Option<PathBuf>,
+        /// A campaign file: certify each controller (the whole cascade, linearised, with the
+        /// motors and the delay) over the box its [uncertainty] declares: mass, inertia, rotor
+        /// constant, motor lag, delay (docs/campaign.md).
+        #[arg(long, conflicts_with_all = ["config", "certificate"])]
+        robust: Option<PathBuf>,
+        /// With --robust: only this controller of the campaign.
+        #[arg(long, requires = "robust")]
+        controller: Option<String>,
+        /// With --robust: prove this decay rate, 1/s (absent: the largest one, to 0.1/s).
+        #[arg(long, requires = "robust")]
+        decay: Option<f64>,
         /// Also check a given X: TOML with [position] and/or [attitude] tables, x = 6x6 rows.
         #[arg(long)]
         certificate: Option<PathBuf>,
@@ -497,12 +534,23 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Campaign {
+            merge:
+                Some(CampaignMerge::Merge {
+                    shards,
+                    out,
+                    no_plots,
+                }),
+            ..
+        } => campaign_merge(&shards, &out, no_plots),
+        Command::Campaign {
+            merge: None,
+            shard,
             config,
             out,
             runs,
             seed,
             no_plots,
-        } => campaign(&config, &out, runs, seed, no_plots),
+        } => campaign(&config, &out, runs, seed, shard, no_plots),
         Command::Top { domain, hz, frames } => cascade::top::top(domain.as_deref(), hz, frames),
         Command::Ground {
             connect,
@@ -576,10 +624,23 @@ fn gains(g: GainsCommand) -> Result<()> {
     use cascade::gains_cli;
     match g {
         GainsCommand::Certify {
+            robust: Some(campaign),
+            controller,
+            decay,
+            ..
+        } => {
+            if !cascade::robust_cli::certify_robust(&campaign, controller.as_deref(), decay)? {
+                anyhow::bail!("not every controller is certified on the box");
+            }
+            Ok(())
+        }
+        GainsCommand::Certify {
             config,
             certificate,
             json,
+            ..
         } => {
+            let config = config.expect("clap requires --config without --robust");
             if !gains_cli::certify_cmd(&config, certificate.as_deref(), json)? {
                 anyhow::bail!("not every loop is certified");
             }
@@ -612,6 +673,7 @@ fn campaign(
     out: &std::path::Path,
     runs: Option<usize>,
     seed: Option<u64>,
+    shard: Option<cascade::campaign::Shard>,
     no_plots: bool,
 ) -> Result<()> {
     use cascade::campaign::{self, CampaignFile};
@@ -624,7 +686,8 @@ fn campaign(
         c.campaign.seed = s;
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let flights = (c.campaign.runs * c.campaign.controllers.len()) as u64;
+    let mine = shard.map_or(c.campaign.runs, |s| s.runs(c.campaign.runs).count());
+    let flights = (mine * c.campaign.controllers.len()) as u64;
     println!(
         "campaign {}: {} runs x {} controllers ({}), {} s each, seed {}, on {} threads",
         config.display(),
@@ -642,32 +705,104 @@ fn campaign(
         .expect("a valid template"),
     );
     let start = std::time::Instant::now();
+    if let Some(s) = shard {
+        let r = campaign::run_shard(&c, &cfg, s, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        let path = out.join(s.file_name());
+        std::fs::write(&path, serde_json::to_string_pretty(&r)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "  shard {} of {}: {mine} runs, {flights} flights in {:.1} s; wrote {} (join the shards with `cascade campaign merge`)",
+            s.index,
+            s.count,
+            start.elapsed().as_secs_f64(),
+            path.display()
+        );
+        return Ok(());
+    }
     let report = campaign::run(&c, &cfg, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
-    let json = serde_json::to_string_pretty(&report)?;
+    let how = format!(
+        "{flights} flights in {wall:.0} s on {} threads",
+        rayon::current_num_threads()
+    );
+    write_campaign(&report, &config.display().to_string(), &how, out, no_plots)?;
+    println!("  {flights} flights in {wall:.1} s");
+    Ok(())
+}
+
+/// campaign.json, campaign.md and the plots of `report`; `how` says how it was flown.
+fn write_campaign(
+    report: &cascade::campaign::Report,
+    name: &str,
+    how: &str,
+    out: &std::path::Path,
+    no_plots: bool,
+) -> Result<()> {
+    let c = &report.campaign;
+    let json = serde_json::to_string_pretty(report)?;
     std::fs::write(out.join("campaign.json"), json + "\n")?;
-    let table = campaign::table(&report);
+    let table = cascade::campaign::table(report);
     let md = format!(
-        "# Campaign {}\n\n{} runs per controller, seed {}, {} s flights, errors over [{}, {}] s; {flights} flights in {wall:.0} s on {} threads.\n\n{table}",
-        config.display(),
+        "# Campaign {name}\n\n{} runs per controller, seed {}, {} s flights, errors over [{}, {}] s; {how}.\n\n{table}",
         c.campaign.runs,
         c.campaign.seed,
         c.campaign.duration_s,
         c.campaign.window_s[0],
         c.campaign.window_s[1],
-        rayon::current_num_threads()
     );
     std::fs::write(out.join("campaign.md"), md)?;
     print!("{table}");
-    println!("  {flights} flights in {wall:.1} s");
     let mut files = vec!["campaign.json", "campaign.md"];
     if !no_plots {
-        cascade::plot::campaign(&report, out).map_err(|e| anyhow::anyhow!("plots: {e}"))?;
+        cascade::plot::campaign(report, out).map_err(|e| anyhow::anyhow!("plots: {e}"))?;
         files.extend(["campaign_rms_cdf.png", "campaign_vs_uncertainty.png"]);
     }
     println!("  wrote {}/{{{}}}", out.display(), files.join(", "));
     Ok(())
+}
+
+/// `cascade campaign merge`: the shards in `paths` (folders or files) joined.
+fn campaign_merge(paths: &[PathBuf], out: &std::path::Path, no_plots: bool) -> Result<()> {
+    use cascade::campaign::ShardReport;
+    let mut files = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut inside: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("reading {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| {
+                    f.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("shard-") && n.ends_with(".json"))
+                })
+                .collect();
+            anyhow::ensure!(
+                !inside.is_empty(),
+                "campaign merge: {} holds no shard-K-of-N.json",
+                p.display()
+            );
+            inside.sort();
+            files.extend(inside);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    let shards = files
+        .iter()
+        .map(|f| {
+            let text =
+                std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+            serde_json::from_str::<ShardReport>(&text)
+                .with_context(|| format!("{} is not a campaign shard", f.display()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let n = shards.len();
+    let report = cascade::campaign::merge(shards)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let how = format!("merged from {n} shards");
+    write_campaign(&report, "(merged)", &how, out, no_plots)
 }
 
 /// A stage `cascade replay` can rerun.

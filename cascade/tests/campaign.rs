@@ -162,3 +162,88 @@ fn a_lost_runs_error_counts_as_infinite_and_survives_campaign_json() {
     let back: campaign::ControllerStats = serde_json::from_str(&json).unwrap();
     assert_eq!(back, s);
 }
+
+#[test]
+fn slow_motors_take_the_computed_torque_as_routh_says_and_the_motor_law_keeps_them() {
+    // τ_m s³ + s² + K_vξ s + K_pξ (computed torque behind a first-order motor) is Routh-stable
+    // only for τ_m < K_vξ / K_pξ: every draw here is beyond it, so the paper's attitude loop
+    // must lose every one; the motor-level law, modelling 70 ms, must keep every one
+    let (mut c, cfg) = shipped(4, 5);
+    let (kp, kv) = (400.0, 40.0);
+    assert_eq!(
+        cfg.gains.attitude.pd().kp[(0, 0)],
+        kp,
+        "the default attitude gains"
+    );
+    assert_eq!(cfg.gains.attitude.pd().kv[(0, 0)], kv);
+    let bound = kv / kp;
+    c.campaign.duration_s = 8.0;
+    c.campaign.window_s = [2.0, 8.0];
+    c.campaign.controllers = vec!["quad_1level".into(), "quad_1level+motor+observer".into()];
+    c.uncertainty = Uncertainty {
+        rotor_time_constant_s: Some([1.05 * bound, 1.2 * bound]),
+        ..Default::default()
+    };
+    let r = campaign::run(&c, &cfg, &|| {}).unwrap();
+    for run in &r.runs {
+        assert!(run.parameters.rotor_time_constant_s > bound);
+        let lost = |name: &str| {
+            run.results
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, o)| o.lost)
+                .unwrap()
+        };
+        assert!(
+            lost("quad_1level"),
+            "run {}: τ_m = {:.3} s is beyond Routh's bound {bound} s, yet the computed torque kept control",
+            run.run,
+            run.parameters.rotor_time_constant_s
+        );
+        assert!(
+            !lost("quad_1level+motor+observer"),
+            "run {}: the motor law lost a {:.3}-s vehicle",
+            run.run,
+            run.parameters.rotor_time_constant_s
+        );
+    }
+}
+
+#[test]
+fn shards_merged_are_the_campaign_one_run_gives_byte_for_byte() {
+    use campaign::{Shard, ShardReport};
+    let (mut c, cfg) = shipped(5, 11);
+    // a lost run in the mix, so non-finite numbers make the round trip through the files
+    c.campaign.controllers = vec!["quad_1level".into(), "se3+integral+observer".into()];
+    c.uncertainty.rotor_time_constant_s = Some([0.02, 0.2]);
+    let whole = serde_json::to_string_pretty(&campaign::run(&c, &cfg, &|| {}).unwrap()).unwrap();
+    let shard = |k: usize, n: usize| -> ShardReport {
+        let s: Shard = format!("{k}/{n}").parse().unwrap();
+        let r = campaign::run_shard(&c, &cfg, s, &|| {}).unwrap();
+        // through its file, as `campaign merge` reads it
+        serde_json::from_str(&serde_json::to_string_pretty(&r).unwrap()).unwrap()
+    };
+    let shards = vec![shard(2, 3), shard(0, 3), shard(1, 3)];
+    assert_eq!(
+        shards.iter().map(|s| s.runs.len()).collect::<Vec<_>>(),
+        [1, 2, 2],
+        "runs 0..5 over 3 shards: {{0, 3}}, {{1, 4}}, {{2}}"
+    );
+    let merged = campaign::merge(shards.clone()).unwrap();
+    assert_eq!(serde_json::to_string_pretty(&merged).unwrap(), whole);
+    // a missing shard, a shard twice and a shard of another campaign are refused
+    let e = campaign::merge(shards[..2].to_vec())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("shards 1 of 3 are missing"), "{e}");
+    let mut twice = shards.clone();
+    twice.push(shards[0].clone());
+    assert!(campaign::merge(twice).is_err());
+    let mut other = shards;
+    other[0].campaign.campaign.seed += 1;
+    let e = campaign::merge(other).unwrap_err().to_string();
+    assert!(e.contains("another campaign"), "{e}");
+    for bad in ["3/3", "1", "a/2", "0/0"] {
+        assert!(bad.parse::<Shard>().is_err(), "--shard {bad} accepted");
+    }
+}

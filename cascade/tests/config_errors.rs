@@ -165,3 +165,49 @@ fn bad_sensor_and_estimator_settings_name_the_field() {
         "{e}"
     );
 }
+
+#[test]
+fn attitude_laws_are_named_from_their_registry_and_the_motor_law_checked() {
+    let with = |inner: &str, motor: &str| {
+        default_text().replace(
+            "outer = \"quad_1level\"",
+            &format!("outer = \"quad_1level\"\ninner = \"{inner}\"\n{motor}"),
+        )
+    };
+    // an attitude law that does not exist: named, with the ones that do
+    let e = error_of(&with("pid", ""));
+    assert!(
+        e.contains("controller.inner")
+            && e.contains("pid")
+            && inner_loop::LAWS.iter().all(|l| e.contains(l.name)),
+        "{e}"
+    );
+    // the motor law on a plant without rotors
+    let e = error_of(&with("motor", "").replace("model = \"rigid_body\"", "model = \"reduced\""));
+    assert!(
+        e.contains("controller.inner") && e.contains("rigid_body"),
+        "{e}"
+    );
+    // its gains, each with its range
+    for (field, bad) in [
+        ("torque_rate", "motor = { torque_rate = -1.0 }"),
+        ("thrust_rate", "motor = { thrust_rate = 1e6 }"),
+        ("time_constant_s", "motor = { time_constant_s = 2.0 }"),
+        ("observer_rad_s", "motor = { observer_rad_s = 0.0 }"),
+    ] {
+        let e = error_of(&with("motor", bad));
+        assert!(
+            e.contains(&format!("controller.motor.{field}")) && e.contains("allowed range"),
+            "{field}: {e}"
+        );
+    }
+    // and the shipped settings are accepted
+    FlightConfig::from_toml(
+        &with(
+            "motor",
+            "motor = { time_constant_s = 0.09, torque_rate = 10.0, observer_rad_s = 2.0 }",
+        ),
+        "test.toml",
+    )
+    .unwrap();
+}

@@ -319,7 +319,26 @@ impl FlightConfig {
                     None => o,
                 }
             },
-            inner: InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer).with_law(entry.inner),
+            inner: {
+                let law = self
+                    .inner_law()
+                    .expect("a validated config names an attitude law")
+                    .law;
+                let m = self.controller.motor.unwrap_or_default();
+                let il = InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer);
+                let il = match m.observer_rad_s {
+                    Some(l) if law == vehicle::AttitudeLaw::MotorLevel => {
+                        il.with_attitude_observer(l)
+                    }
+                    _ => il,
+                };
+                il.with_law(law).with_motor_model(inner_loop::MotorModel {
+                    time_constant_s: m.time_constant_s.unwrap_or(p.rotors.time_constant_s),
+                    torque_rate: m.torque_rate,
+                    thrust_rate: m.thrust_rate,
+                    period_s: 1.0 / self.controller.rate_hz,
+                })
+            },
         }
     }
 }

@@ -800,6 +800,56 @@ pub struct ControllerConfig {
     /// zero-order hold.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance_observer_rad_s: Option<f64>,
+    /// Attitude inner loop: the name of one of `inner_loop::LAWS` (`computed_torque`, `so3`,
+    /// `motor` (the computed torque through the rotors' first-order lag; rigid-body plant)).
+    /// Absent: the one the outer law flies with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inner: Option<String>,
+    /// `[controller.motor]`: the model and the two extra gains of the `motor` attitude law.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motor: Option<MotorLawConfig>,
+}
+
+/// `[controller.motor]`: what the `motor` attitude law assumes of the rotors.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotorLawConfig {
+    /// τ̂, s: the first-order motor lag the law inverts. Absent: the vehicle's
+    /// `rotors.time_constant_s`. A robust choice sits inside the range the real motors may
+    /// have (docs/campaign.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_constant_s: Option<f64>,
+    /// λ, 1/s: the third pole of the attitude error, the rate the angular acceleration error
+    /// decays at.
+    #[serde(default = "default_torque_rate")]
+    pub torque_rate: f64,
+    /// λ_F, 1/s: the rate the thrust approaches the setpoint's at.
+    #[serde(default = "default_thrust_rate")]
+    pub thrust_rate: f64,
+    /// An observer of the angular acceleration the model does not explain (a centre of mass
+    /// offset, a weak rotor, an inertia or motor-lag error), of this bandwidth, rad/s
+    /// (`inner_loop::AttitudeObserver`). Absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observer_rad_s: Option<f64>,
+}
+
+impl Default for MotorLawConfig {
+    fn default() -> Self {
+        Self {
+            time_constant_s: None,
+            torque_rate: default_torque_rate(),
+            thrust_rate: default_thrust_rate(),
+            observer_rad_s: None,
+        }
+    }
+}
+
+fn default_torque_rate() -> f64 {
+    20.0
+}
+
+fn default_thrust_rate() -> f64 {
+    50.0
 }
 
 /// The most bandwidth an observer may have against the control rate (rad/s per Hz): a tenth

@@ -242,6 +242,38 @@ impl FlightConfig {
                 ));
             }
         }
+        let inner = self.inner_law()?;
+        if inner.needs_rotors && p.model != PlantModel::RigidBody {
+            return Err(ConfigError::invalid(
+                "controller.inner",
+                inner.name,
+                "commands rotor speeds through a motor model: it needs plant.model = \"rigid_body\"",
+            ));
+        }
+        if let Some(m) = &c.motor {
+            if let Some(t) = m.time_constant_s {
+                range("controller.motor.time_constant_s", t, 0.0, 1.0, true)?;
+            }
+            let max = c.rate_hz / 2.0;
+            range(
+                "controller.motor.torque_rate",
+                m.torque_rate,
+                0.0,
+                max,
+                false,
+            )?;
+            range(
+                "controller.motor.thrust_rate",
+                m.thrust_rate,
+                0.0,
+                max,
+                false,
+            )?;
+            if let Some(l) = m.observer_rad_s {
+                let max = crate::schema::MAX_OBSERVER_BANDWIDTH_PER_HZ * c.rate_hz;
+                range("controller.motor.observer_rad_s", l, 0.0, max, false)?;
+            }
+        }
         let ratio = 1.0 / (c.rate_hz * p.step_s);
         if ratio < 0.999_999 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ConfigError::invalid(
@@ -936,6 +968,28 @@ fn names(keep: impl Fn(&LawEntry) -> bool) -> String {
 }
 
 impl FlightConfig {
+    /// The attitude law `controller.inner` names, else the one the outer law flies with.
+    pub fn inner_law(&self) -> Result<&'static inner_loop::InnerLawEntry, ConfigError> {
+        let Some(name) = &self.controller.inner else {
+            let law = self.outer_law()?.inner;
+            return Ok(inner_loop::LAWS
+                .iter()
+                .find(|l| l.law == law)
+                .expect("every outer law's attitude law is in inner_loop::LAWS"));
+        };
+        inner_loop::law_named(name).ok_or_else(|| {
+            let all: Vec<String> = inner_loop::LAWS
+                .iter()
+                .map(|l| format!("\"{}\" ({})", l.name, l.summary))
+                .collect();
+            ConfigError::invalid(
+                "controller.inner",
+                name,
+                format!("one of {}", all.join(", ")),
+            )
+        })
+    }
+
     /// The law `controller.outer` names.
     pub fn outer_law(&self) -> Result<&'static LawEntry, ConfigError> {
         let name = &self.controller.outer;

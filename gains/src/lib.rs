@@ -18,6 +18,7 @@ pub mod check;
 pub mod design;
 #[cfg(feature = "solver")]
 mod lmi;
+pub mod robust;
 pub mod spec;
 
 pub use spec::{Spec, Structure};

@@ -11,6 +11,14 @@
 //! τ_b = 𝓘 (−K_R e_R − K_Ω e_Ω) + Ω × 𝓘 Ω − 𝓘 (Ω̂ Rᵀ R_d Ω_d − Rᵀ R_d Ω̇_d), so that
 //! ė_Ω = −K_R e_R − K_Ω e_Ω; K_R, K_Ω are K_pξ, K_vξ reordered from (ψ, θ, φ) to the body axes
 //! (x, y, z) = (roll, pitch, yaw), which gives both laws the same linearisation at hover.
+//!
+//! With [`AttitudeLaw::MotorLevel`] ([`motor`]) the computed torque is carried one level down
+//! through first-order rotors ω̇ = (ω_c − ω)/τ̂: the rotor speeds are commanded from the
+//! desired torque *and its rate*, so that e⃛_ξ = −(K_vξ + λ) ë_ξ − (K_pξ + λ K_vξ) ė_ξ
+//! − λ K_pξ e_ξ on the model: the poles of (21) and a third at −λ, where (21) itself assumes
+//! torque arrives at once (and is Routh-unstable behind a motor slower than K_vξ / K_pξ).
+//!
+//! A config names its law from [`LAWS`] (`controller.inner`).
 
 use nalgebra::Matrix3;
 use nalgebra::Vector3;
@@ -29,6 +37,57 @@ pub const MIN_COS_PITCH: f64 = 1e-6;
 /// A state's quaternion is used as the attitude when | ‖q‖² − 1 | is below this.
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-6;
 
+pub mod motor;
+
+pub use motor::{AttitudeObserver, MotorModel};
+
+/// An attitude law a config can name (`controller.inner`).
+#[derive(Clone, Copy, Debug)]
+pub struct InnerLawEntry {
+    /// `controller.inner` in a config.
+    pub name: &'static str,
+    /// One line for error messages and docs.
+    pub summary: &'static str,
+    /// The law.
+    pub law: AttitudeLaw,
+    /// Whether it commands rotor speeds through a motor model (the rigid-body plant only).
+    pub needs_rotors: bool,
+}
+
+/// Every attitude law, by the name a config gives.
+pub const LAWS: &[InnerLawEntry] = &[
+    InnerLawEntry {
+        name: "computed_torque",
+        summary: "the paper's computed torque (21) with the input change (11): torque assumed instant",
+        law: AttitudeLaw::ComputedTorque,
+        needs_rotors: false,
+    },
+    InnerLawEntry {
+        name: "so3",
+        summary: "Lee, Leok and McClamroch's geometric attitude law on SO(3)",
+        law: AttitudeLaw::So3,
+        needs_rotors: false,
+    },
+    InnerLawEntry {
+        name: "motor",
+        summary: "(21) carried through first-order rotors: rotor speeds from the torque and its rate",
+        law: AttitudeLaw::MotorLevel,
+        needs_rotors: true,
+    },
+];
+
+/// The attitude law called `name`.
+pub fn law_named(name: &str) -> Option<&'static InnerLawEntry> {
+    LAWS.iter().find(|l| l.name == name)
+}
+
+/// The name a config gives attitude law `law`.
+pub fn law_name(law: AttitudeLaw) -> &'static str {
+    LAWS.iter()
+        .find(|l| l.law == law)
+        .map_or("computed_torque", |l| l.name)
+}
+
 /// The inner-loop stage.
 #[derive(Clone, Debug)]
 pub struct InnerLoop {
@@ -36,6 +95,11 @@ pub struct InnerLoop {
     inertia: [f64; 3],
     mixer: Option<Mixer>,
     law: AttitudeLaw,
+    /// The motor model of [`AttitudeLaw::MotorLevel`], and its rotor speeds ω̂ (none before
+    /// the first command).
+    motor: Option<MotorModel>,
+    speeds: Option<[f64; MAX_ROTORS]>,
+    observer: Option<AttitudeObserver>,
     sequence: u64,
 }
 
@@ -76,8 +140,42 @@ impl InnerLoop {
             inertia,
             mixer,
             law: AttitudeLaw::ComputedTorque,
+            motor: None,
+            speeds: None,
+            observer: None,
             sequence: 0,
         }
+    }
+
+    /// The same stage with motor model `m`, which [`AttitudeLaw::MotorLevel`] inverts (and
+    /// runs on its own commands for the rotor speeds it does not measure).
+    pub fn with_motor_model(mut self, m: MotorModel) -> Self {
+        self.motor = Some(m);
+        self
+    }
+
+    /// The same stage with an observer of the angular acceleration the motor model does not
+    /// explain, of bandwidth `l` rad/s ([`AttitudeObserver`]; the motor law only).
+    pub fn with_attitude_observer(mut self, l: f64) -> Self {
+        self.observer = Some(AttitudeObserver::new(l));
+        self
+    }
+
+    /// The model's rotor speeds ω̂, rad/s, once a command has been given.
+    pub fn model_speeds(&self) -> Option<[f64; MAX_ROTORS]> {
+        self.speeds
+    }
+
+    /// Advances the motor model over one period under command `w_c` (the zero-order hold the
+    /// rotors see): ω̂ ← ω_c + (ω̂ − ω_c) e^(−h/τ̂); the first command sets it.
+    fn advance_model(&mut self, w_c: &[f64; MAX_ROTORS]) {
+        let (AttitudeLaw::MotorLevel, Some(m)) = (self.law, self.motor) else {
+            return;
+        };
+        self.speeds = Some(match self.speeds {
+            Some(w) => m.advance(&w, w_c),
+            None => *w_c,
+        });
     }
 
     /// The same stage running attitude law `law`.
@@ -134,6 +232,15 @@ impl InnerLoop {
 
     /// The command for `state` and `sp`, without advancing the stage.
     pub fn evaluate(&self, state: &StateEstimate, sp: &AttitudeSetpoint) -> ActuatorCommand {
+        self.evaluate_full(state, sp).0
+    }
+
+    /// The command, and the motor law's ξ̈ (for its observer) when it ran.
+    fn evaluate_full(
+        &self,
+        state: &StateEstimate,
+        sp: &AttitudeSetpoint,
+    ) -> (ActuatorCommand, Option<Vector3<f64>>) {
         let xi = Vector3::from(state.euler);
         let xi_dot = Vector3::from(state.euler_rates);
         let mut fl = sp.header.flags;
@@ -148,6 +255,34 @@ impl InnerLoop {
             fl |= flags::INVALID_INPUT;
         }
         let finite_state = xi.iter().chain(xi_dot.iter()).all(|x| x.is_finite());
+        if let (AttitudeLaw::MotorLevel, Some(m), Some(mixer), Some(w), true, false) = (
+            self.law,
+            &self.motor,
+            &self.mixer,
+            &self.speeds,
+            finite_state,
+            fl & flags::INVALID_INPUT != 0,
+        ) {
+            let d_hat = self
+                .observer
+                .map_or_else(Vector3::zeros, |o| o.estimate(&xi_dot));
+            if let Some(out) = motor::command(
+                m,
+                mixer,
+                &self.gains,
+                &self.inertia,
+                &xi,
+                &xi_dot,
+                w,
+                &d_hat,
+                sp,
+            ) {
+                let c =
+                    self.command_of(sp, fl, out.tau_tilde, &xi, mixer, out.speeds, out.saturated);
+                return (c, Some(out.xi_ddot));
+            }
+            fl |= flags::SINGULAR;
+        }
         let (tau, torque_body) = if finite_state && self.law == AttitudeLaw::So3 {
             // the measured attitude from the quaternion (free of the Euler singularity) when
             // it is one, else from ξ
@@ -201,6 +336,7 @@ impl InnerLoop {
             (Vector3::zeros(), Vector3::zeros())
         };
         let mut rotor_speeds = [0.0; MAX_ROTORS];
+        let xi_ddot = None;
         if let Some(m) = &self.mixer {
             let a = m.allocate(&force, &torque_body);
             rotor_speeds = a.speeds;
@@ -208,7 +344,7 @@ impl InnerLoop {
                 fl |= flags::ROTOR_SATURATED;
             }
         }
-        ActuatorCommand {
+        let c = ActuatorCommand {
             header: Header {
                 sequence: self.sequence,
                 cycle: sp.header.cycle,
@@ -224,12 +360,54 @@ impl InnerLoop {
             torque_body: torque_body.into(),
             force_body: force.into(),
             rotor_speeds,
+        };
+        (c, xi_ddot)
+    }
+
+    /// The command of rotor speeds `speeds` (saturated or not): its wrench as the body
+    /// force and torque, τ = W_nᵀ τ_b.
+    #[allow(clippy::too_many_arguments)]
+    fn command_of(
+        &self,
+        sp: &AttitudeSetpoint,
+        mut fl: u32,
+        tau_tilde: Vector3<f64>,
+        xi: &Vector3<f64>,
+        mixer: &Mixer,
+        speeds: [f64; MAX_ROTORS],
+        saturated: bool,
+    ) -> ActuatorCommand {
+        if saturated {
+            fl |= flags::ROTOR_SATURATED;
+        }
+        let (force, torque_body) = mixer.wrench(&speeds);
+        ActuatorCommand {
+            header: Header {
+                sequence: self.sequence,
+                cycle: sp.header.cycle,
+                t: sp.header.t,
+                publish_time_ns: 0,
+                source_time_ns: sp.header.source_time_ns,
+                stage: StageId::InnerLoop.wire(),
+                flags: fl,
+                ..Default::default()
+            },
+            tau_tilde: tau_tilde.into(),
+            tau: (euler_rate_matrix(xi).transpose() * torque_body).into(),
+            torque_body: torque_body.into(),
+            force_body: force.into(),
+            rotor_speeds: speeds,
         }
     }
 
-    /// One cycle: evaluate and advance the sequence number.
+    /// One cycle: evaluate, advance the motor model under the command and the sequence
+    /// number.
     pub fn step(&mut self, state: &StateEstimate, sp: &AttitudeSetpoint) -> ActuatorCommand {
-        let out = self.evaluate(state, sp);
+        let (out, xi_ddot) = self.evaluate_full(state, sp);
+        self.advance_model(&out.rotor_speeds);
+        if let (Some(o), Some(a), Some(m)) = (&mut self.observer, xi_ddot, self.motor) {
+            o.advance(&Vector3::from(state.euler_rates), &a, m.period_s);
+        }
         self.sequence += 1;
         out
     }
@@ -239,6 +417,8 @@ impl InnerLoop {
     pub fn number(&mut self, mut c: ActuatorCommand) -> ActuatorCommand {
         c.header.sequence = self.sequence;
         c.header.stage = StageId::InnerLoop.wire();
+        // the rotors fly it: the motor model follows what they were given
+        self.advance_model(&c.rotor_speeds);
         self.sequence += 1;
         c
     }

@@ -169,7 +169,7 @@ pub fn types() -> Vec<TypeDoc> {
             "The inner loop's output: what the actuators must do.",
             fields!(ActuatorCommand {
                 header: "", "header";
-                tau_tilde: "rad/s²", "τ̃: the ξ̈ the command gives on (10), ξ̈ = τ̃ (computed torque: (21); SO(3) law: from its torque)";
+                tau_tilde: "rad/s²", "τ̃: the ξ̈ the command gives on (10), ξ̈ = τ̃ (computed torque: (21); SO(3) law: from its torque; motor law: the (21) its ξ̈ approaches at rate λ)";
                 tau: "N·m", "generalised moments τ = C ξ̇ + J τ̃ (11)";
                 torque_body: "N·m", "body torque W_n⁻ᵀ τ";
                 force_body: "N", "U, from the setpoint";

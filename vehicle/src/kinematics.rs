@@ -66,6 +66,19 @@ pub fn euler_of(r: &Matrix3<f64>, near: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(unwrap(psi, near[0]), theta, unwrap(phi, near[2]))
 }
 
+/// W_n(ξ) of (4) as rows, generic: on jets (ξ, ξ̇, ξ̈) it gives W_n, Ẇ_n and Ẅ_n exactly,
+/// which the motor-level inner loop needs to carry the attitude error one derivative further.
+pub fn euler_rate_rows<T: Real>(xi: [T; 3]) -> [[T; 3]; 3] {
+    let (sth, cth) = (xi[1].sin(), xi[1].cos());
+    let (sph, cph) = (xi[2].sin(), xi[2].cos());
+    let (zero, one) = (T::constant(0.0), T::constant(1.0));
+    [
+        [-sth, zero, one],
+        [sph * cth, cph, zero],
+        [cph * cth, -sph, zero],
+    ]
+}
+
 /// W_n(ξ) of (4): body angular velocity ω = W_n ξ̇.
 pub fn euler_rate_matrix(xi: &Vector3<f64>) -> Matrix3<f64> {
     let (sth, cth) = xi[1].sin_cos();
@@ -168,6 +181,33 @@ mod tests {
             let skew = rotation(&xi).transpose() * r_dot;
             let omega = Vector3::new(skew[(2, 1)], skew[(0, 2)], skew[(1, 0)]);
             assert!((omega - euler_rate_matrix(&xi) * xi_dot).norm() < 1e-7 * (1.0 + omega.norm()));
+        }
+    }
+
+    #[test]
+    fn w_n_on_jets_gives_its_first_and_second_time_derivatives() {
+        // along ξ(t) = ξ + ξ̇ t + a t²/2: W_n on jets against central differences of W_n(ξ(t))
+        for (k, (xi, xi_dot)) in samples().into_iter().enumerate() {
+            let a = Vector3::new(1.0, -2.0, 0.5) * (k as f64 * 0.37).sin();
+            let path = |t: f64| xi + xi_dot * t + a * (t * t / 2.0);
+            let jets = crate::jet::jet3(xi.into(), xi_dot.into(), a.into());
+            let w = euler_rate_rows(jets);
+            let h = 1e-4;
+            let (wp, w0, wm) = (
+                euler_rate_matrix(&path(h)),
+                euler_rate_matrix(&xi),
+                euler_rate_matrix(&path(-h)),
+            );
+            let scale = 1.0 + xi_dot.norm_squared() + a.norm();
+            for i in 0..3 {
+                for j in 0..3 {
+                    assert_eq!(w[i][j].v, w0[(i, j)]);
+                    let d = (wp[(i, j)] - wm[(i, j)]) / (2.0 * h);
+                    let dd = (wp[(i, j)] - 2.0 * w0[(i, j)] + wm[(i, j)]) / (h * h);
+                    assert!((w[i][j].d - d).abs() < 1e-6 * scale, "Ẇ {i}{j}");
+                    assert!((w[i][j].dd - dd).abs() < 1e-4 * scale, "Ẅ {i}{j}");
+                }
+            }
         }
     }
 

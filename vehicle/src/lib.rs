@@ -36,6 +36,11 @@ pub enum AttitudeLaw {
     /// The geometric tracking controller on SO(3) of Lee, Leok and McClamroch (2010): the
     /// attitude error e_R = ½ (R_dᵀ R − Rᵀ R_d)^∨ and rate error e_Ω = Ω − Rᵀ R_d Ω_d.
     So3,
+    /// The computed torque carried one level down, through first-order rotors: the rotor
+    /// speeds are commanded from the desired torque *and its rate*, so that the attitude error
+    /// obeys e⃛_ξ = −(K_vξ + λ) ë_ξ − (K_pξ + λ K_vξ) ė_ξ − λ K_pξ e_ξ exactly on a model whose
+    /// motors lag by τ̂.
+    MotorLevel,
 }
 pub use jet::{Jet, Real};
 pub use params::{RotorLayout, RotorParams, VehicleParams};

@@ -110,6 +110,30 @@ impl Mixer {
         &self.alloc
     }
 
+    /// The rotor force rates ḟ (f_i = k w_i²) giving the body wrench rate (Ḟ_b, τ̇_b): A⁺ times
+    /// it, the least-squares inverse of the allocation (a coplanar layout's lateral force
+    /// rate is projected out, as its force is).
+    pub fn force_rates(
+        &self,
+        force_rate: &Vector3<f64>,
+        torque_rate: &Vector3<f64>,
+    ) -> SVector<f64, MAX_ROTORS> {
+        let mut w = SVector::<f64, 6>::zeros();
+        w.fixed_rows_mut::<3>(0).copy_from(force_rate);
+        w.fixed_rows_mut::<3>(3).copy_from(torque_rate);
+        self.pinv * w
+    }
+
+    /// The thrust coefficient k, N·s²/rad² (f = k w²).
+    pub fn thrust_coefficient(&self) -> f64 {
+        self.k
+    }
+
+    /// The rotor speed limits (w_min, w_max), rad/s.
+    pub fn speed_limits(&self) -> (f64, f64) {
+        (self.w_min, self.w_max)
+    }
+
     /// Body force and body torque of rotor speeds `w`, by (7)–(9).
     pub fn wrench(&self, w: &[f64; MAX_ROTORS]) -> (Vector3<f64>, Vector3<f64>) {
         let f = SVector::<f64, MAX_ROTORS>::from_fn(|i, _| {
