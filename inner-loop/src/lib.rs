@@ -345,16 +345,7 @@ impl InnerLoop {
             }
         }
         let c = ActuatorCommand {
-            header: Header {
-                sequence: self.sequence,
-                cycle: sp.header.cycle,
-                t: sp.header.t,
-                publish_time_ns: 0,
-                source_time_ns: sp.header.source_time_ns,
-                stage: StageId::InnerLoop.wire(),
-                flags: fl,
-                ..Default::default()
-            },
+            header: self.header(sp, fl),
             tau_tilde: tau_tilde.into(),
             tau: tau.into(),
             torque_body: torque_body.into(),
@@ -362,6 +353,20 @@ impl InnerLoop {
             rotor_speeds,
         };
         (c, xi_ddot)
+    }
+
+    /// The header of this stage's output for setpoint `sp`, with flags `fl`.
+    fn header(&self, sp: &AttitudeSetpoint, fl: u32) -> Header {
+        Header {
+            sequence: self.sequence,
+            cycle: sp.header.cycle,
+            t: sp.header.t,
+            publish_time_ns: 0,
+            source_time_ns: sp.header.source_time_ns,
+            stage: StageId::InnerLoop.wire(),
+            flags: fl,
+            ..Default::default()
+        }
     }
 
     /// The command of rotor speeds `speeds` (saturated or not): its wrench as the body
@@ -382,16 +387,7 @@ impl InnerLoop {
         }
         let (force, torque_body) = mixer.wrench(&speeds);
         ActuatorCommand {
-            header: Header {
-                sequence: self.sequence,
-                cycle: sp.header.cycle,
-                t: sp.header.t,
-                publish_time_ns: 0,
-                source_time_ns: sp.header.source_time_ns,
-                stage: StageId::InnerLoop.wire(),
-                flags: fl,
-                ..Default::default()
-            },
+            header: self.header(sp, fl),
             tau_tilde: tau_tilde.into(),
             tau: (euler_rate_matrix(xi).transpose() * torque_body).into(),
             torque_body: torque_body.into(),

@@ -252,13 +252,11 @@ mod tests {
         };
         // state: ξ, ξ̇, ω (4 rotors)
         type X = SVector<f64, 10>;
-        let f = |t: f64, x: &X| -> X {
+        // the law on the state: (ξ, ξ̇, ω) and its command
+        let law = |t: f64, x: &X| {
             let xi = Vector3::new(x[0], x[1], x[2]);
             let xi_dot = Vector3::new(x[3], x[4], x[5]);
-            let mut w = [0.0; MAX_ROTORS];
-            for r in 0..4 {
-                w[r] = x[6 + r];
-            }
+            let w: [f64; MAX_ROTORS] = std::array::from_fn(|r| if r < 4 { x[6 + r] } else { 0.0 });
             let c = command(
                 &m,
                 &mixer,
@@ -271,6 +269,10 @@ mod tests {
                 &sp_at(t),
             )
             .unwrap();
+            (xi, xi_dot, w, c)
+        };
+        let f = |t: f64, x: &X| -> X {
+            let (xi, xi_dot, w, c) = law(t, x);
             assert!(
                 !c.saturated,
                 "t = {t}: the test must stay inside the rotor limits: {:?} from {w:?}",
@@ -299,21 +301,7 @@ mod tests {
             x[6 + r] = hover + dw;
         }
         let error = |t: f64, x: &X| -> SVector<f64, 9> {
-            let xi = Vector3::new(x[0], x[1], x[2]);
-            let xi_dot = Vector3::new(x[3], x[4], x[5]);
-            let w = std::array::from_fn(|r| if r < 4 { x[6 + r] } else { 0.0 });
-            let c = command(
-                &m,
-                &mixer,
-                &gains,
-                &p.inertia,
-                &xi,
-                &xi_dot,
-                &w,
-                &Vector3::zeros(),
-                &sp_at(t),
-            )
-            .unwrap();
+            let (xi, xi_dot, _, c) = law(t, x);
             let sp = sp_at(t);
             let e = Vector3::from(sp.xi_d) - xi;
             let ed = Vector3::from(sp.xi_d_dot) - xi_dot;
