@@ -299,6 +299,7 @@ pub fn check(mats: &[DMatrix<f64>], x: &DMatrix<f64>, alpha: f64) -> (f64, f64) 
 /// Osborne's diagonal balancing of `a`: d with D⁻¹ A D of equal row and column norms. The
 /// loop's states span metres to thousands of rad/s²; the LMIs are solved in these
 /// coordinates (a similarity: the same stability, X = D X' Dᵀ).
+#[cfg(feature = "solver")]
 fn balance(a: &DMatrix<f64>) -> Vec<f64> {
     let n = a.nrows();
     let mut d = vec![1.0; n];
@@ -404,6 +405,7 @@ pub fn certify_from(
 }
 
 /// The vertex of `bx` that decays slowest, and its rate.
+#[cfg(feature = "solver")]
 fn slowest_vertex(l: &AxisLoop, bx: &UncertaintyBox) -> (Plant, f64) {
     bx.vertices()
         .into_iter()
