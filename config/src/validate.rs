@@ -972,21 +972,11 @@ impl FlightConfig {
     pub fn inner_law(&self) -> Result<&'static inner_loop::InnerLawEntry, ConfigError> {
         let Some(name) = &self.controller.inner else {
             let law = self.outer_law()?.inner;
-            return Ok(inner_loop::LAWS
-                .iter()
-                .find(|l| l.law == law)
-                .expect("every outer law's attitude law is in inner_loop::LAWS"));
+            return Ok(inner_loop::entry_of(law));
         };
         inner_loop::law_named(name).ok_or_else(|| {
-            let all: Vec<String> = inner_loop::LAWS
-                .iter()
-                .map(|l| format!("\"{}\" ({})", l.name, l.summary))
-                .collect();
-            ConfigError::invalid(
-                "controller.inner",
-                name,
-                format!("one of {}", all.join(", ")),
-            )
+            let all = inner_loop::LAWS.iter().map(|l| (l.name, l.summary));
+            ConfigError::invalid("controller.inner", name, one_of(all))
         })
     }
 
@@ -994,15 +984,16 @@ impl FlightConfig {
     pub fn outer_law(&self) -> Result<&'static LawEntry, ConfigError> {
         let name = &self.controller.outer;
         law_named(name).ok_or_else(|| {
-            let all: Vec<String> = LAWS
-                .iter()
-                .map(|l| format!("\"{}\" ({})", l.name, l.summary))
-                .collect();
-            ConfigError::invalid(
-                "controller.outer",
-                name,
-                format!("one of {}", all.join(", ")),
-            )
+            let all = LAWS.iter().map(|l| (l.name, l.summary));
+            ConfigError::invalid("controller.outer", name, one_of(all))
         })
     }
+}
+
+/// "one of "a" (what a is), "b" (…)": the allowed names of a registry, for messages.
+fn one_of<'a>(entries: impl Iterator<Item = (&'a str, &'a str)>) -> String {
+    let all: Vec<String> = entries
+        .map(|(name, summary)| format!("\"{name}\" ({summary})"))
+        .collect();
+    format!("one of {}", all.join(", "))
 }

@@ -81,11 +81,11 @@ pub fn law_named(name: &str) -> Option<&'static InnerLawEntry> {
     LAWS.iter().find(|l| l.name == name)
 }
 
-/// The name a config gives attitude law `law`.
-pub fn law_name(law: AttitudeLaw) -> &'static str {
+/// The entry of attitude law `law` (every [`AttitudeLaw`] has one).
+pub fn entry_of(law: AttitudeLaw) -> &'static InnerLawEntry {
     LAWS.iter()
         .find(|l| l.law == law)
-        .map_or("computed_torque", |l| l.name)
+        .expect("every AttitudeLaw is in LAWS")
 }
 
 /// The inner-loop stage.
@@ -442,6 +442,19 @@ mod tests {
             euler: xi,
             euler_rates: xi_dot,
             ..Default::default()
+        }
+    }
+
+    #[test]
+    fn every_attitude_law_has_one_entry_by_name_and_by_law() {
+        for law in [
+            AttitudeLaw::ComputedTorque,
+            AttitudeLaw::So3,
+            AttitudeLaw::MotorLevel,
+        ] {
+            let e = entry_of(law);
+            assert_eq!(law_named(e.name).map(|l| l.law), Some(law));
+            assert_eq!(LAWS.iter().filter(|l| l.name == e.name).count(), 1);
         }
     }
 

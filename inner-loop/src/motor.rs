@@ -21,6 +21,7 @@
 //!
 //! With τ̂ = 0 the rotors need no lead and the law is (21).
 
+use crate::MIN_COS_PITCH;
 use nalgebra::{Matrix3, Vector3};
 use protocol::{AttitudeSetpoint, MAX_ROTORS};
 use vehicle::PdGains;
@@ -31,8 +32,6 @@ use vehicle::mixer::Mixer;
 /// Below this rotor speed, rad/s, ω̇ = ḟ / (2 k ω) is not used (a stopped rotor is commanded
 /// from its force directly).
 pub const MIN_MODEL_SPEED: f64 = 1.0;
-/// Below this |cos θ| the Euler-rate matrix W_n is singular (gimbal lock).
-const MIN_COS_PITCH: f64 = crate::MIN_COS_PITCH;
 
 /// The rotors the motor-level law inverts, and its two extra gains.
 #[derive(Clone, Copy, Debug, PartialEq)]
