@@ -247,3 +247,52 @@ fn shards_merged_are_the_campaign_one_run_gives_byte_for_byte() {
         assert!(bad.parse::<Shard>().is_err(), "--shard {bad} accepted");
     }
 }
+
+/// The agile cases on a slow-motor vehicle (100-ms motors, nominal otherwise), on the filter:
+/// a circle and a lemniscate at 10 m/s peak with a 50° tilt limit, flown by the shipped
+/// motor-level controller; the paper's computed torque on the same vehicle turns over on the
+/// 5-m/s circle (τ_m = 100 ms is at Routh's bound K_vξ/K_pξ for (21)).
+#[test]
+fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_not_with_21() {
+    let (c, mut cfg) = shipped(1, 1);
+    let slow = Draw {
+        rotor_time_constant_s: 0.1,
+        sensor_noise_scale: 1.0,
+        ..Default::default()
+    };
+    let fly = |cfg: &FlightConfig, name: &str| {
+        let mut f = c.flight_of(cfg, name).unwrap();
+        f.simulation.duration_s = 20.0;
+        f.summary.window_s = [8.0, 20.0];
+        campaign::fly(&f, &slow, &Uncertainty::default())
+    };
+    let circle = |radius_m: f64| TrajectoryConfig::Circle {
+        center_m: [0.0, 0.0, 2.0],
+        radius_m,
+        omega_rad_s: 1.0,
+        phase_rad: 0.0,
+        hold_s: 1.0,
+        entry_s: 6.0,
+        yaw_rad: 0.0,
+    };
+    cfg.plant.initial.position_m = [5.0, 0.0, 2.0];
+    cfg.trajectory = circle(5.0);
+    let ct = fly(&cfg, "quad_1level");
+    assert!(ct.lost, "(21) kept the 5-m/s circle: {ct:?}");
+    cfg.controller.max_tilt_deg = Some(50.0);
+    cfg.plant.initial.position_m = [10.0, 0.0, 2.0];
+    cfg.trajectory = circle(10.0);
+    let o = fly(&cfg, "quad_1level+motor+observer");
+    assert!(!o.lost && o.rms_error_m < 0.05, "10-m/s circle: {o:?}");
+    cfg.plant.initial.position_m = [0.0, 0.0, 2.0];
+    cfg.trajectory = TrajectoryConfig::Lemniscate {
+        center_m: [0.0, 0.0, 2.0],
+        size_m: 10.0,
+        omega_rad_s: std::f64::consts::FRAC_1_SQRT_2,
+        hold_s: 1.0,
+        entry_s: 6.0,
+        yaw_rad: 0.0,
+    };
+    let o = fly(&cfg, "quad_1level+motor+observer");
+    assert!(!o.lost && o.rms_error_m < 0.05, "10-m/s lemniscate: {o:?}");
+}

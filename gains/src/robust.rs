@@ -9,8 +9,9 @@
 //!   first-order motor of lag τ_m behind a delay d, y its first-order Padé approximant
 //!   (c − s)/(c + s) e.g. c = 2/d;
 //! - the position law (34)–(35) with its exact derivatives along its model, and, when the
-//!   controller has them, integral action and the acceleration-error observer
-//!   (ζ̇ = g θ + d̂, d̂ = L (ẋ − ζ));
+//!   controller has them, integral action and the acceleration-error observer (the
+//!   extended-state observer ζ̇ = g θ + d̂ + 3L ε, d̂̇ = δ + 3L² ε, δ̇ = L³ ε, ε = ẋ − ζ, with d̂
+//!   and δ in the law's derivatives);
 //! - the attitude law: the computed torque (21) (u_c = θ̈_d + K_pξ e + K_vξ ė) or the motor
 //!   law (u_c = û + τ̂ j, û̇ = j, j its third-order error law), with its attitude observer.
 //!
@@ -172,8 +173,8 @@ impl UncertaintyBox {
     }
 }
 
-/// The states of the loop, in order: x, ẋ, θ, θ̇, u, û, the Padé state, ζ, ζ_θ, ∫x.
-const STATES: usize = 10;
+/// The states of the loop, in order: x, ẋ, θ, θ̇, u, û, the Padé state, ζ, ζ_θ, ∫x, d̂, δ.
+const STATES: usize = 12;
 
 impl AxisLoop {
     /// Which of the [`STATES`] this controller has (the others never act on the rest).
@@ -181,7 +182,7 @@ impl AxisLoop {
         (0..STATES)
             .filter(|&i| match i {
                 5 => self.motor.is_some(),
-                7 => self.observer > 0.0,
+                7 | 10 | 11 => self.observer > 0.0,
                 8 => self.attitude_observer > 0.0 && self.motor.is_some(),
                 9 => self.ki > 0.0,
                 _ => true,
@@ -191,14 +192,16 @@ impl AxisLoop {
 
     /// ṡ for state `s` of plant `p` (linear in `s`).
     fn derivative(&self, p: &Plant, s: &[f64; STATES]) -> [f64; STATES] {
-        let [x, xd, th, thd, u, uh, pade, zeta, zeta_th, z] = *s;
+        let [x, xd, th, thd, u, uh, pade, zeta, zeta_th, z, d_hat, d_rate] = *s;
         let g = self.g;
-        let d_hat = self.observer * (xd - zeta);
-        // the law's model: η̈ = g θ + d̂ (d̂ held in its derivatives), η⃛ = g θ̇
+        let l = self.observer;
+        let eps = xd - zeta;
+        // the law's model: η̈ = g θ + d̂, η⃛ = g θ̇ + δ (ḋ̂ = δ, δ̇ held in its derivatives)
         let xdd_model = g * th + d_hat;
+        let xddd_model = g * thd + d_rate;
         let v = -self.kp * x - self.kv * xd - self.ki * z - d_hat;
-        let v_dot = -self.kp * xd - self.kv * xdd_model - self.ki * x;
-        let v_ddot = -self.kp * xdd_model - self.kv * g * thd - self.ki * xd;
+        let v_dot = -self.kp * xd - self.kv * xdd_model - self.ki * x - d_rate;
+        let v_ddot = -self.kp * xdd_model - self.kv * xddd_model - self.ki * xd;
         let (th_d, th_d_dot, th_d_ddot) = (v / g, v_dot / g, v_ddot / g);
         let (e, e_dot) = (th_d - th, th_d_dot - thd);
         let (command, model_rate, att_rate) = match self.motor {
@@ -224,9 +227,11 @@ impl AxisLoop {
             (y - u) / p.motor_time_constant_s,
             model_rate,
             c * (command - pade),
-            xdd_model,
+            xdd_model + 3.0 * l * eps,
             att_rate,
             x,
+            d_rate + 3.0 * l * l * eps,
+            l * l * l * eps,
         ]
     }
 
@@ -324,12 +329,14 @@ fn balance(a: &DMatrix<f64>) -> Vec<f64> {
     d
 }
 
-/// Deepest cut of the box: 2^15 sub-boxes at most.
-pub const MAX_DEPTH: usize = 15;
+/// Deepest cut of one branch (the cuts concentrate where they are needed: the shipped
+/// campaign's corner of light inertia, strong rotors, fast motors and 10 ms of delay needs
+/// more than 20, the rest of its box far fewer).
+pub const MAX_DEPTH: usize = 30;
 
 /// Proves that every plant of `bx` decays at least as fast as e^(−α t) (α = `alpha`, 1/s):
-/// one common X on the box's vertices, else the box cut in two (along 1/τ_m, 1/d, 𝓘̂/𝓘, m̂/m,
-/// ρ in turn) and each half proved, down to [`MAX_DEPTH`]. An error names the sub-box that
+/// one common X on the box's vertices, else the box cut in two across its relatively widest
+/// coordinate ([`widest_coordinate`]) and each half proved, down to [`MAX_DEPTH`]. An error names the sub-box that
 /// resisted and its slowest vertex.
 #[cfg(feature = "solver")]
 pub fn certify_box(
@@ -397,11 +404,24 @@ pub fn certify_from(
                 s.1
             )));
         }
-        let (lo, hi) = b.split([3, 4, 2, 1, 0][depth % 5]);
+        let (lo, hi) = b.split(widest_coordinate(&b));
         stack.push((hi, depth + 1));
         stack.push((lo, depth + 1));
     }
     Ok(cert)
+}
+
+/// The coordinate (ρ, m̂/m, 𝓘̂/𝓘, 1/τ_m, 1/d) of `bx` widest relative to its size: the
+/// cut that halves the largest relative spread of the plants one X must cover. (Not the
+/// largest change of A: that is always the Padé pole's row at small delays, which is fast,
+/// well damped and rarely what keeps a common X from existing.)
+#[cfg(feature = "solver")]
+fn widest_coordinate(bx: &UncertaintyBox) -> usize {
+    let c = coordinates(bx);
+    (0..5)
+        .map(|i| (i, (c[i][1] - c[i][0]) / c[i][1]))
+        .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a })
+        .0
 }
 
 /// The vertex of `bx` that decays slowest, and its rate.
@@ -515,6 +535,36 @@ mod tests {
             delay_s: 1e-7,
         };
         assert_poles(&slow_poles(&l, &p), &[-20.0, -20.0, -2.0, -2.0]);
+    }
+
+    #[test]
+    fn the_extended_state_observer_adds_its_triple_pole_and_moves_no_other() {
+        // on the model the observer's error is autonomous ((s + L)³) and drives the rest:
+        // the loop's poles are the separated ones plus −L three times
+        let l = AxisLoop {
+            motor: None,
+            observer: 8.0,
+            ..motor_loop()
+        };
+        let p = Plant {
+            mu: 1.0,
+            b: 1.0,
+            motor_time_constant_s: 1e-7,
+            delay_s: 1e-7,
+        };
+        let poles = slow_poles(&l, &p);
+        assert_poles(
+            &[poles[0], poles[1], poles[5], poles[6]],
+            &[-20.0, -20.0, -2.0, -2.0],
+        );
+        // a triple pole splits by the cube root of the near-zero lags' perturbation; its
+        // centroid does not
+        let triple = &poles[2..5];
+        assert!(triple.iter().all(|p| (p + 8.0).abs() < 0.5), "{poles:?}");
+        assert!(
+            (triple.iter().sum::<f64>() / 3.0 + 8.0).abs() < 1e-3,
+            "{poles:?}"
+        );
     }
 
     #[test]

@@ -200,18 +200,24 @@ pub struct OuterLoop {
 }
 
 /// An acceleration-error observer: what the vehicle's acceleration does beyond what the law's
-/// command gives on the model (a mass or thrust error, wind, a weak rotor), estimated from the
-/// estimate's velocity and subtracted from v. With ζ the velocity the model predicts,
-/// ζ̇ = a_model + d̂ and d̂ = L (η̇ − ζ), so d̂̇ = L (d − d̂): d̂ is the true disturbance d through
-/// a first-order low-pass of bandwidth L. The laws add a = −d̂ to v and d̂ to their model's η̈
-/// (ȧ, ä and ḋ̂ taken as 0: d̂ is slow against the attitude loop), so that ξ̇_d, ξ̈_d settle when
-/// the vehicle does. On the nominal model d = 0 and d̂ stays 0: the law is exact as before. ‖d̂‖ stays within [`MAX_INTEGRAL_ACCEL`].
+/// command gives on the model (a mass or thrust error, wind and drag, a weak rotor), estimated
+/// from the estimate's velocity, with its rate. An extended-state observer of the velocity ζ,
+/// the disturbance d̂ and its rate δ, all three poles at −L:
+/// ζ̇ = a_model + d̂ + 3L ε, d̂̇ = δ + 3L² ε, δ̇ = L³ ε, ε = η̇ − ζ, so that
+/// d̂ = d (3L² s + L³)/(s + L)³ and δ = ḋ L³/(s + L)³: a disturbance that ramps, or turns with the
+/// vehicle on a circle, is followed without the lag a first-order estimate has (its error is
+/// d s²(s + 3L)/(s + L)³: 3ω²/L² at ω ≪ L, against ω/L). The laws add a = −d̂ (ȧ = −δ, ä taken
+/// as 0) to v and d̂, δ to their model's η̈, η⃛, so that ξ̇_d, ξ̈_d carry the disturbance's
+/// turning too. On the nominal model d = 0 and d̂ stays 0: the law is exact as before.
+/// ‖d̂‖ stays within [`MAX_DISTURBANCE_ACCEL`], ‖δ‖ within [`MAX_DISTURBANCE_RATE`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observer {
     /// Bandwidth L, rad/s.
     pub bandwidth: f64,
     /// The disturbance estimate d̂, m/s².
     pub d_hat: Vector3<f64>,
+    /// Its rate δ, m/s³.
+    pub d_hat_rate: Vector3<f64>,
     zeta: Vector3<f64>,
     a_model: Vector3<f64>,
     last_t: Option<f64>,
@@ -236,6 +242,18 @@ pub struct Integral {
 /// strong wind).
 pub const MAX_INTEGRAL_ACCEL: f64 = 3.0;
 
+/// The most acceleration the observer may explain, m/s² (about 0.5 g: a vehicle 30 % heavier
+/// than its model accelerating on a circle in a strong wind asks for ~3.5).
+pub const MAX_DISTURBANCE_ACCEL: f64 = 5.0;
+
+/// The fastest the observer's disturbance estimate may turn, m/s³: 2.5 m/s² turning at the
+/// default circle's 0.8 rad/s, about what a 30 % mass error and the drag ask there. The rate
+/// is the observer's noisiest state and reaches ξ̇_d directly; beyond the bound it is mostly
+/// noise (measured on the shipped campaign: a bound of 9 lost 4 of 1000 light, noisy vehicles
+/// flown 6–10 ms late, 2 none). A faster path keeps the bound's share and leaves the rest to
+/// the feedback.
+pub const MAX_DISTURBANCE_RATE: f64 = 2.0;
+
 impl OuterLoop {
     /// A stage flying `trajectory` at constant yaw `yaw` with `law`.
     pub fn new(law: Box<dyn Law>, trajectory: Trajectory, yaw: f64) -> Self {
@@ -257,6 +275,7 @@ impl OuterLoop {
         self.observer = Some(Observer {
             bandwidth,
             d_hat: Vector3::zeros(),
+            d_hat_rate: Vector3::zeros(),
             zeta: Vector3::zeros(),
             a_model: Vector3::zeros(),
             last_t: None,
@@ -348,7 +367,8 @@ impl OuterLoop {
         }
         if let Some(o) = &self.observer {
             r.feedback[0] -= o.d_hat;
-            r.accel_error = o.d_hat;
+            r.feedback[1] -= o.d_hat_rate;
+            r.accel_error = [o.d_hat, o.d_hat_rate];
         }
         let (mut out, invalid) = if k.is_finite() && t.is_finite() {
             (self.law.evaluate_limited(&k, &r, &self.limits), false)
@@ -411,17 +431,27 @@ impl OuterLoop {
             let k = Kinematic::from(state);
             if k.is_finite() && state.header.t.is_finite() {
                 let t = state.header.t;
+                let l = o.bandwidth;
                 match o.last_t {
                     // the model's acceleration under the command held over the last period
-                    Some(last) if t > last => o.zeta += (o.a_model + o.d_hat) * (t - last),
+                    Some(last) if t > last => {
+                        let dt = t - last;
+                        let eps = k.eta_dot - o.zeta;
+                        o.zeta += (o.a_model + o.d_hat + eps * (3.0 * l)) * dt;
+                        o.d_hat += (o.d_hat_rate + eps * (3.0 * l * l)) * dt;
+                        o.d_hat_rate += eps * (l * l * l * dt);
+                    }
                     Some(_) => {}
                     None => o.zeta = k.eta_dot,
                 }
-                o.d_hat = (k.eta_dot - o.zeta) * o.bandwidth;
-                if o.d_hat.norm() > MAX_INTEGRAL_ACCEL {
-                    o.d_hat *= MAX_INTEGRAL_ACCEL / o.d_hat.norm();
-                    // keep ζ consistent with the clamped estimate
-                    o.zeta = k.eta_dot - o.d_hat / o.bandwidth;
+                if o.d_hat.norm() > MAX_DISTURBANCE_ACCEL {
+                    // held at the bound: no rate outward
+                    o.d_hat *= MAX_DISTURBANCE_ACCEL / o.d_hat.norm();
+                    let out = o.d_hat.normalize();
+                    o.d_hat_rate -= out * o.d_hat_rate.dot(&out).max(0.0);
+                }
+                if o.d_hat_rate.norm() > MAX_DISTURBANCE_RATE {
+                    o.d_hat_rate *= MAX_DISTURBANCE_RATE / o.d_hat_rate.norm();
                 }
                 o.a_model = self.law.model_accel(&k, &Vector3::from(out.force_body));
                 o.last_t = Some(t);
@@ -645,6 +675,54 @@ mod tests {
         assert!(tilt(&d) <= 30f64.to_radians() + 1e-9);
         let n = Vector3::from(d.force_body).norm();
         assert!((n - d.thrust).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_observer_follows_a_turning_disturbance_by_its_closed_form_transfer() {
+        // level attitude held, so the model explains no horizontal acceleration: η̇_x = ∫ d
+        // (and vertically the vehicle flies as the model says).
+        // With d = A sin ωt the estimates settle to the steady responses of
+        // d̂/d = (3L² s + L³)/(s + L)³ and δ/ḋ = L³/(s + L)³ at s = jω.
+        let (a, w, l, dt) = (0.7, 0.8, 10.0, 1e-4);
+        let mut stage = hover_stage(CommandLimits::default()).with_observer(l);
+        let mut state = at([0.0, 0.0, 1.0]);
+        let steps = (6.0 / dt) as usize;
+        for i in 0..=steps {
+            let t = i as f64 * dt;
+            state.header.t = t;
+            state.velocity[0] = a * (1.0 - (w * t).cos()) / w;
+            let out = stage.step(&state);
+            // vertically the vehicle is the model (no disturbance): η̈_z = u/m − g
+            state.velocity[2] += (out.force_body[2] / 2.335 - 9.81) * dt;
+            state.position[2] += state.velocity[2] * dt;
+        }
+        let t = steps as f64 * dt;
+        let s = nalgebra::Complex::new(0.0, w);
+        let cube = (s + l).powu(3);
+        let h_d = (s * (3.0 * l * l) + l * l * l) / cube;
+        let h_rate = nalgebra::Complex::new(l * l * l, 0.0) / cube;
+        // a sin ωt is Im(a e^{jωt}); ḋ = Im(jω a e^{jωt})
+        let phasor = nalgebra::Complex::new(0.0, w * t).exp() * a;
+        let want_d = (h_d * phasor).im;
+        let want_rate = (h_rate * phasor * s).im;
+        let o = stage.observer().unwrap();
+        // the step's Euler integration is first order in L dt = 1e-3
+        assert!(
+            (o.d_hat.x - want_d).abs() < 2e-3 * a,
+            "d̂ {} vs {want_d}",
+            o.d_hat.x
+        );
+        assert!(
+            (o.d_hat_rate.x - want_rate).abs() < 2e-3 * a * w,
+            "δ {} vs {want_rate}",
+            o.d_hat_rate.x
+        );
+        // and the residual, d s²(s + 3L)/(s + L)³, is a fraction of a first-order
+        // estimate's d s/(s + L)
+        let d = a * (w * t).sin();
+        let residual = (s * s * (s + 3.0 * l) / cube).norm() * a;
+        assert!((d - o.d_hat.x).abs() < residual + 2e-3 * a);
+        assert!(residual < 0.3 * (s / (s + l)).norm() * a);
     }
 
     #[test]

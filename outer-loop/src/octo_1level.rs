@@ -222,12 +222,12 @@ impl Octo1Level {
     ) -> LawOutput {
         let PdGains { kp, kv } = self.gains;
         let e_dot = r.pos[1] - k.eta_dot;
-        let e_ddot = r.pos[2] - eta_ddot - r.accel_error;
+        let e_ddot = r.pos[2] - eta_ddot - r.accel_error[0];
         let mut v1 = r.pos[3] + kp * e_dot + kv * e_ddot + r.feedback[1];
         if held {
             v1.z = 0.0;
         }
-        let e_dddot = r.pos[3] - jerk(v1);
+        let e_dddot = r.pos[3] - jerk(v1) - r.accel_error[1];
         let mut v2 = r.pos[4] + kp * e_ddot + kv * e_dddot + r.feedback[2];
         if held {
             v2.z = 0.0;

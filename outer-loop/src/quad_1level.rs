@@ -132,7 +132,7 @@ impl Law for Quad1Level {
         };
         // order of NOTES.md: v → u → ë → v̇ → u̇ → e⃛ → v̈
         let eta_ddot =
-            with_drag(Vector3::from(quadrotor_accel(m, g, xi, u0)), -k.eta_dot) + r.accel_error;
+            with_drag(Vector3::from(quadrotor_accel(m, g, xi, u0)), -k.eta_dot) + r.accel_error[0];
         let e_ddot = r.pos[2] - eta_ddot;
         let v1 = r.pos[3] + kp * e_dot + kv * e_ddot + r.feedback[1];
         let w1 = with_drag(v1, eta_ddot);
@@ -147,7 +147,7 @@ impl Law for Quad1Level {
             (false, Some(a)) => m * flown_thrust(&a.w, b3z).d,
         };
         let jerk = quadrotor_accel(m, g, xi_jet, Jet::new(u0, u1, 0.0)).map(|a| a.d);
-        let jerk = with_drag(Vector3::from(jerk), -eta_ddot);
+        let jerk = with_drag(Vector3::from(jerk), -eta_ddot) + r.accel_error[1];
         let e_dddot = r.pos[3] - jerk;
         let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot + r.feedback[2];
         let w2 = with_drag(v2, jerk);

@@ -13,11 +13,12 @@ pub struct Reference {
     /// A term a added to every law's v = η̈_d + K_p e + K_v ė, with ȧ and ä for the exact
     /// ξ̇_d, ξ̈_d: the position loop's integral action a = K_i ∫e (zero without one).
     pub feedback: [Vector3<f64>; 3],
-    /// What the vehicle accelerates beyond the law's model, m/s²: the laws add it to the
-    /// model's η̈ where they need ë and e⃛ for ξ̇_d, ξ̈_d (an observer's estimate d̂; zero
-    /// without one). A model that misses a steady force otherwise feeds the inner loop a
-    /// ξ̇_d that never settles.
-    pub accel_error: Vector3<f64>,
+    /// What the vehicle accelerates beyond the law's model, m/s², and its rate, m/s³: the
+    /// laws add them to the model's η̈ and η⃛ where they need ë and e⃛ for ξ̇_d, ξ̈_d (an
+    /// observer's estimate d̂ and δ; zero without one). A model that misses a steady force
+    /// otherwise feeds the inner loop a ξ̇_d that never settles, and one that misses a
+    /// turning force an attitude that lags it.
+    pub accel_error: [Vector3<f64>; 2],
 }
 
 /// sin(ω t) and cos(ω t) terms of a sum of sinusoids: `sin · sin(ω t) + cos · cos(ω t)`.
@@ -205,7 +206,7 @@ impl Trajectory {
             pos,
             yaw: [yaw, 0.0, 0.0],
             feedback: [Vector3::zeros(); 3],
-            accel_error: Vector3::zeros(),
+            accel_error: [Vector3::zeros(); 2],
         }
     }
 }
