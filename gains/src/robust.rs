@@ -512,6 +512,14 @@ mod tests {
         eig
     }
 
+    /// The model itself behind near-instant motors and no delay.
+    const INSTANT_NOMINAL: Plant = Plant {
+        mu: 1.0,
+        b: 1.0,
+        motor_time_constant_s: 1e-7,
+        delay_s: 1e-7,
+    };
+
     fn assert_poles(have: &[f64], want: &[f64]) {
         assert_eq!(have.len(), want.len(), "{have:?} vs {want:?}");
         for (e, w) in have.iter().zip(want) {
@@ -528,12 +536,7 @@ mod tests {
             motor: None,
             ..motor_loop()
         };
-        let p = Plant {
-            mu: 1.0,
-            b: 1.0,
-            motor_time_constant_s: 1e-7,
-            delay_s: 1e-7,
-        };
+        let p = INSTANT_NOMINAL;
         assert_poles(&slow_poles(&l, &p), &[-20.0, -20.0, -2.0, -2.0]);
     }
 
@@ -546,12 +549,7 @@ mod tests {
             observer: 8.0,
             ..motor_loop()
         };
-        let p = Plant {
-            mu: 1.0,
-            b: 1.0,
-            motor_time_constant_s: 1e-7,
-            delay_s: 1e-7,
-        };
+        let p = INSTANT_NOMINAL;
         let poles = slow_poles(&l, &p);
         assert_poles(
             &[poles[0], poles[1], poles[5], poles[6]],
