@@ -51,6 +51,14 @@ pub struct CampaignSection {
     /// attitude law `motor`); absent: the flight's `[controller.motor]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub motor: Option<config::MotorLawConfig>,
+    /// `[campaign.indi]`: the filter and actuator rate of the `+indi` controllers (the attitude
+    /// law `indi`, whose motor model runs `[campaign.motor]`'s time constant); absent: the
+    /// flight's `[controller.indi]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub indi: Option<config::IndiConfig>,
+    /// `[campaign.guard]`: the guard of the `+guard` controllers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guard: Option<config::GuardConfig>,
     /// Runs (draws); `--runs` overrides it.
     pub runs: usize,
     /// Seed of the draws; `--seed` overrides it.
@@ -185,6 +193,9 @@ pub struct Outcome {
     pub peak_thrust_n: f64,
     /// When the flight diverged (non-finite), if it did (s).
     pub diverged_at_s: Option<f64>,
+    /// When the inner loop's guard switched to its fallback law, if it did (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guard_at_s: Option<f64>,
     /// Lost control ([`Outcome::is_lost`]).
     pub lost: bool,
 }
@@ -242,6 +253,9 @@ pub struct ControllerStats {
     pub peak_thrust_n: [f64; 2],
     /// Runs with any saturated cycle (of those that kept control).
     pub saturated_runs: usize,
+    /// Runs where its guard switched to the fallback law (lost or not).
+    #[serde(default)]
+    pub guard_switches: usize,
     /// Runs where it kept control with the lowest RMS error of all controllers (a tie counts
     /// for each).
     pub best_on: usize,
@@ -388,7 +402,7 @@ impl CampaignFile {
     }
 
     /// The nominal flight `cfg` flown by controller `name` (`LAW`, then any of `+motor` (the
-    /// motor-level attitude law), `+integral`, `+observer`, e.g. `quad_1level+motor+integral`).
+    /// motor-level attitude law), `+indi` (INDI), `+guard` (the guard of `[campaign.guard]`), `+integral`, `+observer`, e.g. `quad_1level+motor+integral`).
     pub fn flight_of(&self, cfg: &FlightConfig, name: &str) -> Result<FlightConfig> {
         let mut f = cfg.clone();
         let mut parts = name.split('+');
@@ -399,6 +413,26 @@ impl CampaignFile {
             match addition {
                 "motor" => {
                     f.controller.inner = Some("motor".into());
+                    if let Some(m) = self.campaign.motor {
+                        f.controller.motor = Some(m);
+                    }
+                }
+                "indi" => {
+                    f.controller.inner = Some("indi".into());
+                    if let Some(m) = self.campaign.motor {
+                        f.controller.motor = Some(m);
+                    }
+                    if let Some(i) = self.campaign.indi {
+                        f.controller.indi = Some(i);
+                    }
+                }
+                "guard" => {
+                    let Some(g) = &self.campaign.guard else {
+                        bail!(
+                            "campaign.controllers: {name} needs [campaign.guard] (its limits and fallback law)"
+                        );
+                    };
+                    f.controller.guard = Some(g.clone());
                     if let Some(m) = self.campaign.motor {
                         f.controller.motor = Some(m);
                     }
@@ -420,7 +454,7 @@ impl CampaignFile {
                     f.controller.disturbance_observer_rad_s = Some(l);
                 }
                 other => bail!(
-                    "campaign.controllers: {name}: unknown addition +{other} (allowed: +motor, +integral, +observer)"
+                    "campaign.controllers: {name}: unknown addition +{other} (allowed: +motor, +indi, +guard, +integral, +observer)"
                 ),
             }
         }
@@ -509,8 +543,27 @@ impl Uncertainty {
 
 /// Flies `nominal` (the flight config of one controller, duration and window set) on `draw`.
 pub fn fly(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> Outcome {
+    let log = fly_log(nominal, draw, u);
+    let s = summarize(&nominal.controller.outer, nominal, &log);
+    let o = Outcome {
+        rms_error_m: s.rms_position_error_m,
+        max_error_m: s.max_position_error_m,
+        max_tilt_deg: s.max_tilt_deg,
+        saturated_cycles: s.rotors.map_or(0, |r| r.saturated_cycles),
+        peak_thrust_n: s.peak_thrust_n,
+        diverged_at_s: s.diverged_at_s,
+        guard_at_s: s.guard_engaged_at_s,
+        lost: false,
+    };
+    Outcome {
+        lost: o.is_lost(),
+        ..o
+    }
+}
+
+/// The log of `nominal` flown on `draw` ([`fly`]).
+pub fn fly_log(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> crate::sim::FlightLog {
     let nominal = nominal.clone();
-    let controller = nominal.controller.outer.clone();
     // the plant and its sensors as drawn; the controllers and the filter as nominal
     let mut truth = nominal.clone();
     let v = &mut truth.vehicle;
@@ -557,21 +610,7 @@ pub fn fly(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> Outcome {
         other => other,
     };
     stages.sensors = drawn.sensors;
-    let log = simulate_delayed(&nominal, stages, draw.delay_cycles, |_, _| {});
-    let s = summarize(&controller, &nominal, &log);
-    let o = Outcome {
-        rms_error_m: s.rms_position_error_m,
-        max_error_m: s.max_position_error_m,
-        max_tilt_deg: s.max_tilt_deg,
-        saturated_cycles: s.rotors.map_or(0, |r| r.saturated_cycles),
-        peak_thrust_n: s.peak_thrust_n,
-        diverged_at_s: s.diverged_at_s,
-        lost: false,
-    };
-    Outcome {
-        lost: o.is_lost(),
-        ..o
-    }
+    simulate_delayed(&nominal, stages, draw.delay_cycles, |_, _| {})
 }
 
 /// The p-quantile (0 … 1) of sorted `v` (nearest rank); NaN when empty.
@@ -819,6 +858,7 @@ fn controller_stats(names: &[String], runs: &[Run]) -> Vec<ControllerStats> {
                 max_tilt_deg: q2(&tilt),
                 peak_thrust_n: q2(&thrust),
                 saturated_runs: ok.iter().filter(|o| o.saturated_cycles > 0).count(),
+                guard_switches: all.iter().filter(|o| o.guard_at_s.is_some()).count(),
                 best_on: runs
                     .iter()
                     .filter(|r| {
@@ -837,13 +877,13 @@ fn controller_stats(names: &[String], runs: &[Run]) -> Vec<ControllerStats> {
 /// The summary table (Markdown).
 pub fn table(r: &Report) -> String {
     let mut s = String::from(
-        "Every run counts in every percentile: a lost run's errors as inf, its tilt and thrust as flown.\n\n| controller | lost control | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | best on |\n|---|---|---|---|---|---|---|---|\n",
+        "Every run counts in every percentile: a lost run's errors as inf, its tilt and thrust as flown.\n\n| controller | lost control | RMS ‖e‖ p50 / p90 / p99 / max [mm] | max ‖e‖ p50 / p99 [mm] | max tilt p50 / p99 [deg] | peak thrust p50 / p99 [N] | runs saturated | guard switched | best on |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     let n = r.runs.len();
     for c in &r.summary {
         let mm = |x: f64| 1e3 * x;
         s += &format!(
-            "| {} | {} of {n} | {:.2} / {:.2} / {:.2} / {:.2} | {:.2} / {:.2} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {} of {n} |\n",
+            "| {} | {} of {n} | {:.2} / {:.2} / {:.2} / {:.2} | {:.2} / {:.2} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {} | {} of {n} |\n",
             c.controller,
             c.lost,
             mm(c.rms_error_m[0]),
@@ -857,6 +897,7 @@ pub fn table(r: &Report) -> String {
             c.peak_thrust_n[0],
             c.peak_thrust_n[1],
             c.saturated_runs,
+            c.guard_switches,
             c.best_on,
         );
     }

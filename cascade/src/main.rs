@@ -257,7 +257,15 @@ enum GainsCommand {
         json: bool,
     },
     /// Synthesize gains from specifications (flags, or the config's `synthesize` tables).
+    /// With --robust, find the motor law's set that certifies a campaign's box.
     Synthesize {
+        /// A campaign file: search the motor law's τ̂, λ and observer bandwidths for the set
+        /// that certifies its box with the largest decay rate (docs/campaign.md).
+        #[arg(long, requires = "controller", conflicts_with_all = ["config", "write"])]
+        robust: Option<PathBuf>,
+        /// With --robust: the campaign's controller to tune (a +motor one).
+        #[arg(long, requires = "robust")]
+        controller: Option<String>,
         /// Loop the flags design.
         #[arg(long = "loop", value_enum, default_value = "position")]
         loop_name: LoopArg,
@@ -647,11 +655,17 @@ fn gains(g: GainsCommand) -> Result<()> {
             Ok(())
         }
         GainsCommand::Synthesize {
+            robust: Some(campaign),
+            controller: Some(controller),
+            ..
+        } => cascade::robust_cli::synthesize_robust(&campaign, &controller),
+        GainsCommand::Synthesize {
             loop_name,
             spec,
             config,
             write,
             json,
+            ..
         } => {
             let name = match loop_name {
                 LoopArg::Position => "position",

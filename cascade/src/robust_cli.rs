@@ -4,7 +4,10 @@
 use crate::campaign::{CampaignFile, Uncertainty};
 use anyhow::{Result, bail};
 use config::FlightConfig;
-use gains::robust::{AxisLoop, RobustCertificate, UncertaintyBox, certify_box, certify_from};
+use gains::robust::{
+    AxisLoop, RobustCertificate, SynthesisGrid, UncertaintyBox, certify_box, certify_from,
+    synthesize_box,
+};
 use std::path::Path;
 use vehicle::AttitudeLaw;
 
@@ -16,6 +19,11 @@ pub fn axis_loop(f: &FlightConfig) -> Result<AxisLoop> {
     let pos = f.gains.position.pd();
     let att = f.gains.attitude.pd();
     let inner = f.inner_law().map_err(|e| anyhow::anyhow!("{e}"))?;
+    if inner.law == AttitudeLaw::Indi {
+        bail!(
+            "the certificate's linear loop holds the computed torque (21), SE(3) and the motor law, not INDI (its filters and motor model are not in it)"
+        );
+    }
     let m = f.controller.motor.unwrap_or_default();
     let tau_hat = m
         .time_constant_s
@@ -125,7 +133,14 @@ pub fn certify_robust(campaign: &Path, only: Option<&str>, decay: Option<f64>) -
     let mut all = true;
     for name in names {
         let f = c.flight_of(&cfg, name)?;
-        let l = axis_loop(&f)?;
+        let l = match axis_loop(&f) {
+            Ok(l) => l,
+            Err(e) => {
+                all = false;
+                println!("  {name}: NOT certified: {e}");
+                continue;
+            }
+        };
         let start = std::time::Instant::now();
         match best_certificate(&l, &bx, decay) {
             Ok(cert) => println!(
@@ -143,4 +158,60 @@ pub fn certify_robust(campaign: &Path, only: Option<&str>, decay: Option<f64>) -
         }
     }
     Ok(all)
+}
+
+/// Candidates proved with the LMIs, best sampled first, before the synthesis gives up.
+pub const SYNTHESIS_TRIES: usize = 8;
+
+/// `cascade gains synthesize --robust CAMPAIGN --controller NAME`: the motor law's τ̂ and λ and
+/// the observers' bandwidths that certify the campaign's box ([`gains::robust::synthesize_box`]
+/// over [`SynthesisGrid::around`] the controller as it flies), with the decay rate proved.
+pub fn synthesize_robust(campaign: &Path, controller: &str) -> Result<()> {
+    let (c, cfg) = CampaignFile::load(campaign)?;
+    if !c.campaign.controllers.iter().any(|n| n == controller) {
+        bail!(
+            "--controller {controller}: not in campaign.controllers (allowed: {})",
+            c.campaign.controllers.join(", ")
+        );
+    }
+    let f = c.flight_of(&cfg, controller)?;
+    let base = axis_loop(&f)?;
+    if base.motor.is_none() {
+        bail!(
+            "--controller {controller}: the synthesis tunes the motor law (controller.inner = \"motor\", a +motor controller); this one flies {}",
+            f.inner_law().map_or("?", |l| l.name)
+        );
+    }
+    let bx = uncertainty_box(
+        &c.uncertainty,
+        cfg.vehicle_params().rotors.time_constant_s,
+        cfg.controller.rate_hz,
+    );
+    let grid = SynthesisGrid::around(&base, &bx);
+    let start = std::time::Instant::now();
+    let s = synthesize_box(&base, &bx, &grid, SYNTHESIS_TRIES)?;
+    let best = best_certificate(&s.loop_, &bx, None)?;
+    let (tau_hat, lambda) = s.loop_.motor.expect("the grid keeps the motor law");
+    println!(
+        "{controller} on the box of {}: {} candidates, {} stable where sampled, {} tried with the LMIs; CERTIFIED: every constant plant of the box decays at >= {:.2}/s (sampled: {:.2}/s; {} sub-boxes, {:.1} s)",
+        campaign.display(),
+        grid.candidates(&base).len(),
+        s.ranked,
+        s.tried,
+        best.decay_rate,
+        s.sampled_decay,
+        best.leaves.len(),
+        start.elapsed().as_secs_f64()
+    );
+    println!(
+        "  [campaign.motor] time_constant_s = {tau_hat}, torque_rate = {lambda}, observer_rad_s = {}",
+        s.loop_.attitude_observer
+    );
+    if s.loop_.observer > 0.0 {
+        println!("  [campaign] observer_rad_s = {}", s.loop_.observer);
+    }
+    println!(
+        "  (the certificate ranks by decay rate; steady forces and noise are not in it: fly the set in the campaign before shipping it)"
+    );
+    Ok(())
 }

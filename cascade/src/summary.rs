@@ -92,6 +92,9 @@ pub struct Summary {
     pub flagged_cycles: [usize; 5],
     /// First time the plant state was not finite (null: never), s.
     pub diverged_at_s: Option<f64>,
+    /// When the inner loop's guard switched to its fallback law (the first command flagged
+    /// `GUARD_ENGAGED`; null: never), s.
+    pub guard_engaged_at_s: Option<f64>,
     /// Rotors (rigid-body plant only).
     pub rotors: Option<RotorSummary>,
     /// Compute time of estimator + outer + inner loop per cycle, µs (this machine, this run);
@@ -237,6 +240,7 @@ pub struct Summarizer {
     last_err: Option<f64>,
     settle: [Settle; 2],
     diverged_at_s: Option<f64>,
+    guard_at_s: Option<f64>,
     peaks: [f64; 9],
     flagged: [usize; 5],
     rot: (f64, f64, usize),
@@ -288,6 +292,7 @@ impl Summarizer {
             last_err: None,
             settle: [settle(0.01), settle(0.001)],
             diverged_at_s: None,
+            guard_at_s: None,
             peaks: [0.0; 9],
             flagged: [0; 5],
             rot: (f64::INFINITY, 0.0, 0),
@@ -306,6 +311,9 @@ impl Summarizer {
         let en = e.norm();
         if !en.is_finite() && self.diverged_at_s.is_none() {
             self.diverged_at_s = Some(t);
+        }
+        if x.command.header.flags & flags::GUARD_ENGAGED != 0 && self.guard_at_s.is_none() {
+            self.guard_at_s = Some(t);
         }
         self.last_err = Some(en);
         for s in &mut self.settle {
@@ -425,6 +433,7 @@ impl Summarizer {
             max_tilt_deg: p[8],
             flagged_cycles: self.flagged,
             diverged_at_s: self.diverged_at_s,
+            guard_engaged_at_s: self.guard_at_s,
             rotors: (self.rotors > 0 && self.rot.0 <= self.rot.1).then_some(RotorSummary {
                 min_speed_rad_s: self.rot.0,
                 max_speed_rad_s: self.rot.1,
@@ -551,6 +560,12 @@ impl std::fmt::Display for Summary {
                 fs.altitude_at_engagement_m,
                 fs.min_altitude_during_hold_m,
                 fs.final_altitude_m
+            )?;
+        }
+        if let Some(t) = self.guard_engaged_at_s {
+            writeln!(
+                f,
+                "  GUARD: the inner loop switched to its fallback attitude law at t = {t:.3} s"
             )?;
         }
         let [s, n, i, tilt, thrust] = self.flagged_cycles;

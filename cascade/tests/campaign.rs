@@ -151,6 +151,7 @@ fn a_lost_runs_error_counts_as_infinite_and_survives_campaign_json() {
         max_tilt_deg: [20.0, 170.0],
         peak_thrust_n: [25.0, 40.0],
         saturated_runs: 0,
+        guard_switches: 0,
         best_on: 0,
     };
     let json = serde_json::to_string(&s).unwrap();
@@ -282,8 +283,13 @@ fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_n
     cfg.controller.max_tilt_deg = Some(50.0);
     cfg.plant.initial.position_m = [10.0, 0.0, 2.0];
     cfg.trajectory = circle(10.0);
-    let o = fly(&cfg, "quad_1level+motor+observer");
-    assert!(!o.lost && o.rms_error_m < 0.05, "10-m/s circle: {o:?}");
+    for law in ["quad_1level+motor+observer", "quad_1level+indi+observer"] {
+        let o = fly(&cfg, law);
+        assert!(
+            !o.lost && o.rms_error_m < 0.05,
+            "{law}, 10-m/s circle: {o:?}"
+        );
+    }
     cfg.plant.initial.position_m = [0.0, 0.0, 2.0];
     cfg.trajectory = TrajectoryConfig::Lemniscate {
         center_m: [0.0, 0.0, 2.0],
@@ -293,6 +299,100 @@ fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_n
         entry_s: 6.0,
         yaw_rad: 0.0,
     };
-    let o = fly(&cfg, "quad_1level+motor+observer");
-    assert!(!o.lost && o.rms_error_m < 0.05, "10-m/s lemniscate: {o:?}");
+    for law in ["quad_1level+motor+observer", "quad_1level+indi+observer"] {
+        let o = fly(&cfg, law);
+        assert!(
+            !o.lost && o.rms_error_m < 0.05,
+            "{law}, 10-m/s lemniscate: {o:?}"
+        );
+    }
+}
+
+/// The agile table of docs/campaign.md: `cargo test --release -p cascade --test campaign --
+/// --ignored --nocapture agile_table`.
+#[test]
+#[ignore = "prints the docs' agile table (about a minute)"]
+fn agile_table() {
+    let (c, mut cfg) = shipped(1, 1);
+    let slow = Draw {
+        rotor_time_constant_s: 0.1,
+        sensor_noise_scale: 1.0,
+        ..Default::default()
+    };
+    for (r, tilt) in [(5.0, 35.0), (10.0, 50.0)] {
+        for shape in ["circle", "lemniscate"] {
+            cfg.controller.max_tilt_deg = Some(tilt);
+            if shape == "circle" {
+                cfg.plant.initial.position_m = [r, 0.0, 2.0];
+                cfg.trajectory = TrajectoryConfig::Circle {
+                    center_m: [0.0, 0.0, 2.0],
+                    radius_m: r,
+                    omega_rad_s: 1.0,
+                    phase_rad: 0.0,
+                    hold_s: 1.0,
+                    entry_s: 6.0,
+                    yaw_rad: 0.0,
+                };
+            } else {
+                cfg.plant.initial.position_m = [0.0, 0.0, 2.0];
+                cfg.trajectory = TrajectoryConfig::Lemniscate {
+                    center_m: [0.0, 0.0, 2.0],
+                    size_m: r,
+                    omega_rad_s: std::f64::consts::FRAC_1_SQRT_2,
+                    hold_s: 1.0,
+                    entry_s: 6.0,
+                    yaw_rad: 0.0,
+                };
+            }
+            for law in ["quad_1level+motor+observer", "quad_1level+indi+observer"] {
+                let mut f = c.flight_of(&cfg, law).unwrap();
+                f.simulation.duration_s = 20.0;
+                f.summary.window_s = [8.0, 20.0];
+                let o = campaign::fly(&f, &slow, &Uncertainty::default());
+                println!(
+                    "{shape} {r} m, {law}: RMS {:.2} mm, max tilt {:.1} deg, lost {}",
+                    1e3 * o.rms_error_m,
+                    o.max_tilt_deg,
+                    o.lost
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_campaign_counts_the_runs_whose_guard_switched() {
+    // a guard that trips on any attitude error switches on every run, on its first cycles;
+    // one whose limits no flight reaches never does; the table counts what the runs say
+    let (mut c, cfg) = shipped(3, 2);
+    c.campaign.controllers = vec!["quad_1level+indi+observer+guard".into()];
+    let duration = c.campaign.duration_s;
+    let mut count = |deg: f64, sat_s: f64| {
+        let g = c
+            .campaign
+            .guard
+            .as_mut()
+            .expect("the shipped campaign has a guard");
+        g.max_attitude_error_deg = deg;
+        g.max_saturated_s = sat_s;
+        let r = campaign::run(&c, &cfg, &|| {}).unwrap();
+        let at: Vec<Option<f64>> = r
+            .runs
+            .iter()
+            .map(|run| run.results[0].1.guard_at_s)
+            .collect();
+        assert_eq!(
+            r.summary[0].guard_switches,
+            at.iter().filter(|a| a.is_some()).count()
+        );
+        assert!(campaign::table(&r).contains("guard switched"));
+        at
+    };
+    let always = count(1e-9, 1.0);
+    assert!(
+        always.iter().all(|a| a.is_some_and(|t| t < 0.01)),
+        "a 1e-9-degree guard trips at once: {always:?}"
+    );
+    let never = count(180.0, duration);
+    assert!(never.iter().all(Option::is_none), "{never:?}");
 }

@@ -211,3 +211,63 @@ fn attitude_laws_are_named_from_their_registry_and_the_motor_law_checked() {
     )
     .unwrap();
 }
+
+#[test]
+fn indi_and_the_guard_are_checked_field_by_field() {
+    let with = |inner: &str, extra: &str| {
+        default_text().replace(
+            "outer = \"quad_1level\"",
+            &format!("outer = \"quad_1level\"\ninner = \"{inner}\"\n{extra}"),
+        )
+    };
+    for (field, bad) in [
+        ("indi.filter_hz", "indi = { filter_hz = 600.0 }"),
+        ("indi.filter_hz", "indi = { filter_hz = 0.0 }"),
+        ("indi.actuator_rate", "indi = { actuator_rate = -5.0 }"),
+        (
+            "guard.max_attitude_error_deg",
+            "guard = { max_attitude_error_deg = 200.0, max_saturated_s = 1.0, fallback = \"motor\" }",
+        ),
+        (
+            "guard.max_saturated_s",
+            "guard = { max_attitude_error_deg = 12.0, max_saturated_s = 0.0, fallback = \"motor\" }",
+        ),
+    ] {
+        let e = error_of(&with("indi", bad));
+        assert!(
+            e.contains(&format!("controller.{field}")) && e.contains("allowed range"),
+            "{field}: {e}"
+        );
+    }
+    // a fallback that does not exist, and one that is the law already flown
+    let e = error_of(&with(
+        "indi",
+        "guard = { max_attitude_error_deg = 12.0, max_saturated_s = 1.0, fallback = \"pid\" }",
+    ));
+    assert!(
+        e.contains("controller.guard.fallback") && e.contains("pid") && e.contains("motor"),
+        "{e}"
+    );
+    let e = error_of(&with(
+        "indi",
+        "guard = { max_attitude_error_deg = 12.0, max_saturated_s = 1.0, fallback = \"indi\" }",
+    ));
+    assert!(
+        e.contains("controller.guard.fallback") && e.contains("already flown"),
+        "{e}"
+    );
+    // INDI without rotors
+    let e = error_of(&with("indi", "").replace("model = \"rigid_body\"", "model = \"reduced\""));
+    assert!(
+        e.contains("controller.inner") && e.contains("rigid_body"),
+        "{e}"
+    );
+    FlightConfig::from_toml(
+        &with(
+            "indi",
+            "indi = { filter_hz = 70.0, actuator_rate = 100.0 }\nguard = { max_attitude_error_deg = 12.0, max_saturated_s = 2.0, fallback = \"motor\" }",
+        ),
+        "test.toml",
+    )
+    .unwrap();
+}

@@ -66,3 +66,26 @@ fn every_draw_inside_the_certified_box_keeps_control() {
         );
     }
 }
+
+#[test]
+fn the_certificate_and_the_synthesis_say_why_they_refuse_indi_and_the_computed_torque() {
+    let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let (c, cfg) = CampaignFile::load(&root.join("configs/campaign.toml")).unwrap();
+    // INDI's filters are not in the linear loop: refused by name, not certified as (21)
+    let indi = c.flight_of(&cfg, "quad_1level+indi+observer").unwrap();
+    let e = axis_loop(&indi).unwrap_err().to_string();
+    assert!(e.contains("INDI") && e.contains("not"), "{e}");
+    // the synthesis tunes the motor law only
+    let campaign = root.join("configs/campaign.toml");
+    let e = cascade::robust_cli::synthesize_robust(&campaign, "quad_1level")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("motor law") && e.contains("computed_torque"),
+        "{e}"
+    );
+    let e = cascade::robust_cli::synthesize_robust(&campaign, "pid")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not in campaign.controllers"), "{e}");
+}

@@ -326,9 +326,33 @@ impl FlightConfig {
                     .law;
                 let m = self.controller.motor.unwrap_or_default();
                 let il = InnerLoop::new(self.gains.attitude.pd(), p.inertia, mixer);
+                let fallback = self
+                    .guard_fallback()
+                    .expect("a validated config names its guard's fallback");
+                let motor_law = |l: vehicle::AttitudeLaw| l == vehicle::AttitudeLaw::MotorLevel;
                 let il = match m.observer_rad_s {
-                    Some(l) if law == vehicle::AttitudeLaw::MotorLevel => {
+                    Some(l) if motor_law(law) || fallback.is_some_and(|f| motor_law(f.law)) => {
                         il.with_attitude_observer(l)
+                    }
+                    _ => il,
+                };
+                let il = match (&self.controller.guard, fallback) {
+                    (Some(g), Some(f)) => il.with_guard(inner_loop::GuardParams {
+                        max_attitude_error_rad: g.max_attitude_error_deg.to_radians(),
+                        max_saturated_s: g.max_saturated_s,
+                        fallback: f.law,
+                        period_s: 1.0 / self.controller.rate_hz,
+                    }),
+                    _ => il,
+                };
+                let il = match law {
+                    vehicle::AttitudeLaw::Indi => {
+                        let i = self.controller.indi.unwrap_or_default();
+                        il.with_indi(inner_loop::IndiParams {
+                            filter_hz: Some(i.filter_hz),
+                            actuator_rate: i.actuator_rate,
+                            period_s: 1.0 / self.controller.rate_hz,
+                        })
                     }
                     _ => il,
                 };

@@ -805,9 +805,58 @@ pub struct ControllerConfig {
     /// Absent: the one the outer law flies with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inner: Option<String>,
-    /// `[controller.motor]`: the model and the two extra gains of the `motor` attitude law.
+    /// `[controller.motor]`: the model and the two extra gains of the `motor` attitude law
+    /// (its `time_constant_s` is also the lag `indi`'s motor model runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub motor: Option<MotorLawConfig>,
+    /// `[controller.indi]`: the filter and actuator rate of the `indi` attitude law.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub indi: Option<IndiConfig>,
+    /// `[controller.guard]`: a monitor that switches the attitude loop to a conservative law
+    /// when the attitude error or the rotors' saturation runs away (`inner_loop::guard`).
+    /// Absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guard: Option<GuardConfig>,
+}
+
+/// `[controller.guard]`: when the guard switches, and to what.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuardConfig {
+    /// The angle between the attitude and its setpoint that trips it, deg.
+    pub max_attitude_error_deg: f64,
+    /// How long some rotor may stay saturated without a break before it trips, s.
+    pub max_saturated_s: f64,
+    /// The attitude law it switches to, one of `inner_loop::LAWS` (with `motor`, the
+    /// `[controller.motor]` set and its observer).
+    pub fallback: String,
+}
+
+/// `[controller.indi]`: what the `indi` attitude law filters and how it drives the rotors.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IndiConfig {
+    /// The cutoff of the second-order Butterworth low-pass on the gyro and on the rotors'
+    /// torque, Hz (the same on both, so the two feedbacks are of the same instant).
+    #[serde(default = "default_indi_filter_hz")]
+    pub filter_hz: f64,
+    /// λ_a, 1/s: the model's rotors are driven to the allocation at this rate (a lead through
+    /// the motors when faster than 1/τ̂). Absent: the allocation is commanded as it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuator_rate: Option<f64>,
+}
+
+impl Default for IndiConfig {
+    fn default() -> Self {
+        Self {
+            filter_hz: default_indi_filter_hz(),
+            actuator_rate: None,
+        }
+    }
+}
+
+fn default_indi_filter_hz() -> f64 {
+    30.0
 }
 
 /// `[controller.motor]`: what the `motor` attitude law assumes of the rotors.

@@ -250,6 +250,50 @@ impl FlightConfig {
                 "commands rotor speeds through a motor model: it needs plant.model = \"rigid_body\"",
             ));
         }
+        if let Some(g) = &c.guard {
+            range(
+                "controller.guard.max_attitude_error_deg",
+                g.max_attitude_error_deg,
+                0.0,
+                180.0,
+                false,
+            )?;
+            range(
+                "controller.guard.max_saturated_s",
+                g.max_saturated_s,
+                0.0,
+                self.simulation.duration_s.max(1.0),
+                false,
+            )?;
+            let fallback = self.guard_fallback()?.expect("a guard is configured");
+            if fallback.law == inner.law {
+                return Err(ConfigError::invalid(
+                    "controller.guard.fallback",
+                    &g.fallback,
+                    "is the law already flown (controller.inner): the guard must switch to another",
+                ));
+            }
+            if fallback.needs_rotors && p.model != PlantModel::RigidBody {
+                return Err(ConfigError::invalid(
+                    "controller.guard.fallback",
+                    &g.fallback,
+                    "commands rotor speeds through a motor model: it needs plant.model = \"rigid_body\"",
+                ));
+            }
+        }
+        if let Some(i) = &c.indi {
+            let nyquist = c.rate_hz / 2.0;
+            range(
+                "controller.indi.filter_hz",
+                i.filter_hz,
+                0.0,
+                nyquist,
+                false,
+            )?;
+            if let Some(r) = i.actuator_rate {
+                range("controller.indi.actuator_rate", r, 0.0, nyquist, false)?;
+            }
+        }
         if let Some(m) = &c.motor {
             if let Some(t) = m.time_constant_s {
                 range("controller.motor.time_constant_s", t, 0.0, 1.0, true)?;
@@ -977,6 +1021,19 @@ impl FlightConfig {
         inner_loop::law_named(name).ok_or_else(|| {
             let all = inner_loop::LAWS.iter().map(|l| (l.name, l.summary));
             ConfigError::invalid("controller.inner", name, one_of(all))
+        })
+    }
+
+    /// The law `controller.guard.fallback` names, when a guard is configured.
+    pub fn guard_fallback(
+        &self,
+    ) -> Result<Option<&'static inner_loop::InnerLawEntry>, ConfigError> {
+        let Some(g) = &self.controller.guard else {
+            return Ok(None);
+        };
+        inner_loop::law_named(&g.fallback).map(Some).ok_or_else(|| {
+            let all = inner_loop::LAWS.iter().map(|l| (l.name, l.summary));
+            ConfigError::invalid("controller.guard.fallback", &g.fallback, one_of(all))
         })
     }
 

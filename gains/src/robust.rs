@@ -480,6 +480,136 @@ fn common_x(mats: &[DMatrix<f64>], alpha: f64) -> Option<f64> {
     (min_x > 0.0 && worst < 0.0).then_some(worst)
 }
 
+/// The candidates a robust synthesis tries: every combination of the motor law's τ̂ and λ,
+/// the attitude observer's L_ξ and the position observer's L.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthesisGrid {
+    /// τ̂, s.
+    pub tau_hat_s: Vec<f64>,
+    /// λ, 1/s.
+    pub torque_rate: Vec<f64>,
+    /// L_ξ, rad/s.
+    pub attitude_observer: Vec<f64>,
+    /// L, rad/s.
+    pub observer: Vec<f64>,
+}
+
+impl SynthesisGrid {
+    /// The grid for `base` on `bx`: τ̂ at the middle, three quarters and the slow end of the
+    /// box's motor lags (the law must lead the slowest motor), λ from 2 to 20/s, and each
+    /// observer `base` has from 2 (5 for L) to 30 rad/s; an observer `base` lacks stays absent
+    /// (the certificate sees parameters, not steady disturbances: without its observer a loop
+    /// certifies faster and flies worse, docs/campaign.md).
+    pub fn around(base: &AxisLoop, bx: &UncertaintyBox) -> Self {
+        let [t0, t1] = bx.motor_time_constant_s;
+        let keep = |has: bool, values: &[f64]| if has { values.to_vec() } else { vec![0.0] };
+        Self {
+            tau_hat_s: vec![t0 + 0.5 * (t1 - t0), t0 + 0.75 * (t1 - t0), t1],
+            torque_rate: vec![2.0, 5.0, 10.0, 20.0],
+            attitude_observer: keep(base.attitude_observer > 0.0, &[2.0, 5.0, 10.0]),
+            observer: keep(base.observer > 0.0, &[5.0, 10.0, 15.0, 30.0]),
+        }
+    }
+
+    /// Every candidate: `base` with one combination.
+    pub fn candidates(&self, base: &AxisLoop) -> Vec<AxisLoop> {
+        let mut out = Vec::new();
+        for &t in &self.tau_hat_s {
+            for &lambda in &self.torque_rate {
+                for &l_xi in &self.attitude_observer {
+                    for &l in &self.observer {
+                        out.push(AxisLoop {
+                            motor: Some((t, lambda)),
+                            attitude_observer: l_xi,
+                            observer: l,
+                            ..*base
+                        });
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Points per coordinate of [`sampled_decay`]'s grid (3: each end and the middle).
+pub const SAMPLES_PER_COORDINATE: usize = 3;
+
+/// The slowest decay rate of `l` over a grid of plants across `bx` (its 32 vertices among
+/// them): a cheap upper bound on what a certificate can prove, 1/s.
+pub fn sampled_decay(l: &AxisLoop, bx: &UncertaintyBox) -> f64 {
+    let n = SAMPLES_PER_COORDINATE;
+    let mut worst = f64::INFINITY;
+    for k in 0..n.pow(5) {
+        let s: [f64; 5] =
+            std::array::from_fn(|i| ((k / n.pow(i as u32)) % n) as f64 / (n - 1) as f64);
+        worst = worst.min(l.decay_rate(&bx.at(s)));
+    }
+    worst
+}
+
+/// What a robust synthesis found.
+#[derive(Clone, Debug)]
+pub struct Synthesis {
+    /// The certified controller.
+    pub loop_: AxisLoop,
+    /// Its certificate at rate 0 (stability on the whole box).
+    pub certificate: RobustCertificate,
+    /// Its sampled decay rate ([`sampled_decay`]), 1/s.
+    pub sampled_decay: f64,
+    /// Candidates ranked, and how many were tried with the LMIs before one certified.
+    pub ranked: usize,
+    /// Candidates the LMIs were tried on.
+    pub tried: usize,
+}
+
+/// Synthesis over a box: ranks every candidate of `grid` on `base` by its [`sampled_decay`]
+/// on `bx` and proves them best first with [`certify_box`] (at rate 0), up to `max_tries`; the
+/// first proved wins. An error says why none was.
+#[cfg(feature = "solver")]
+pub fn synthesize_box(
+    base: &AxisLoop,
+    bx: &UncertaintyBox,
+    grid: &SynthesisGrid,
+    max_tries: usize,
+) -> Result<Synthesis, crate::GainsError> {
+    let mut ranked: Vec<(AxisLoop, f64)> = grid
+        .candidates(base)
+        .into_iter()
+        .map(|l| {
+            let d = sampled_decay(&l, bx);
+            (l, d)
+        })
+        .filter(|(_, d)| *d > 0.0)
+        .collect();
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let n = ranked.len();
+    let mut last = None;
+    for (tried, (l, d)) in ranked.into_iter().take(max_tries).enumerate() {
+        match certify_box(&l, bx, 0.0) {
+            Ok(certificate) => {
+                return Ok(Synthesis {
+                    loop_: l,
+                    certificate,
+                    sampled_decay: d,
+                    ranked: n,
+                    tried: tried + 1,
+                });
+            }
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(crate::GainsError::Infeasible(match last {
+        None => format!(
+            "none of the grid's candidates is stable at every sampled plant of the box ({n} of them are)"
+        ),
+        Some(e) => format!(
+            "none of the {} best of {n} stable candidates was certified; the last: {e}",
+            max_tries.min(n)
+        ),
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -649,5 +779,53 @@ mod tests {
         let ct = AxisLoop { motor: None, ..l };
         let e = certify_box(&ct, &bx, 0.0).unwrap_err().to_string();
         assert!(e.contains("unstable"), "{e}");
+    }
+
+    #[cfg(feature = "solver")]
+    #[test]
+    fn synthesis_finds_a_motor_law_that_certifies_a_slow_motor_box_its_base_does_not() {
+        // motors of 90–120 ms, 3–8 ms late, ±5 % mass and inertia: the motor law modelling
+        // 35 ms with λ = 20/s is unstable at a corner; the synthesis must find a set the LMIs
+        // prove on the whole box, and the proof must hold where the grid sampled it
+        let bx = UncertaintyBox {
+            mass_ratio: [0.95, 1.05],
+            inertia_ratio: [0.95, 1.05],
+            rotor_constant_ratio: [1.0, 1.0],
+            motor_time_constant_s: [0.09, 0.12],
+            delay_s: [0.003, 0.008],
+        };
+        let base = AxisLoop {
+            motor: Some((0.035, 20.0)),
+            observer: 15.0,
+            attitude_observer: 5.0,
+            ..motor_loop()
+        };
+        assert!(
+            sampled_decay(&base, &bx) < 0.0,
+            "the base set must be unstable somewhere on this box"
+        );
+        assert!(certify_box(&base, &bx, 0.0).is_err());
+        let grid = SynthesisGrid::around(&base, &bx);
+        assert_eq!(grid.candidates(&base).len(), 3 * 4 * 3 * 4);
+        let s = synthesize_box(&base, &bx, &grid, 5).unwrap();
+        let (tau_hat, _) = s.loop_.motor.unwrap();
+        assert!((0.09..=0.12).contains(&tau_hat), "τ̂ = {tau_hat}");
+        assert!(
+            s.loop_.observer > 0.0 && s.loop_.attitude_observer > 0.0,
+            "observers kept"
+        );
+        assert!(s.certificate.worst_lmi_eig < 0.0);
+        // what it proves holds at plants it never sampled
+        let mut seed = 7u64;
+        for _ in 0..200 {
+            let u: [f64; 5] = std::array::from_fn(|_| {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                (seed >> 11) as f64 / (1u64 << 53) as f64
+            });
+            assert!(s.loop_.decay_rate(&bx.at(u)) > 0.0);
+        }
+        assert!(s.sampled_decay > 0.0);
     }
 }

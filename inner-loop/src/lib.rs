@@ -37,8 +37,12 @@ pub const MIN_COS_PITCH: f64 = 1e-6;
 /// A state's quaternion is used as the attitude when | ‖q‖² − 1 | is below this.
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-6;
 
+pub mod guard;
+pub mod indi;
 pub mod motor;
 
+pub use guard::{Guard, GuardParams, GuardTrip};
+pub use indi::{Indi, IndiParams};
 pub use motor::{AttitudeObserver, MotorModel};
 
 /// An attitude law a config can name (`controller.inner`).
@@ -74,6 +78,12 @@ pub const LAWS: &[InnerLawEntry] = &[
         law: AttitudeLaw::MotorLevel,
         needs_rotors: true,
     },
+    InnerLawEntry {
+        name: "indi",
+        summary: "incremental nonlinear dynamic inversion: the rotors' torque incremented from the filtered gyro's angular acceleration",
+        law: AttitudeLaw::Indi,
+        needs_rotors: true,
+    },
 ];
 
 /// The attitude law called `name`.
@@ -100,12 +110,27 @@ pub struct InnerLoop {
     motor: Option<MotorModel>,
     speeds: Option<[f64; MAX_ROTORS]>,
     observer: Option<AttitudeObserver>,
+    indi: Option<Indi>,
+    guard: Option<Guard>,
     sequence: u64,
 }
 
 /// The permutation between ξ = (ψ, θ, φ) order and body axes (x, y, z) = (φ, θ, ψ) at hover.
 fn xi_to_body_order(m: &Matrix3<f64>) -> Matrix3<f64> {
     Matrix3::from_fn(|i, j| m[(2 - i, 2 - j)])
+}
+
+/// The angle of R(ξ_d)ᵀ R(ξ), rad: how far the attitude is from its setpoint (NaN when either
+/// is not finite).
+pub fn attitude_error_angle(xi: &Vector3<f64>, xi_d: &Vector3<f64>) -> f64 {
+    let r = rotation(xi_d).transpose() * rotation(xi);
+    ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+}
+
+/// Ẇ_n = Σ_j ∂W_n/∂ξ_j ξ̇_j, the Euler-rate matrix's rate at ξ, ξ̇.
+fn euler_rate_derivative(xi: &Vector3<f64>, xi_dot: &Vector3<f64>) -> Matrix3<f64> {
+    let dw = euler_rate_matrix_partials(xi);
+    dw[0] * xi_dot[0] + dw[1] * xi_dot[1] + dw[2] * xi_dot[2]
 }
 
 /// v̂ w = v × w: the skew matrix of `v`.
@@ -143,6 +168,8 @@ impl InnerLoop {
             motor: None,
             speeds: None,
             observer: None,
+            indi: None,
+            guard: None,
             sequence: 0,
         }
     }
@@ -161,6 +188,24 @@ impl InnerLoop {
         self
     }
 
+    /// The same stage with INDI's parameters `p` (the law [`AttitudeLaw::Indi`]).
+    pub fn with_indi(mut self, p: IndiParams) -> Self {
+        self.indi = Some(Indi::new(p));
+        self
+    }
+
+    /// The same stage watched by a guard of parameters `p` ([`guard`]): it switches to
+    /// `p.fallback` when the attitude error or the rotors' saturation runs away.
+    pub fn with_guard(mut self, p: GuardParams) -> Self {
+        self.guard = Some(Guard::new(p));
+        self
+    }
+
+    /// Whether, and why, the guard has switched to its fallback law.
+    pub fn guard_trip(&self) -> Option<GuardTrip> {
+        self.guard.and_then(|g| g.tripped())
+    }
+
     /// The model's rotor speeds ω̂, rad/s, once a command has been given.
     pub fn model_speeds(&self) -> Option<[f64; MAX_ROTORS]> {
         self.speeds
@@ -169,7 +214,7 @@ impl InnerLoop {
     /// Advances the motor model over one period under command `w_c` (the zero-order hold the
     /// rotors see): ω̂ ← ω_c + (ω̂ − ω_c) e^(−h/τ̂); the first command sets it.
     fn advance_model(&mut self, w_c: &[f64; MAX_ROTORS]) {
-        let (AttitudeLaw::MotorLevel, Some(m)) = (self.law, self.motor) else {
+        let (AttitudeLaw::MotorLevel | AttitudeLaw::Indi, Some(m)) = (self.law, self.motor) else {
             return;
         };
         self.speeds = Some(match self.speeds {
@@ -202,8 +247,7 @@ impl InnerLoop {
         let (xi_d, xi_d_dot) = (Vector3::from(sp.xi_d), Vector3::from(sp.xi_d_dot));
         let rd = rotation(&xi_d);
         let wd = euler_rate_matrix(&xi_d);
-        let dw = euler_rate_matrix_partials(&xi_d);
-        let wd_dot = dw[0] * xi_d_dot[0] + dw[1] * xi_d_dot[1] + dw[2] * xi_d_dot[2];
+        let wd_dot = euler_rate_derivative(&xi_d, &xi_d_dot);
         let omega_d = wd * xi_d_dot;
         let omega_d_dot = wd * Vector3::from(sp.xi_d_ddot) + wd_dot * xi_d_dot;
         let omega = euler_rate_matrix(xi) * xi_dot;
@@ -244,6 +288,9 @@ impl InnerLoop {
         let xi = Vector3::from(state.euler);
         let xi_dot = Vector3::from(state.euler_rates);
         let mut fl = sp.header.flags;
+        if self.guard_trip().is_some() {
+            fl |= flags::GUARD_ENGAGED;
+        }
         let mut tau_tilde = self.tau_tilde(&xi, &xi_dot, sp);
         let mut force = Vector3::from(sp.force_body);
         if !(tau_tilde.iter().chain(force.iter()).all(|x| x.is_finite())) {
@@ -282,6 +329,33 @@ impl InnerLoop {
                 return (c, Some(out.xi_ddot));
             }
             fl |= flags::SINGULAR;
+        }
+        if let (AttitudeLaw::Indi, Some(indi), Some(m), Some(mixer), Some(w), true, false) = (
+            self.law,
+            &self.indi,
+            &self.motor,
+            &self.mixer,
+            &self.speeds,
+            finite_state,
+            fl & flags::INVALID_INPUT != 0,
+        ) {
+            // ν = Ω̇_d: (21)'s ξ̈ in body axes, Ω̇ = W_n ξ̈ + Ẇ_n ξ̇ (no W_n⁻¹: INDI works in
+            // the body frame)
+            let omega = euler_rate_matrix(&xi) * xi_dot;
+            let nu =
+                euler_rate_matrix(&xi) * tau_tilde + euler_rate_derivative(&xi, &xi_dot) * xi_dot;
+            if let Some(out) = indi.command(
+                mixer,
+                &self.inertia,
+                m.time_constant_s,
+                &omega,
+                w,
+                &nu,
+                &force,
+            ) {
+                let c = self.command_of(sp, fl, tau_tilde, &xi, mixer, out.speeds, out.saturated);
+                return (c, None);
+            }
         }
         let (tau, torque_body) = if finite_state && self.law == AttitudeLaw::So3 {
             // the measured attitude from the quaternion (free of the Euler singularity) when
@@ -399,10 +473,27 @@ impl InnerLoop {
     /// One cycle: evaluate, advance the motor model under the command and the sequence
     /// number.
     pub fn step(&mut self, state: &StateEstimate, sp: &AttitudeSetpoint) -> ActuatorCommand {
-        let (out, xi_ddot) = self.evaluate_full(state, sp);
+        let (mut out, xi_ddot) = self.evaluate_full(state, sp);
+        if let (AttitudeLaw::Indi, Some(indi), Some(mixer), Some(w)) =
+            (self.law, &mut self.indi, &self.mixer, &self.speeds)
+        {
+            // this cycle's rate and the model's torque, before the model moves on
+            let xi = Vector3::from(state.euler);
+            let omega = euler_rate_matrix(&xi) * Vector3::from(state.euler_rates);
+            indi.advance(&omega, &mixer.wrench(w).1);
+        }
         self.advance_model(&out.rotor_speeds);
         if let (Some(o), Some(a), Some(m)) = (&mut self.observer, xi_ddot, self.motor) {
             o.advance(&Vector3::from(state.euler_rates), &a, m.period_s);
+        }
+        if let Some(g) = &mut self.guard {
+            let error = attitude_error_angle(&Vector3::from(state.euler), &Vector3::from(sp.xi_d));
+            let saturated = out.header.flags & flags::ROTOR_SATURATED != 0;
+            if g.observe(error, saturated).is_some() {
+                // this cycle's command is the one it saw; the next flies the fallback
+                self.law = g.params.fallback;
+                out.header.flags |= flags::GUARD_ENGAGED;
+            }
         }
         self.sequence += 1;
         out
@@ -413,8 +504,12 @@ impl InnerLoop {
     pub fn number(&mut self, mut c: ActuatorCommand) -> ActuatorCommand {
         c.header.sequence = self.sequence;
         c.header.stage = StageId::InnerLoop.wire();
-        // the rotors fly it: the motor model follows what they were given
+        // the rotors fly it: the motor model follows what they were given, and INDI starts
+        // its filters again when it flies next
         self.advance_model(&c.rotor_speeds);
+        if let Some(indi) = &mut self.indi {
+            indi.reset();
+        }
         self.sequence += 1;
         c
     }
@@ -451,11 +546,78 @@ mod tests {
             AttitudeLaw::ComputedTorque,
             AttitudeLaw::So3,
             AttitudeLaw::MotorLevel,
+            AttitudeLaw::Indi,
         ] {
             let e = entry_of(law);
             assert_eq!(law_named(e.name).map(|l| l.law), Some(law));
             assert_eq!(LAWS.iter().filter(|l| l.name == e.name).count(), 1);
         }
+    }
+
+    #[test]
+    fn the_guard_switches_to_its_fallback_on_the_first_cycle_past_its_limit_and_flags_it() {
+        let p = VehicleParams::m100(RotorLayout::QuadX);
+        let mixer = Mixer::new(&p);
+        let period_s = 1e-3;
+        let mut stage = InnerLoop::new(
+            PdGains::diagonal([400.0; 3], [40.0; 3]),
+            p.inertia,
+            Some(mixer),
+        )
+        .with_law(AttitudeLaw::Indi)
+        .with_indi(IndiParams {
+            filter_hz: Some(70.0),
+            actuator_rate: Some(100.0),
+            period_s,
+        })
+        .with_motor_model(MotorModel {
+            time_constant_s: 0.12,
+            torque_rate: 5.0,
+            thrust_rate: 50.0,
+            period_s,
+        })
+        .with_guard(GuardParams {
+            max_attitude_error_rad: 10f64.to_radians(),
+            max_saturated_s: 1.0,
+            fallback: AttitudeLaw::MotorLevel,
+            period_s,
+        });
+        let sp = AttitudeSetpoint {
+            force_body: [0.0, 0.0, p.weight()],
+            ..Default::default()
+        };
+        let engaged = |c: &ActuatorCommand| c.header.flags & flags::GUARD_ENGAGED != 0;
+        // 9.9 degrees of roll off the setpoint: watched, not tripped
+        for _ in 0..5 {
+            let c = stage.step(&state([0.0, 0.0, 9.9f64.to_radians()], [0.0; 3]), &sp);
+            assert!(!engaged(&c) && stage.guard_trip().is_none());
+        }
+        assert_eq!(stage.law(), AttitudeLaw::Indi);
+        // 10.1 degrees: that cycle's command is flagged, and the fallback flies from the next
+        let c = stage.step(&state([0.0, 0.0, 10.1f64.to_radians()], [0.0; 3]), &sp);
+        assert!(engaged(&c));
+        assert!(matches!(
+            stage.guard_trip(),
+            Some(GuardTrip::AttitudeError(e)) if (e - 10.1f64.to_radians()).abs() < 1e-9
+        ));
+        assert_eq!(stage.law(), AttitudeLaw::MotorLevel);
+        // for good, even on the setpoint
+        let c = stage.step(&state([0.0; 3], [0.0; 3]), &sp);
+        assert!(engaged(&c));
+        assert_eq!(stage.law(), AttitudeLaw::MotorLevel);
+    }
+
+    #[test]
+    fn the_attitude_error_angle_is_the_rotation_between_attitude_and_setpoint() {
+        // a pure yaw of 0.3 rad, and a roll of 0.2 on a pitch of 0.1 (two rotations about
+        // different axes: not the sum)
+        let a = attitude_error_angle(&Vector3::new(0.3, 0.0, 0.0), &Vector3::zeros());
+        assert!((a - 0.3).abs() < 1e-12);
+        let (th, ph) = (0.1f64, 0.2f64);
+        let b = attitude_error_angle(&Vector3::new(0.0, th, ph), &Vector3::zeros());
+        // tr(R_y(θ) R_x(φ)) = cos θ + cos φ + cos θ cos φ
+        let truth = ((th.cos() + ph.cos() + th.cos() * ph.cos() - 1.0) / 2.0).acos();
+        assert!((b - truth).abs() < 1e-12, "{b} vs {truth}");
     }
 
     #[test]

@@ -180,6 +180,9 @@ pub mod flags {
     /// reference flown to it keeps inside the envelope and its speed limit (or it failed the
     /// outer loop's own re-check of the envelope); the reference flown is unchanged.
     pub const REFERENCE_REFUSED: u32 = 1 << 12;
+    /// The inner loop's guard saw the attitude error or the rotors' saturation run away and
+    /// switched to its conservative fallback law, which flies every command from then on.
+    pub const GUARD_ENGAGED: u32 = 1 << 13;
 }
 
 /// The plant's true state at a tick: ground truth, for the logger (and the estimator's

@@ -218,7 +218,7 @@ pub struct Bit {
 }
 
 /// Every bit of [`Header::flags`].
-pub const FLAGS: [Bit; 13] = [
+pub const FLAGS: [Bit; 14] = [
     Bit {
         name: "SINGULAR",
         value: flags::SINGULAR,
@@ -283,6 +283,11 @@ pub const FLAGS: [Bit; 13] = [
         name: "REFERENCE_REFUSED",
         value: flags::REFERENCE_REFUSED,
         doc: "outer loop: refused a reference from outside this cycle (no transfer to it keeps inside the envelope and its speed limit); the reference flown is unchanged",
+    },
+    Bit {
+        name: "GUARD_ENGAGED",
+        value: flags::GUARD_ENGAGED,
+        doc: "inner loop: its guard saw the attitude error or the rotors' saturation run away and flies its conservative fallback law from then on (`controller.guard`)",
     },
 ];
 

@@ -41,6 +41,10 @@ pub enum AttitudeLaw {
     /// obeys e⃛_ξ = −(K_vξ + λ) ë_ξ − (K_pξ + λ K_vξ) ė_ξ − λ K_pξ e_ξ exactly on a model whose
     /// motors lag by τ̂.
     MotorLevel,
+    /// Incremental nonlinear dynamic inversion (Smeur, Chu & de Croon, 2016): the torque the
+    /// rotors give now incremented by 𝓘 (ν − Ω̇), Ω̇ from the filtered gyro, ν the angular
+    /// acceleration (21) asks for; robust to inertia, centre-of-mass and rotor errors.
+    Indi,
 }
 pub use jet::{Jet, Real};
 pub use params::{RotorLayout, RotorParams, VehicleParams};
