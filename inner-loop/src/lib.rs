@@ -18,6 +18,11 @@
 //! − λ K_pξ e_ξ on the model: the poles of (21) and a third at −λ, where (21) itself assumes
 //! torque arrives at once (and is Routh-unstable behind a motor slower than K_vξ / K_pξ).
 //!
+//! With [`AttitudeLaw::Indi`] ([`indi`]) it runs incremental nonlinear dynamic inversion: the
+//! torque the rotors give now, incremented by 𝓘 (ν − Ω̇₀) with Ω̇₀ from the filtered gyro and
+//! ν the angular acceleration (21) asks for. A [`guard`] can watch any law and switch, once, to
+//! a conservative fallback when the attitude error or the rotors' saturation runs away.
+//!
 //! A config names its law from [`LAWS`] (`controller.inner`).
 
 use nalgebra::Matrix3;
