@@ -253,14 +253,19 @@ fn shards_merged_are_the_campaign_one_run_gives_byte_for_byte() {
 /// a circle and a lemniscate at 10 m/s peak with a 50° tilt limit, flown by the shipped
 /// motor-level controller; the paper's computed torque on the same vehicle turns over on the
 /// 5-m/s circle (τ_m = 100 ms is at Routh's bound K_vξ/K_pξ for (21)).
-#[test]
-fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_not_with_21() {
-    let (c, mut cfg) = shipped(1, 1);
-    let slow = Draw {
+/// The nominal vehicle with 100-ms motors: the agile cases' draw.
+fn slow_motor_vehicle() -> Draw {
+    Draw {
         rotor_time_constant_s: 0.1,
         sensor_noise_scale: 1.0,
         ..Default::default()
-    };
+    }
+}
+
+#[test]
+fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_not_with_21() {
+    let (c, mut cfg) = shipped(1, 1);
+    let slow = slow_motor_vehicle();
     let fly = |cfg: &FlightConfig, name: &str| {
         let mut f = c.flight_of(cfg, name).unwrap();
         f.simulation.duration_s = 20.0;
@@ -314,11 +319,7 @@ fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_n
 #[ignore = "prints the docs' agile table (about a minute)"]
 fn agile_table() {
     let (c, mut cfg) = shipped(1, 1);
-    let slow = Draw {
-        rotor_time_constant_s: 0.1,
-        sensor_noise_scale: 1.0,
-        ..Default::default()
-    };
+    let slow = slow_motor_vehicle();
     for (r, tilt) in [(5.0, 35.0), (10.0, 50.0)] {
         for shape in ["circle", "lemniscate"] {
             cfg.controller.max_tilt_deg = Some(tilt);

@@ -240,33 +240,28 @@ fn the_slurm_array_job_flies_the_shards_that_merge_into_the_campaign_one_run_giv
             shard.display()
         );
     }
+    // `cascade` with `args`, which must succeed
+    let run = |args: &mut Command| {
+        let out = args.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
     let merged = d.join("merged");
-    let out = Command::new(cascade)
+    run(Command::new(cascade)
         .args(["campaign", "merge"])
         .args((0..SHARDS).map(|k| results.join(k.to_string())))
         .arg("--out")
         .arg(&merged)
-        .arg("--no-plots")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .arg("--no-plots"));
     let single = d.join("single");
-    let out = Command::new(cascade)
+    run(Command::new(cascade)
         .args(["campaign", "--no-plots", "--config"])
         .arg(&campaign)
         .arg("--out")
-        .arg(&single)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .arg(&single));
     let read = |p: &Path| std::fs::read(p.join("campaign.json")).unwrap();
     assert!(
         read(&merged) == read(&single),
