@@ -221,7 +221,7 @@ fn indi_and_the_guard_are_checked_field_by_field() {
         )
     };
     for (field, bad) in [
-        ("indi.filter_hz", "indi = { filter_hz = 600.0 }"),
+        ("indi.filter_hz", "indi = { filter_hz = 500.0 }"),
         ("indi.filter_hz", "indi = { filter_hz = 0.0 }"),
         ("indi.actuator_rate", "indi = { actuator_rate = -5.0 }"),
         (

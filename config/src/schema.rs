@@ -832,6 +832,10 @@ pub struct GuardConfig {
     pub fallback: String,
 }
 
+/// The highest INDI filter cutoff, as a fraction of the control rate (below Nyquist's 0.5,
+/// where the prewarped bilinear transform diverges).
+pub const MAX_INDI_FILTER_PER_HZ: f64 = 0.4;
+
 /// `[controller.indi]`: what the `indi` attitude law filters and how it drives the rotors.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -282,16 +282,23 @@ impl FlightConfig {
             }
         }
         if let Some(i) = &c.indi {
-            let nyquist = c.rate_hz / 2.0;
+            // the bilinear transform prewarps by tan(π f_c h), which diverges at Nyquist
+            let max_filter = crate::schema::MAX_INDI_FILTER_PER_HZ * c.rate_hz;
             range(
                 "controller.indi.filter_hz",
                 i.filter_hz,
                 0.0,
-                nyquist,
+                max_filter,
                 false,
             )?;
             if let Some(r) = i.actuator_rate {
-                range("controller.indi.actuator_rate", r, 0.0, nyquist, false)?;
+                range(
+                    "controller.indi.actuator_rate",
+                    r,
+                    0.0,
+                    c.rate_hz / 2.0,
+                    false,
+                )?;
             }
         }
         if let Some(m) = &c.motor {
