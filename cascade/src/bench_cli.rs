@@ -313,15 +313,8 @@ fn sweeps(a: &BenchArgs, base: Variant) -> Result<()> {
             );
         }
     }
-    if let Some(&n) = a
-        .fanouts
-        .iter()
-        .find(|&&n| n > protocol::services::MAX_FANOUT)
-    {
-        bail!(
-            "--fanouts {n}: allowed range [0, {}]",
-            protocol::services::MAX_FANOUT
-        );
+    if let Some(&n) = a.fanouts.iter().find(|&&n| n > protocol::MAX_FANOUT) {
+        bail!("--fanouts {n}: allowed range [0, {}]", protocol::MAX_FANOUT);
     }
     if let Some(&n) = a.vehicles.iter().find(|&&n| !(1..=32).contains(&n)) {
         bail!("--vehicles {n}: allowed range [1, 32]");

@@ -6,10 +6,11 @@
 use crate::pipeline::load_config;
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
-use protocol::services::{Channel, Inbox};
+use protocol::Channel;
 use protocol::validate::{REJECT_REASONS, Reject};
 use protocol::{Heartbeat, PROTOCOL_VERSION, StageId, lifecycle};
 use runtime::clock::monotonic_ns;
+use runtime::transport::iceoryx2::Inbox;
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::{Child, Command};
@@ -492,7 +493,7 @@ fn check_request(
                 r.display()
             );
         }
-        if cfg.stages.plant.executable.is_some() {
+        if cfg.stages.of(StageId::Plant).executable.is_some() {
             bail!(
                 "--replay takes the place of plant-sim: drop `stages.plant.executable` from the config to replay {}",
                 r.display()
@@ -697,17 +698,9 @@ pub fn fly(
     mon.relay = router.clone();
     // held until this function returns, i.e. for the whole flight
     let _idle = settle(&cfg, lockstep);
-    // the bridge after the outer loop, which reads its references (protocol::topology)
-    let mut order = protocol::topology::start_order(cfg.telemetry.zenoh.is_some());
-    if cfg.pipeline.fanout > 0 {
-        // subscribed before the estimator publishes
-        order.insert(1, StageId::Fanout);
-    }
-    if cfg.pipeline.payload_bytes > 0 && !lockstep {
-        // the reader subscribed before the camera sends
-        order.insert(1, StageId::Vision);
-        order.insert(2, StageId::Camera);
-    }
+    // readers before their publishers, each optional stage where its config asks for it
+    // (protocol::stages::STAGES)
+    let order = protocol::stages::start_order(|id| cfg.adds_stage(id, lockstep));
     let mut f = Flight {
         launch: Launch {
             cfg: &cfg,

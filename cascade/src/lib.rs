@@ -1,11 +1,11 @@
-//! The `cascade` command line's library: the in-process simulator (`cascade simulate`), its
-//! flight log, summary and plots. The stages are the same objects the real-time pipeline runs;
-//! here they are called in order within one process and hand their samples over by value.
+//! The `cascade` command line's library: the stage processes (`pipeline`, the logger's live
+//! view, the inner loop's watch), the supervisor (`fly`, `fleet`, `top`) and the CLI's
+//! commands. The offline side (the simulator, summaries, the flight's files, replay, campaigns)
+//! is the `analysis` crate, re-exported here under its module names.
+
+pub use analysis::{campaign, csv, export, plot, replay, sim, summary};
 
 pub mod bench_cli;
-pub mod campaign;
-pub mod csv;
-pub mod export;
 pub mod fleet;
 pub mod fly;
 #[cfg(feature = "lmi")]
@@ -14,11 +14,7 @@ pub mod ground;
 pub mod live;
 pub mod net;
 pub mod pipeline;
-pub mod plot;
-pub mod replay;
 #[cfg(feature = "lmi")]
 pub mod robust_cli;
-pub mod sim;
-pub mod summary;
 pub mod top;
 pub mod watch;

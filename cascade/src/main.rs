@@ -216,9 +216,9 @@ enum Command {
     },
     /// Run one stage process of the pipeline (the supervisor starts these).
     Stage {
-        /// Which stage.
-        #[arg(value_enum)]
-        stage: StageArg,
+        /// Which stage (protocol::stages::STAGES).
+        #[arg(value_parser = stage_names())]
+        stage: String,
         #[command(flatten)]
         args: cascade::pipeline::StageArgs,
     },
@@ -283,21 +283,14 @@ enum GainsCommand {
     },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum StageArg {
-    PlantSim,
-    Estimator,
-    OuterLoop,
-    InnerLoop,
-    Logger,
-    /// Extra state-channel subscribers (`pipeline.fanout`), for the bench.
-    Fanout,
-    /// The bench's camera (`pipeline.payload_bytes`).
-    Camera,
-    /// The bench's vision front-end, woken by each camera frame.
-    Vision,
-    /// The Zenoh bridge (`[telemetry.zenoh]`).
-    Bridge,
+/// `cascade stage <name>`: the registry's processes, each with its line of help.
+fn stage_names() -> clap::builder::PossibleValuesParser {
+    protocol::stages::STAGES
+        .iter()
+        .filter(|s| s.start != protocol::stages::Start::Never)
+        .map(|s| clap::builder::PossibleValue::new(s.name).help(s.about))
+        .collect::<Vec<_>>()
+        .into()
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -608,17 +601,8 @@ fn run(cli: Cli) -> Result<()> {
             })
         }
         Command::Stage { stage, args } => {
-            let id = match stage {
-                StageArg::PlantSim => protocol::StageId::Plant,
-                StageArg::Estimator => protocol::StageId::Estimator,
-                StageArg::OuterLoop => protocol::StageId::OuterLoop,
-                StageArg::InnerLoop => protocol::StageId::InnerLoop,
-                StageArg::Logger => protocol::StageId::Logger,
-                StageArg::Fanout => protocol::StageId::Fanout,
-                StageArg::Camera => protocol::StageId::Camera,
-                StageArg::Vision => protocol::StageId::Vision,
-                StageArg::Bridge => protocol::StageId::Bridge,
-            };
+            let id = protocol::StageId::from_name(&stage)
+                .ok_or_else(|| anyhow::anyhow!("stage {stage}: not in the registry"))?;
             cascade::pipeline::run_stage(id, &args)
                 .map_err(|e| anyhow::anyhow!("{}: {e:#}", id.name()))
         }

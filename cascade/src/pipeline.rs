@@ -11,14 +11,15 @@ use crate::watch::InnerWatch;
 use anyhow::{Context, Result, bail};
 use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice};
 use estimator::Estimator;
+use protocol::Channel;
 use protocol::flags;
 use protocol::record::Cycle;
-use protocol::services::{Channel, Payload};
 use protocol::validate::{Checked, Gate, Limits, Reject};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, Stage, StageId,
     StateAndSetpoint, StateEstimate,
 };
+use runtime::Payload;
 use runtime::clock::Clock;
 use runtime::inject::{Fault, FaultKind, Outlet, Plain};
 use runtime::stage::{OneInput, is_evaluation, run_one_input, stamp, step_done};
@@ -153,7 +154,7 @@ pub fn run_stage_on<X: Transport>(
         StageId::OuterLoop => match crate::net::envelope(cfg) {
             // a bridge may send references: the outer loop checks for one every cycle
             Some(envelope) => {
-                let inbox = protocol::services::Inbox::open_with(
+                let inbox = runtime::transport::iceoryx2::Inbox::open_with(
                     &p.node,
                     &p.domain,
                     Channel::Reference,
@@ -199,7 +200,7 @@ pub fn run_stage_on<X: Transport>(
 /// (`REFERENCE_TAKEN` or `REFERENCE_REFUSED`): the bridge counts its answers from them.
 struct Retargeting {
     outer: outer_loop::OuterLoop,
-    inbox: protocol::services::Inbox<protocol::ReferenceCommand>,
+    inbox: runtime::transport::iceoryx2::Inbox<protocol::ReferenceCommand>,
     envelope: network::bridge::Envelope,
     taken: u64,
     refused: u64,
@@ -994,7 +995,8 @@ impl Book {
     /// Whether the flight's last cycle has its true state.
     fn saw_last(&self) -> bool {
         let slot = self.window[self.last_cycle as usize % WINDOW];
-        slot.0 == self.last_cycle && slot.1 & crate::sim::present::TRUTH != 0
+        slot.0 == self.last_cycle
+            && slot.1 & protocol::topology::present_bit(protocol::Channel::Truth) != 0
     }
 }
 
@@ -1070,11 +1072,21 @@ fn logger<X: Transport>(
     let commands: X::Rx<ActuatorCommand> =
         x.subscriber(Channel::Command, me, woken(Channel::Command))?;
     // the stages' heartbeats (over iceoryx2 whatever the data transport), polled
-    let heartbeats: protocol::services::Inbox<protocol::Heartbeat> =
-        protocol::services::Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?;
+    let heartbeats: runtime::transport::iceoryx2::Inbox<protocol::Heartbeat> =
+        runtime::transport::iceoryx2::Inbox::open_with(
+            &p.node,
+            &p.domain,
+            Channel::Heartbeat,
+            false,
+        )?;
     // the references a ground station sent that the bridge passed (iceoryx2 too), polled
-    let references: protocol::services::Inbox<protocol::ReferenceCommand> =
-        protocol::services::Inbox::open_with(&p.node, &p.domain, Channel::Reference, false)?;
+    let references: runtime::transport::iceoryx2::Inbox<protocol::ReferenceCommand> =
+        runtime::transport::iceoryx2::Inbox::open_with(
+            &p.node,
+            &p.domain,
+            Channel::Reference,
+            false,
+        )?;
     let mut book = Book::new(cfg);
     let clock = p.clock.clone();
     let flight = recorder::Flight {

@@ -10,11 +10,12 @@
 use anyhow::{Context, Result, bail};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
-use protocol::services::{Channel, Inbox};
+use protocol::Channel;
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, Header, Heartbeat, PlantSample, StageId, StateEstimate,
     flags, lifecycle,
 };
+use runtime::transport::iceoryx2::Inbox;
 use std::collections::BTreeSet;
 use std::fmt::Write;
 use std::time::{Duration, Instant};

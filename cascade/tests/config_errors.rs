@@ -10,6 +10,31 @@ fn default_text() -> String {
     .unwrap()
 }
 
+/// The default flight with the paper's attitude loop (21): without its own `inner`, observer
+/// and `[controller.motor|indi|guard]`, so a test can set those its own way.
+fn plain_default_text() -> String {
+    let mut out = String::new();
+    let mut skipping = false;
+    for line in default_text().lines() {
+        if line.starts_with('[') {
+            skipping = [
+                "[controller.motor]",
+                "[controller.indi]",
+                "[controller.guard]",
+            ]
+            .iter()
+            .any(|t| line.starts_with(t));
+        }
+        let own = line.starts_with("inner =") || line.starts_with("disturbance_observer_rad_s");
+        if !skipping && !own {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    assert!(!out.contains("\ninner =") && !out.contains("[controller.indi]"));
+    out
+}
+
 fn error_of(text: &str) -> String {
     FlightConfig::from_toml(text, "test.toml")
         .expect_err("must be refused")
@@ -159,7 +184,9 @@ fn bad_sensor_and_estimator_settings_name_the_field() {
     );
     let e = error_of(&d.replace("[sensors.fix]", "[sensors.fix]\nrate = 3"));
     assert!(e.contains("rate") && e.contains("unknown field"), "{e}");
-    let e = error_of(&d.replace("rate_hz = 1000", "rate_hz = 1000\ncontinuous = true"));
+    let e = error_of(
+        &plain_default_text().replace("rate_hz = 1000", "rate_hz = 1000\ncontinuous = true"),
+    );
     assert!(
         e.contains("estimator.kind") && e.contains("continuous"),
         "{e}"
@@ -169,7 +196,7 @@ fn bad_sensor_and_estimator_settings_name_the_field() {
 #[test]
 fn attitude_laws_are_named_from_their_registry_and_the_motor_law_checked() {
     let with = |inner: &str, motor: &str| {
-        default_text().replace(
+        plain_default_text().replace(
             "outer = \"quad_1level\"",
             &format!("outer = \"quad_1level\"\ninner = \"{inner}\"\n{motor}"),
         )
@@ -215,7 +242,7 @@ fn attitude_laws_are_named_from_their_registry_and_the_motor_law_checked() {
 #[test]
 fn indi_and_the_guard_are_checked_field_by_field() {
     let with = |inner: &str, extra: &str| {
-        default_text().replace(
+        plain_default_text().replace(
             "outer = \"quad_1level\"",
             &format!("outer = \"quad_1level\"\ninner = \"{inner}\"\n{extra}"),
         )
@@ -270,4 +297,25 @@ fn indi_and_the_guard_are_checked_field_by_field() {
         "test.toml",
     )
     .unwrap();
+}
+
+#[test]
+fn a_stages_section_the_registry_does_not_have_is_refused_by_name() {
+    let e = error_of(&format!(
+        "{}\n[stages.outerloop]\nfifo_priority = 50\n",
+        default_text()
+    ));
+    assert!(
+        e.contains("stages.outerloop") && protocol::stages::config_keys().all(|k| e.contains(k)),
+        "{e}"
+    );
+    // a registry key with a bad value is still checked field by field
+    let e = error_of(&format!(
+        "{}\n[stages.outer_loop]\nfifo_priority = 500\n",
+        default_text()
+    ));
+    assert!(
+        e.contains("stages.outer_loop.fifo_priority") && e.contains("[1, 99]"),
+        "{e}"
+    );
 }

@@ -186,7 +186,7 @@ fn state_and_references_cross_two_network_namespaces() {
     let refs = sum
         .channels
         .values()
-        .find(|c| c.topic == recorder::topic(protocol::services::Channel::Reference))
+        .find(|c| c.topic == recorder::topic(protocol::Channel::Reference))
         .expect("a reference topic");
     assert_eq!(
         counts.get(&refs.id).copied(),

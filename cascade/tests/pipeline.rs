@@ -254,10 +254,10 @@ fn ctrl_c_and_the_end_of_a_flight_leave_no_process_and_no_iceoryx2_files() {
     let (mut last_truth, mut plant_cycles) = (0, None);
     let seg = dir.join("int").join("recording-000.mcap");
     let info = recorder::read::read(&seg, |m| match m.channel {
-        Some(protocol::services::Channel::Truth) => {
+        Some(protocol::Channel::Truth) => {
             last_truth = protocol::PlantSample::from_bytes(m.data).header.cycle;
         }
-        Some(protocol::services::Channel::Heartbeat) => {
+        Some(protocol::Channel::Heartbeat) => {
             let h = protocol::Heartbeat::from_bytes(m.data);
             if h.header.stage == protocol::StageId::Plant.wire() {
                 plant_cycles = Some(h.cycles);
@@ -370,7 +370,7 @@ fn a_protocol_version_mismatch_is_refused_with_a_clear_message() {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let domain = format!("mismatch{}", std::process::id());
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let name = protocol::services::service_name(&domain, protocol::services::Channel::Sensors);
+    let name = protocol::service_name(&domain, protocol::Channel::Sensors);
     let _future = node
         .service_builder(&name.as_str().try_into().unwrap())
         .publish_subscribe::<FutureSensorSample>()

@@ -5,7 +5,7 @@
 //! true state in the file (the recorder's promise: at most 250 ms of chunk plus the logger's
 //! poll period; the bound: 0.5 s).
 
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::{Plain, PlantSample, StageId};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -367,9 +367,9 @@ fn the_recordings_channels_schemas_and_counts_match_the_flight() {
         match e.channel {
             // t = 0 … 2 s at 1 kHz: one per cycle, evaluations and nothing else
             _ if e.recorded => assert_eq!(n, 2001, "{}", e.path),
-            protocol::services::Channel::Heartbeat => assert!(n >= 5, "{n} heartbeats"),
+            protocol::Channel::Heartbeat => assert!(n >= 5, "{n} heartbeats"),
             // no bridge in this flight: no reference
-            protocol::services::Channel::Reference => assert_eq!(n, 0, "references"),
+            protocol::Channel::Reference => assert_eq!(n, 0, "references"),
             other => panic!("{other:?} is neither recorded per cycle nor known here"),
         }
     }

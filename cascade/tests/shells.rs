@@ -6,7 +6,7 @@
 
 use cascade::pipeline::{StageArgs, load_config, run_stage_on};
 use config::FlightConfig;
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::validate::Reject;
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, Header, PlantSample, SensorSample, StageId, StateEstimate,

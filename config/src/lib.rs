@@ -193,6 +193,18 @@ impl FlightConfig {
         }
     }
 
+    /// Whether this flight runs the optional stage `id` (the registry's `config` says which
+    /// setting adds it): the bench's fan-out, camera and vision (not in lock-step), the bridge.
+    pub fn adds_stage(&self, id: protocol::StageId, lockstep: bool) -> bool {
+        use protocol::StageId;
+        match id {
+            StageId::Fanout => self.pipeline.fanout > 0,
+            StageId::Camera | StageId::Vision => self.pipeline.payload_bytes > 0 && !lockstep,
+            StageId::Bridge => self.telemetry.zenoh.is_some(),
+            _ => false,
+        }
+    }
+
     /// The stages configured `remote` (their channels cross Zenoh).
     pub fn remote_stages(&self) -> Vec<protocol::StageId> {
         protocol::StageId::PROCESSES
@@ -439,16 +451,16 @@ pub struct Stages {
 
 impl StagesConfig {
     /// The process settings of stage `id` (`[stages.<name>]`).
+    /// A stage without a section of its own in the registry (the bench's fan-out) runs with
+    /// the logger's: off the control chain, like it.
     pub fn of(&self, id: protocol::StageId) -> &StageProcessConfig {
-        use protocol::StageId;
-        match id {
-            StageId::Plant => &self.plant,
-            StageId::Estimator => &self.estimator,
-            StageId::OuterLoop => &self.outer_loop,
-            StageId::InnerLoop => &self.inner_loop,
-            StageId::Bridge => &self.bridge,
-            _ => &self.logger,
-        }
+        static DEFAULT: std::sync::LazyLock<StageProcessConfig> =
+            std::sync::LazyLock::new(StageProcessConfig::default);
+        let key = match id.info().key {
+            "" => "logger",
+            k => k,
+        };
+        self.0.get(key).unwrap_or(&DEFAULT)
     }
 }
 

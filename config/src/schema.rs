@@ -664,29 +664,12 @@ pub struct StageProcessConfig {
     pub remote: bool,
 }
 
-/// `[stages]`.
+/// `[stages]`: one optional `[stages.<key>]` section per stage of the registry
+/// (`protocol::stages::STAGES`' `key`: plant, estimator, outer_loop, inner_loop, logger, bridge);
+/// a key the registry does not have is refused by name.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StagesConfig {
-    /// plant-sim (or the hardware driver in its place).
-    #[serde(default)]
-    pub plant: StageProcessConfig,
-    /// estimator.
-    #[serde(default)]
-    pub estimator: StageProcessConfig,
-    /// outer-loop.
-    #[serde(default)]
-    pub outer_loop: StageProcessConfig,
-    /// inner-loop.
-    #[serde(default)]
-    pub inner_loop: StageProcessConfig,
-    /// logger.
-    #[serde(default)]
-    pub logger: StageProcessConfig,
-    /// The Zenoh bridge (`[telemetry.zenoh]`).
-    #[serde(default)]
-    pub bridge: StageProcessConfig,
-}
+#[serde(transparent)]
+pub struct StagesConfig(pub std::collections::BTreeMap<String, StageProcessConfig>);
 
 /// Vehicle kind.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -801,8 +784,9 @@ pub struct ControllerConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance_observer_rad_s: Option<f64>,
     /// Attitude inner loop: the name of one of `inner_loop::LAWS` (`computed_torque`, `so3`,
-    /// `motor` (the computed torque through the rotors' first-order lag; rigid-body plant)).
-    /// Absent: the one the outer law flies with.
+    /// `motor` (the computed torque through the rotors' first-order lag; rigid-body plant),
+    /// `indi` (incremental, from the filtered gyro; rigid-body plant)). Absent: the one the
+    /// outer law flies with (computed torque, or `so3` for `se3`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inner: Option<String>,
     /// `[controller.motor]`: the model and the two extra gains of the `motor` attitude law

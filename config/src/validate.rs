@@ -439,13 +439,17 @@ impl FlightConfig {
             self.simulation.duration_s,
             true,
         )?;
-        for (name, st) in [
-            ("plant", &self.stages.plant),
-            ("estimator", &self.stages.estimator),
-            ("outer_loop", &self.stages.outer_loop),
-            ("inner_loop", &self.stages.inner_loop),
-            ("logger", &self.stages.logger),
-        ] {
+        for name in self.stages.0.keys() {
+            if !protocol::stages::config_keys().any(|k| k == name) {
+                let keys: Vec<&str> = protocol::stages::config_keys().collect();
+                return Err(ConfigError::invalid(
+                    format!("stages.{name}"),
+                    "a section",
+                    format!("no such stage (allowed: {})", keys.join(", ")),
+                ));
+            }
+        }
+        for (name, st) in &self.stages.0 {
             if let Some(p) = st.fifo_priority
                 && !(1..=99).contains(&p)
             {
@@ -551,10 +555,10 @@ impl FlightConfig {
 
     fn validate_pipeline_and_failsafe(&self) -> R {
         let pl = &self.pipeline;
-        for (name, sc) in [
-            ("logger", &self.stages.logger),
-            ("bridge", &self.stages.bridge),
-        ] {
+        for name in ["logger", "bridge"] {
+            let sc = self
+                .stages
+                .of(protocol::StageId::from_name(name).unwrap_or_default());
             if sc.remote {
                 return Err(ConfigError::invalid(
                     format!("stages.{name}.remote"),
@@ -593,11 +597,11 @@ impl FlightConfig {
             100.0,
             false,
         )?;
-        if pl.fanout > protocol::services::MAX_FANOUT {
+        if pl.fanout > protocol::MAX_FANOUT {
             return Err(ConfigError::invalid(
                 "pipeline.fanout",
                 pl.fanout,
-                format!("allowed range [0, {}]", protocol::services::MAX_FANOUT),
+                format!("allowed range [0, {}]", protocol::MAX_FANOUT),
             ));
         }
         let frame =

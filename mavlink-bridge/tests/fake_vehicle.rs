@@ -14,7 +14,7 @@ use mavlink::common::{
     PARAM_VALUE_DATA, TIMESYNC_DATA,
 };
 use mavlink_bridge::messages;
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::{AttitudeSetpoint, Header, PlantSample, StageId, flags};
 use runtime::transport::{Iceoryx2, Publish, Subscribe, Transport, Wake};
 use std::net::UdpSocket;

@@ -17,11 +17,12 @@
 use crate::codec::{REFUSALS, Refusal, decode, type_name};
 use crate::link::{Link, Mode};
 use crate::{NetError, zerr};
-use protocol::services::{Channel, Inbox, Outbox};
+use protocol::Channel;
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, Heartbeat, Plain, PlantSample, ReferenceCommand, Sample,
     SensorSample, StageId, StateEstimate, flags, lifecycle,
 };
+use runtime::transport::iceoryx2::{Inbox, Outbox};
 use runtime::{Exit, Flow, RuntimeError, StageProcess};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -304,13 +305,13 @@ impl Book {
 }
 
 /// A shared-memory reader of one channel, publishing to Zenoh.
-struct Tap<T: protocol::services::Payload> {
+struct Tap<T: runtime::Payload> {
     channel: Channel,
     inbox: Inbox<T>,
     publisher: Option<zenoh::pubsub::Publisher<'static>>,
 }
 
-impl<T: protocol::services::Payload + Plain + Sample> Tap<T> {
+impl<T: runtime::Payload + Plain + Sample> Tap<T> {
     fn open(
         p: &StageProcess,
         session: &zenoh::Session,

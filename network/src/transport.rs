@@ -15,7 +15,8 @@
 use crate::codec::{Refusal, is_plain_type, type_name};
 use crate::link::{Link, Mode};
 use crate::{NetError, zerr};
-use protocol::services::{Channel, Payload};
+use protocol::Channel;
+use runtime::Payload;
 use runtime::RuntimeError;
 use runtime::transport::{Publish, Subscribe, Transport};
 use std::cell::Cell;

@@ -416,6 +416,7 @@ impl OuterLoop {
             let e = Vector3::from(out.position_error);
             if let Some(last) = i.last_t
                 && out.header.flags & held == 0
+                && state.header.flags & flags::STALE_INPUT == 0
                 && t > last
                 && e.iter().all(|x| x.is_finite())
             {
@@ -429,7 +430,15 @@ impl OuterLoop {
         }
         if let Some(o) = &mut self.observer {
             let k = Kinematic::from(state);
-            if k.is_finite() && state.header.t.is_finite() {
+            if state.header.flags & flags::STALE_INPUT != 0 {
+                // an estimate flagged stale (a filter started again and not yet settled, or
+                // one held over a gap) jumps, and the vehicle meanwhile flies a hold, not this
+                // stage's commands: the observer would take both for a disturbance. It keeps
+                // what it knew (d̂), drops the rate it cannot extrapolate over the gap, and
+                // starts again from the first trusted velocity.
+                o.d_hat_rate = Vector3::zeros();
+                o.last_t = None;
+            } else if k.is_finite() && state.header.t.is_finite() {
                 let t = state.header.t;
                 let l = o.bandwidth;
                 match o.last_t {
@@ -723,6 +732,46 @@ mod tests {
         let residual = (s * s * (s + 3.0 * l) / cube).norm() * a;
         assert!((d - o.d_hat.x).abs() < residual + 2e-3 * a);
         assert!(residual < 0.3 * (s / (s + l)).norm() * a);
+    }
+
+    #[test]
+    fn a_stale_estimate_moves_neither_the_observer_nor_the_integral() {
+        let mut stage = hover_stage(CommandLimits::default())
+            .with_observer(10.0)
+            .with_integral(nalgebra::Matrix3::identity());
+        let mut state = at([0.0, 0.0, 1.0]);
+        let dt = 1e-3;
+        // a steady disturbance: the velocity ramps at 0.5 m/s² the model does not explain
+        for i in 0..=2000 {
+            state.header.t = i as f64 * dt;
+            state.velocity[0] = 0.5 * state.header.t;
+            stage.step(&state);
+        }
+        let known = *stage.observer().unwrap();
+        // (what the model's own command explains is not in it: d̂ is less than the 0.5)
+        assert!(known.d_hat.x > 0.2, "d̂ {}", known.d_hat.x);
+        let z = stage.integral.unwrap().z;
+        // a restarted filter's first estimates: 3 m/s off, flagged stale
+        state.header.flags = flags::STALE_INPUT;
+        for i in 2001..=2100 {
+            state.header.t = i as f64 * dt;
+            state.velocity[0] = 3.0;
+            stage.step(&state);
+        }
+        let o = *stage.observer().unwrap();
+        assert_eq!(o.d_hat, known.d_hat);
+        assert_eq!(o.d_hat_rate, Vector3::zeros());
+        assert_eq!(stage.integral.unwrap().z, z);
+        // settled again: the observer starts from that velocity, no step in d̂
+        state.header.flags = 0;
+        state.header.t += dt;
+        stage.step(&state);
+        assert_eq!(stage.observer().unwrap().d_hat, known.d_hat);
+        state.header.t += dt;
+        state.velocity[0] += 0.5 * dt;
+        stage.step(&state);
+        let after = stage.observer().unwrap().d_hat.x;
+        assert!((after - known.d_hat.x).abs() < 0.01, "d̂ {after}");
     }
 
     #[test]

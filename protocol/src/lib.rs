@@ -1,6 +1,8 @@
 //! The wire contract between the cascade stages.
 //!
-//! Every sample is a plain `#[repr(C)]`, `Copy`, [`ZeroCopySend`] struct of fixed size, so the
+//! Every sample is a plain `#[repr(C)]`, `Copy` struct of fixed size (iceoryx2's `ZeroCopySend`
+//! with the `iceoryx2` feature, which the runtime turns on: the contract itself links no
+//! transport), so the
 //! in-process simulator hands them over by value and the real-time pipeline hands the very same
 //! bytes over iceoryx2 shared memory. Each type carries an explicit, versioned `type_name`
 //! (iceoryx2 checks only name, size and alignment): bump [`PROTOCOL_VERSION`] and the names
@@ -12,16 +14,52 @@
 //! inner-loop → ActuatorCommand → plant-sim`. The plant's ground truth ([`PlantSample`]) goes to
 //! the logger only (and to the estimator in its ground-truth mode).
 
+#[cfg(feature = "iceoryx2")]
 use iceoryx2::prelude::ZeroCopySend;
 
+pub use channel::{Channel, MAX_FANOUT, Qos, service_name};
+
+pub mod channel;
 pub mod record;
 pub mod schema;
-pub mod services;
+pub mod stages;
 pub mod topology;
 pub mod validate;
 
 /// Version of the wire contract; part of every `type_name`.
 pub const PROTOCOL_VERSION: u32 = 5;
+
+/// A sample type of the contract, with its versioned wire name (iceoryx2's `type_name` of the
+/// same type, checked equal in the tests).
+pub trait WireType: Copy + 'static {
+    /// `cascade.<Type>.v<PROTOCOL_VERSION>`.
+    const TYPE_NAME: &'static str;
+}
+
+impl WireType for Header {
+    const TYPE_NAME: &'static str = "cascade.Header.v5";
+}
+impl WireType for PlantSample {
+    const TYPE_NAME: &'static str = "cascade.PlantSample.v5";
+}
+impl WireType for SensorSample {
+    const TYPE_NAME: &'static str = "cascade.SensorSample.v5";
+}
+impl WireType for StateEstimate {
+    const TYPE_NAME: &'static str = "cascade.StateEstimate.v5";
+}
+impl WireType for AttitudeSetpoint {
+    const TYPE_NAME: &'static str = "cascade.AttitudeSetpoint.v5";
+}
+impl WireType for ActuatorCommand {
+    const TYPE_NAME: &'static str = "cascade.ActuatorCommand.v5";
+}
+impl WireType for ReferenceCommand {
+    const TYPE_NAME: &'static str = "cascade.ReferenceCommand.v5";
+}
+impl WireType for Heartbeat {
+    const TYPE_NAME: &'static str = "cascade.Heartbeat.v5";
+}
 
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
@@ -60,63 +98,20 @@ impl StageId {
     /// All stages that publish heartbeats, in start order of the supervisor.
     pub const PROCESSES: [StageId; 5] = topology::PROCESSES;
 
-    /// Position in the data flow of a cycle (plant 0 … inner loop 3); `None` off the cycle.
-    pub fn chain_index(self) -> Option<usize> {
-        match self {
-            StageId::Plant => Some(0),
-            StageId::Estimator => Some(1),
-            StageId::OuterLoop => Some(2),
-            StageId::InnerLoop => Some(3),
-            _ => None,
-        }
-    }
-
     /// The wire value.
     pub const fn wire(self) -> u32 {
         self as u32
-    }
-
-    /// From the wire value.
-    pub fn from_wire(v: u32) -> Option<StageId> {
-        [
-            StageId::Unknown,
-            StageId::Plant,
-            StageId::Estimator,
-            StageId::OuterLoop,
-            StageId::InnerLoop,
-            StageId::Logger,
-            StageId::Supervisor,
-            StageId::Fanout,
-            StageId::Camera,
-            StageId::Vision,
-            StageId::Bridge,
-        ]
-        .into_iter()
-        .find(|s| s.wire() == v)
-    }
-
-    /// Process name.
-    pub fn name(self) -> &'static str {
-        match self {
-            StageId::Unknown => "unknown",
-            StageId::Plant => "plant-sim",
-            StageId::Estimator => "estimator",
-            StageId::OuterLoop => "outer-loop",
-            StageId::InnerLoop => "inner-loop",
-            StageId::Logger => "logger",
-            StageId::Supervisor => "supervisor",
-            StageId::Fanout => "fanout",
-            StageId::Camera => "camera",
-            StageId::Vision => "vision",
-            StageId::Bridge => "bridge",
-        }
     }
 }
 
 /// Header carried by every sample.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Header.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.Header.v5")
+)]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
     pub sequence: u64,
@@ -188,8 +183,12 @@ pub mod flags {
 /// The plant's true state at a tick: ground truth, for the logger (and the estimator's
 /// ground-truth mode), never what a controller should fly on.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.PlantSample.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.PlantSample.v5")
+)]
 pub struct PlantSample {
     /// Header.
     pub header: Header,
@@ -227,8 +226,12 @@ pub mod sensor {
 /// fix when one arrives — measured earlier, at `fix_cycle`, and delivered after its latency —
 /// and the magnetometer at its rate. This is the estimator's input.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.SensorSample.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.SensorSample.v5")
+)]
 pub struct SensorSample {
     /// Header.
     pub header: Header,
@@ -268,8 +271,12 @@ pub const ERROR_STATES: usize = 15;
 
 /// The estimator's output: what the controllers fly on.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.StateEstimate.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.StateEstimate.v5")
+)]
 pub struct StateEstimate {
     /// Header.
     pub header: Header,
@@ -294,8 +301,12 @@ pub struct StateEstimate {
 
 /// The outer loop's output: the attitude the inner loop must track and the translational input.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.AttitudeSetpoint.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.AttitudeSetpoint.v5")
+)]
 pub struct AttitudeSetpoint {
     /// Header.
     pub header: Header,
@@ -317,8 +328,12 @@ pub struct AttitudeSetpoint {
 
 /// The inner loop's output: what the actuators must do.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.ActuatorCommand.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.ActuatorCommand.v5")
+)]
 pub struct ActuatorCommand {
     /// Header.
     pub header: Header,
@@ -340,8 +355,12 @@ pub struct ActuatorCommand {
 /// `speed_m_s`, facing `yaw`. The bridge checks it against the flight envelope
 /// (`[telemetry.zenoh.envelope]`) before it reaches the outer loop, which checks it again.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.ReferenceCommand.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.ReferenceCommand.v5")
+)]
 pub struct ReferenceCommand {
     /// Header (`sequence` counts the sender's references; `t` is ignored: the outer loop
     /// starts the transfer at the cycle it takes the reference in).
@@ -375,8 +394,12 @@ pub mod lifecycle {
 
 /// Liveness and statistics of a stage process, published at start, periodically and at exit.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("cascade.Heartbeat.v5")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.Heartbeat.v5")
+)]
 pub struct Heartbeat {
     /// Header (`stage` says who).
     pub header: Header,

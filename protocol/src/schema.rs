@@ -5,9 +5,8 @@
 
 use crate::{
     ActuatorCommand, AttitudeSetpoint, Header, Heartbeat, PlantSample, ReferenceCommand,
-    SensorSample, StateEstimate, flags, sensor,
+    SensorSample, StateEstimate, WireType, flags, sensor,
 };
-use iceoryx2::prelude::ZeroCopySend;
 use std::fmt::Write;
 
 /// One field of a sample type.
@@ -58,7 +57,7 @@ macro_rules! fields {
 pub struct TypeDoc {
     /// Rust name.
     pub name: &'static str,
-    /// iceoryx2 type name (carries the protocol version).
+    /// Wire type name (iceoryx2's `type_name`; carries the protocol version).
     pub type_name: &'static str,
     /// `size_of`, bytes.
     pub size: usize,
@@ -70,15 +69,10 @@ pub struct TypeDoc {
     pub fields: Vec<Field>,
 }
 
-fn type_doc<T: ZeroCopySend>(
-    name: &'static str,
-    about: &'static str,
-    fields: Vec<Field>,
-) -> TypeDoc {
+fn type_doc<T: WireType>(name: &'static str, about: &'static str, fields: Vec<Field>) -> TypeDoc {
     TypeDoc {
         name,
-        // SAFETY: reading the name has no precondition (the contract binds implementors)
-        type_name: unsafe { <T as ZeroCopySend>::type_name() },
+        type_name: T::TYPE_NAME,
         size: size_of::<T>(),
         align: align_of::<T>(),
         about,
@@ -86,10 +80,18 @@ fn type_doc<T: ZeroCopySend>(
     }
 }
 
+/// `Header.stage`'s meaning from the stage registry, so a new stage needs no doc edit here.
+fn with_stage_doc(mut t: TypeDoc) -> TypeDoc {
+    for f in t.fields.iter_mut().filter(|f| f.name == "stage") {
+        f.doc = crate::stages::wire_values_doc();
+    }
+    t
+}
+
 /// Every type on the wire.
 pub fn types() -> Vec<TypeDoc> {
     vec![
-        type_doc::<Header>(
+        with_stage_doc(type_doc::<Header>(
             "Header",
             "First field of every sample.",
             fields!(Header {
@@ -100,10 +102,10 @@ pub fn types() -> Vec<TypeDoc> {
                 source_time_ns: "ns", "CLOCK_MONOTONIC of the plant sample this one derives from (end-to-end latency)";
                 scheduled_time_ns: "ns", "when the producer should have started the cycle (tick deadline, or the input's publish time)";
                 wake_time_ns: "ns", "when the producer started the cycle";
-                stage: "", "producer, `StageId` wire value (1 plant-sim, 2 estimator, 3 outer-loop, 4 inner-loop, 5 logger, 6 supervisor)";
+                stage: "", "(from the stage registry)";
                 flags: "", "status bits, see the flags table";
             }),
-        ),
+        )),
         type_doc::<PlantSample>(
             "PlantSample",
             "The plant's true state at tick k: ground truth for the logger (and the estimator's ground-truth mode).",

@@ -6,7 +6,7 @@
 //! sample type and the stage that publishes it).
 
 use crate::StageId;
-use crate::services::{Channel, Qos};
+use crate::{Channel, Qos};
 
 /// How a reader takes a channel's samples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -250,26 +250,10 @@ pub fn woken(channel: Channel, stage: StageId, lockstep: bool) -> bool {
         })
 }
 
-/// The stage processes of a flight in the supervisor's start order: the readers before their
-/// publishers, so no sample of a cycle finds its reader missing — the logger, then up the data
-/// flow from the inner loop to the plant, whose first tick starts the flight.
+/// The stage processes every flight starts, in the supervisor's start order (the registry's
+/// `Always` stages, [`crate::stages::STAGES`]): the logger, then up the data flow from the
+/// inner loop to the plant, whose first tick starts the flight.
 pub const PROCESSES: [StageId; 5] = [Logger, InnerLoop, OuterLoop, Estimator, Plant];
-
-/// Where the bridge (`[telemetry.zenoh]`) joins [`PROCESSES`]: just before this stage. After the
-/// outer loop, the reader of the references it publishes; before the estimator, so it reads
-/// every state from the first (like the logger it only polls: nothing is published before the
-/// plant's first tick).
-pub const BRIDGE_STARTS_BEFORE: StageId = Estimator;
-
-/// [`PROCESSES`] with the bridge in its place, when the flight has one.
-pub fn start_order(bridge: bool) -> Vec<StageId> {
-    let mut order = PROCESSES.to_vec();
-    if bridge {
-        let at = order.iter().position(|&s| s == BRIDGE_STARTS_BEFORE);
-        order.insert(at.unwrap_or(order.len()), Bridge);
-    }
-    order
-}
 
 #[cfg(test)]
 mod tests {
@@ -303,7 +287,8 @@ mod tests {
 
     #[test]
     fn every_process_starts_after_the_readers_of_what_it_publishes() {
-        let order = start_order(true);
+        assert_eq!(crate::stages::start_order(|_| false), PROCESSES);
+        let order = crate::stages::start_order(|_| true);
         let at = |s: StageId| order.iter().position(|&x| x == s);
         for e in &GRAPH {
             // the plant reads the commands but is the flight's clock: it starts last

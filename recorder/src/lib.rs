@@ -27,7 +27,7 @@ pub mod read;
 pub mod ros1;
 
 use mcap::records::{MessageHeader, Metadata};
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::topology::GRAPH;
 use protocol::{AttitudeSetpoint, Plain, PlantSample, Sample};
 use std::collections::BTreeMap;

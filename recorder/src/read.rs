@@ -4,7 +4,7 @@
 
 use crate::{META_END, META_START, SEGMENT_PREFIX};
 use mcap::records::Record;
-use protocol::services::Channel;
+use protocol::Channel;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 

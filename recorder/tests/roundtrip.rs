@@ -1,7 +1,7 @@
 //! The recorder against the `mcap` crate's reader: what goes in comes out bit for bit, a file
 //! copied while it is being written (what a `kill -9` leaves) reads up to its last flush.
 
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::{ActuatorCommand, Header, Plain, PlantSample};
 use recorder::{FLUSH_NS, Flight, Recorder, read};
 use std::collections::BTreeMap;

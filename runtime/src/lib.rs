@@ -18,13 +18,20 @@ pub mod stage;
 pub mod transport;
 
 use iceoryx2::prelude::*;
-use protocol::services::{Channel, Outbox, ServiceError};
+use protocol::Channel;
 use protocol::validate::{Checked, Gate, Limits, REJECT_REASONS};
 use protocol::{Header, Heartbeat, PROTOCOL_VERSION, Sample, StageId, lifecycle};
 use std::time::Duration;
+use transport::iceoryx2::{Outbox, ServiceError};
 use transport::{Subscribe, WaitPolicy};
 
 pub use process::ProcessOptions;
+
+/// What can travel over a channel: a plain `Copy` sample iceoryx2 can place in shared memory
+/// (the contract's types derive [`ZeroCopySend`] with `protocol`'s `iceoryx2` feature, which
+/// this crate turns on).
+pub trait Payload: ZeroCopySend + core::fmt::Debug + Copy + 'static {}
+impl<T: ZeroCopySend + core::fmt::Debug + Copy + 'static> Payload for T {}
 
 /// Arguments every stage process takes, from the supervisor (a replacement executable — a
 /// driver — gets the same, followed by its own `args` from the config).

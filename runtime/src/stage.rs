@@ -8,11 +8,12 @@
 //! and ends on the flight's last cycle or a signal. The built-in estimator and outer loop run
 //! on it, and so does the driver template.
 
+use crate::Payload;
 use crate::clock::Clock;
 use crate::inject::{Fault, Outlet, Plain};
 use crate::transport::{Publish, Transport, WaitPolicy};
 use crate::{Exit, Flow, RuntimeError, StageProcess, Stats};
-use protocol::services::{Channel, Payload};
+use protocol::Channel;
 use protocol::validate::{Checked, Gate, Limits};
 use protocol::{Sample, Stage, flags};
 

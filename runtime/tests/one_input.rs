@@ -2,7 +2,7 @@
 //! its rules checked to the cycle — validation, lock-step evaluations, sequence gaps,
 //! STALE_INPUT after missing cycles or on a stale input, the end at the last cycle.
 
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::validate::{Limits, Reject};
 use protocol::{PlantSample, Stage, StageId, StateEstimate, flags};
 use runtime::stage::{OneInput, run_one_input};

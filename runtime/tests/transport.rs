@@ -1,7 +1,7 @@
 //! The socket and iceoryx2 transports carry samples in order, wake a waiting subscriber, count
 //! what a full queue loses, and refuse datagrams of another type.
 
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::{Header, PlantSample, StateEstimate};
 use runtime::transport::{Iceoryx2, Publish, SocketKind, Sockets, Subscribe, Transport, Wake};
 use std::time::{Duration, Instant};

@@ -23,7 +23,7 @@
 use anyhow::Result;
 use cascade::pipeline::{StageArgs, load_config, wait_policy};
 use clap::Parser;
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::{PlantSample, Stage, StageId, StateEstimate};
 use runtime::stage::{OneInput, run_one_input};
 use runtime::transport::Iceoryx2;

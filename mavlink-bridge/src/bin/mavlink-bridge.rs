@@ -36,7 +36,7 @@ use mavlink_bridge::setpoint::{
 };
 use mavlink_bridge::timesync::TimeSync;
 use nalgebra::Vector3;
-use protocol::services::Channel;
+use protocol::Channel;
 use protocol::validate::Gate;
 use protocol::{AttitudeSetpoint, PlantSample, SensorSample, StageId, flags, lifecycle};
 use runtime::clock::monotonic_ns;

@@ -10,7 +10,7 @@
 //! consistency on both sides, the Dekker pattern).
 
 use crate::RuntimeError;
-use protocol::services::Channel;
+use protocol::Channel;
 use std::fs::OpenOptions;
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::OpenOptionsExt;

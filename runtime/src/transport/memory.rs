@@ -7,9 +7,10 @@
 //! included — runs to the nanosecond, deterministically and with no sleep.
 
 use super::{Publish, Subscribe, Transport};
+use crate::Payload;
 use crate::RuntimeError;
 use crate::clock::Clock;
-use protocol::services::{Channel, Payload};
+use protocol::Channel;
 use std::any::Any;
 use std::cell::RefCell;
 use std::collections::VecDeque;

@@ -16,8 +16,9 @@ pub mod memory;
 pub mod shared;
 pub mod socket;
 
+use crate::Payload;
 use crate::RuntimeError;
-use protocol::services::{Channel, Payload};
+use protocol::Channel;
 use std::time::Duration;
 
 pub use self::iceoryx2::{Iceoryx2, Wake};

@@ -7,8 +7,9 @@
 //! not.
 
 use super::{Publish, Subscribe, Transport};
+use crate::Payload;
 use crate::RuntimeError;
-use protocol::services::{Channel, Payload};
+use protocol::Channel;
 use std::any::Any;
 use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};

@@ -9,8 +9,9 @@
 //! access after start, and only until every consumer is found.
 
 use super::{Publish, Subscribe, Transport, poll_readable};
+use crate::Payload;
 use crate::RuntimeError;
-use protocol::services::{Channel, MAX_FANOUT, Payload};
+use protocol::{Channel, MAX_FANOUT};
 use std::io::{ErrorKind, Read};
 use std::marker::PhantomData;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};

@@ -3,15 +3,16 @@
 //! files `cascade simulate` writes. The supervisor runs it at the end of every flight; after a
 //! crash (a killed logger or supervisor) it reads whatever the recording's segments hold.
 
-use crate::pipeline::CHANNELS;
+/// The recorded channels (protocol::topology::RECORDED).
+const CHANNELS: usize = protocol::topology::RECORDED_COUNT;
 use crate::sim::{FlightLog, Record};
 use crate::summary::{FailsafeAccumulator, Percentiles, Summarizer};
 use anyhow::{Context, Result, bail};
 use bench::timing::{CycleTiming, StageTimes};
 use config::{EstimatorKind, FlightConfig};
 use hdrhistogram::Histogram;
+use protocol::Channel;
 use protocol::record::Cycle;
-use protocol::services::Channel;
 use protocol::validate::{Checked, Limits};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, Plain, PlantSample, SensorSample, StateEstimate,

@@ -1,10 +1,11 @@
-//! Service names and the one place that builds every service, so all processes agree on the
-//! QoS (iceoryx2 fixes it when a service is created).
+//! The one place that builds every iceoryx2 service, so all processes agree on the QoS
+//! (iceoryx2 fixes it when a service is created; the contract's [`Channel::qos`] says which).
 //!
 //! Every service lives under `cascade/<domain>/`, so several pipelines (and parallel tests) run
 //! side by side. A pub-sub service and its event service share the name: the publisher notifies
 //! after each sample and the subscriber's WaitSet wakes on it.
 
+use crate::Payload;
 use core::fmt::Debug;
 use core::mem::MaybeUninit;
 use iceoryx2::node::Node;
@@ -13,73 +14,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-
-/// What can travel over a channel.
-pub trait Payload: ZeroCopySend + Debug + Copy + 'static {}
-impl<T: ZeroCopySend + Debug + Copy + 'static> Payload for T {}
-
-/// The channels of the cascade (their wiring: [`crate::topology::GRAPH`], in this order).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Channel {
-    /// plant-sim → logger (and the estimator in ground-truth mode): [`crate::PlantSample`].
-    Truth = 0,
-    /// plant-sim → estimator, logger: [`crate::SensorSample`].
-    Sensors = 1,
-    /// estimator → outer-loop, inner-loop, logger: [`crate::StateEstimate`].
-    State = 2,
-    /// outer-loop → inner-loop, logger: [`crate::AttitudeSetpoint`].
-    Setpoint = 3,
-    /// inner-loop → plant-sim, logger: [`crate::ActuatorCommand`].
-    Command = 4,
-    /// every stage → supervisor: [`crate::Heartbeat`].
-    Heartbeat = 5,
-    /// bridge → outer-loop: [`crate::ReferenceCommand`] (sporadic, always on iceoryx2).
-    Reference = 6,
-}
-
-/// QoS of a channel.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Qos {
-    /// Publishers (1: a second instance of a stage is refused).
-    pub max_publishers: usize,
-    /// Subscribers (the pipeline's own, plus room for monitors and the bench's fan-out).
-    pub max_subscribers: usize,
-    /// Samples a subscriber may hold before the oldest is overwritten (never blocks the
-    /// publisher; losses show as sequence gaps).
-    pub buffer: usize,
-    /// Nodes that may open the service.
-    pub max_nodes: usize,
-}
-
-impl Channel {
-    /// Path below the domain.
-    pub fn path(self) -> &'static str {
-        crate::topology::edge(self).path
-    }
-
-    /// The stages that read the channel in a flight, in delivery order: the readers that poll
-    /// first, the one the channel wakes last (socket transports address them by these names
-    /// and send in this order).
-    pub fn consumers(self) -> impl DoubleEndedIterator<Item = &'static str> + ExactSizeIterator {
-        crate::topology::edge(self)
-            .readers
-            .iter()
-            .map(|r| r.stage.name())
-    }
-
-    /// The channel's QoS: the same in every process.
-    pub fn qos(self) -> Qos {
-        crate::topology::edge(self).qos
-    }
-}
-
-/// `cascade/<domain>/<channel>`.
-pub fn service_name(domain: &str, channel: Channel) -> String {
-    format!("cascade/{domain}/{}", channel.path())
-}
-
-/// Extra subscribers the bench may add to the state channel (fan-out), named `fanout-<i>`.
-pub const MAX_FANOUT: usize = 8;
+use protocol::{Channel, service_name};
 
 /// Opening a service failed; the message says why in the user's terms.
 #[derive(Debug)]
@@ -100,7 +35,7 @@ fn err(what: &str, name: &str, e: impl Debug) -> ServiceError {
     {
         format!(
             " — the service carries another sample type: protocol version mismatch (this build speaks cascade v{})",
-            crate::PROTOCOL_VERSION
+            protocol::PROTOCOL_VERSION
         )
     } else if detail.contains("ExceedsMaxSupportedPublishers")
         || detail.contains("ExceedsMaxNumberOfPublishers")
@@ -119,7 +54,7 @@ type Services<T> = (
 );
 
 /// Opens (or creates) the pub-sub and event services of `channel` with its QoS.
-fn open<T: ZeroCopySend + Debug + Copy + 'static>(
+fn open<T: Payload>(
     node: &Node<ipc::Service>,
     domain: &str,
     channel: Channel,
@@ -156,7 +91,7 @@ fn open<T: ZeroCopySend + Debug + Copy + 'static>(
 type Loan<T> = iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, MaybeUninit<T>, ()>;
 
 /// A publisher that wakes its subscribers.
-pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
+pub struct Outbox<T: Payload> {
     publisher: Publisher<ipc::Service, T, ()>,
     /// The sample the next send writes, loaned right after the previous send: the loan (which
     /// also reclaims the chunks subscribers returned, and allocates iceoryx2's per-sample state)
@@ -166,7 +101,7 @@ pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
     notifier: Option<Notifier<ipc::Service>>,
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
+impl<T: Payload> Outbox<T> {
     /// Opens `channel` for publishing, notifying its listeners after each sample.
     pub fn open(
         node: &Node<ipc::Service>,
@@ -235,14 +170,14 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
 }
 
 /// A subscriber, with the listener that wakes it if it is a triggering input.
-pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static> {
+pub struct Inbox<T: Payload> {
     subscriber: Subscriber<ipc::Service, T, ()>,
     /// The listener to wait on; `None` for a polled input (publishers then never spend a
     /// wake-up on it: only the input that triggers a stage is notified).
     pub listener: Option<Listener<ipc::Service>>,
 }
 
-impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
+impl<T: Payload> Inbox<T> {
     /// Opens `channel` for receiving, with a listener to wait on.
     pub fn open(
         node: &Node<ipc::Service>,

@@ -31,7 +31,7 @@ pub struct Record {
 
 /// Bits of [`Record::present`].
 pub mod present {
-    use protocol::services::Channel;
+    use protocol::Channel;
     use protocol::topology::present_bit;
     /// The true state.
     pub const TRUTH: u8 = present_bit(Channel::Truth);

@@ -407,8 +407,12 @@ impl CampaignFile {
         let mut f = cfg.clone();
         let mut parts = name.split('+');
         f.controller.outer = parts.next().unwrap_or_default().to_string();
+        // a row is its name: the flight's own additions (the default's INDI, observer and
+        // guard) are taken off, and only the named ones put back
         f.gains.position.ki = None;
         f.controller.disturbance_observer_rad_s = None;
+        f.controller.inner = None;
+        f.controller.guard = None;
         for addition in parts {
             match addition {
                 "motor" => {

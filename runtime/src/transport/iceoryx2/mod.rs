@@ -13,9 +13,13 @@
 
 use super::bell::Bell;
 use super::{Publish, Subscribe, Transport, poll_readable};
+use crate::Payload;
 use crate::RuntimeError;
 use iceoryx2::prelude::*;
-use protocol::services::{Channel, Inbox, Outbox, Payload};
+use protocol::Channel;
+
+mod services;
+pub use services::{Inbox, Outbox, ServiceError};
 use std::rc::Rc;
 use std::time::Duration;
 
