@@ -1,20 +1,14 @@
-//! The `cascade` command line's library: the stage processes (`pipeline`, the logger's live
-//! view, the inner loop's watch), the supervisor (`fly`, `fleet`, `top`) and the CLI's
-//! commands. The offline side (the simulator, summaries, the flight's files, replay, campaigns)
-//! is the `analysis` crate, re-exported here under its module names.
+//! The `cascade` command line's library: the CLI's own commands (bench, gains). The stage
+//! processes (`stages`), the supervisor (`supervisor`) and the offline side (`analysis`: the
+//! simulator, summaries, the flight's files, replay, campaigns) are their own crates,
+//! re-exported here under their module names.
 
 pub use analysis::{campaign, csv, export, plot, replay, sim, summary};
+pub use stages::{live, net, pipeline, watch};
+pub use supervisor::{fleet, fly, ground, top};
 
 pub mod bench_cli;
-pub mod fleet;
-pub mod fly;
 #[cfg(feature = "lmi")]
 pub mod gains_cli;
-pub mod ground;
-pub mod live;
-pub mod net;
-pub mod pipeline;
 #[cfg(feature = "lmi")]
 pub mod robust_cli;
-pub mod top;
-pub mod watch;

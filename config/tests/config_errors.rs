@@ -1,5 +1,6 @@
 //! Bad configurations are refused with a message naming the field, the value and the range.
 
+use cascade_config as config;
 use config::FlightConfig;
 
 fn default_text() -> String {

@@ -3,7 +3,6 @@
 //! waits until each reports ready, watches heartbeats and exits, stops everything at the end
 //! or on Ctrl-C, and adds each stage's statistics to `summary.json`.
 
-use crate::pipeline::load_config;
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use protocol::Channel;
@@ -11,6 +10,7 @@ use protocol::validate::{REJECT_REASONS, Reject};
 use protocol::{Heartbeat, PROTOCOL_VERSION, StageId, lifecycle};
 use runtime::clock::monotonic_ns;
 use runtime::transport::iceoryx2::Inbox;
+use stages::pipeline::load_config;
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::{Child, Command};
@@ -477,14 +477,14 @@ fn check_request(
     if lockstep && !faults.is_empty() {
         bail!("--inject needs a real-time flight: lock-step has no deadlines to miss");
     }
-    crate::pipeline::check_flyable(cfg, lockstep)?;
+    stages::pipeline::check_flyable(cfg, lockstep)?;
     // the network side's endpoints: loopback unless TLS, before anything listens
-    if let Some(b) = crate::net::bridge_settings(cfg) {
+    if let Some(b) = stages::net::bridge_settings(cfg) {
         b.link.check(network::bridge::FIELD)?;
     }
     if cfg.needs_router() {
-        crate::net::router_link(cfg).check(network::transport::FIELD)?;
-        crate::net::stage_link(cfg).check(network::transport::FIELD)?;
+        stages::net::router_link(cfg).check(network::transport::FIELD)?;
+        stages::net::stage_link(cfg).check(network::transport::FIELD)?;
     }
     if let Some(r) = replay {
         if cfg.until_stopped() {
@@ -589,7 +589,7 @@ fn complete_summary(
 
 /// What the flight left in its folder, said as it is: the recording's segments and the files
 /// derived from them, or why there are none.
-fn files_said(out: &Path, exported: &Result<crate::export::Exported>) -> String {
+fn files_said(out: &Path, exported: &Result<analysis::export::Exported>) -> String {
     let mut names: Vec<String> = recorder::read::segments(out)
         .unwrap_or_default()
         .iter()
@@ -690,7 +690,7 @@ pub fn fly(
     // the Zenoh transport's router: up before the first stage connects, down after the last
     let router = match cfg.needs_router() {
         true => Some(std::rc::Rc::new(
-            network::transport::Router::open(&crate::net::router_link(&cfg), &domain)
+            network::transport::Router::open(&stages::net::router_link(&cfg), &domain)
                 .context("the flight's Zenoh router")?,
         )),
         false => None,
@@ -729,7 +729,7 @@ pub fn fly(
     runtime::transport::cleanup(&f.launch.domain);
     let _ = f.mon.poll();
     // whatever happened, the flight's files are derived from what was recorded
-    let exported = crate::export::export(out, out);
+    let exported = analysis::export::export(out, out);
     if let Ok(e) = &exported {
         for s in e.segments.iter().filter(|s| s.unfinished.is_some()) {
             eprintln!(

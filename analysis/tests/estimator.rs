@@ -1,7 +1,7 @@
 //! The estimator in the loop, against truths: convergence without noise, NEES consistency
 //! with noise, a late fix applied at its measurement time, a fix outage.
 
-use cascade::sim::{FlightLog, Record, simulate, simulate_stages};
+use analysis::sim::{FlightLog, Record, simulate, simulate_stages};
 use config::{EstimatorKind, FlightConfig};
 use estimator::Estimator;
 use estimator::eskf::{Eskf, block};

@@ -3,10 +3,10 @@
 //! iceoryx2 service, no socket, no second process. In lock-step its log equals the in-process
 //! simulator's byte for byte, as the multi-process flights of pipeline.rs do.
 
-use cascade::pipeline::{StageArgs, load_config, run_stage_on};
 use protocol::StageId;
 use runtime::transport::Shared;
 use runtime::{Exit, ProcessOptions, StageProcess};
+use stages::pipeline::{StageArgs, load_config, run_stage_on};
 use std::path::{Path, PathBuf};
 
 fn root() -> PathBuf {
@@ -56,7 +56,7 @@ fn fly_in_threads(config: &Path, duration: f64, out: &Path) -> PathBuf {
         }
     });
     // the supervisor's part: the flight's files from the logger's recording
-    cascade::export::export(out, out).unwrap();
+    analysis::export::export(out, out).unwrap();
     out.to_path_buf()
 }
 
@@ -64,7 +64,7 @@ fn fly_in_threads(config: &Path, duration: f64, out: &Path) -> PathBuf {
 fn simulated(config: &Path, duration: f64) -> Vec<u8> {
     let cfg = load_config(config, Some(duration)).unwrap();
     let mut v = Vec::new();
-    cascade::csv::write(&cascade::sim::simulate(&cfg), &mut v).unwrap();
+    analysis::csv::write(&analysis::sim::simulate(&cfg), &mut v).unwrap();
     v
 }
 

@@ -4,7 +4,6 @@
 //! stale-input, restart-resync and validation rule is checked to the cycle, with no sleep
 //! and no second process. (The multi-process flights of faults.rs are the end-to-end check.)
 
-use cascade::pipeline::{StageArgs, load_config, run_stage_on};
 use config::FlightConfig;
 use protocol::Channel;
 use protocol::validate::Reject;
@@ -15,6 +14,7 @@ use protocol::{
 use runtime::clock::Clock;
 use runtime::transport::{Memory, Transport};
 use runtime::{ProcessOptions, StageProcess, Stats};
+use stages::pipeline::{StageArgs, load_config, run_stage_on};
 use std::path::{Path, PathBuf};
 
 /// Control period of the default config, ns.

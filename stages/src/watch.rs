@@ -1,6 +1,6 @@
 //! The inner loop's watch over its two inputs — a pure state machine, no I/O, no clock: the
 //! plant's cycle count is its time, so every rule is tested to the cycle
-//! (`cascade/tests/watch.rs`: the crate's lib and bin are not compiled a second time as test
+//! (`stages/tests/watch.rs`: the crate's lib and bin are not compiled a second time as test
 //! harnesses). The inner-loop
 //! stage process books into it what it reads and flies what it says.
 //!

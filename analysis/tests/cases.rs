@@ -1,7 +1,7 @@
 //! The paper's four cases and the default flight, run from their config files.
 
-use cascade::sim::simulate;
-use cascade::summary::{Summary, summarize};
+use analysis::sim::simulate;
+use analysis::summary::{Summary, summarize};
 use config::FlightConfig;
 use std::path::Path;
 
@@ -142,7 +142,7 @@ fn simulation_is_deterministic() {
     cfg.simulation.duration_s = 3.0;
     cfg.summary.window_s = [0.0, 3.0];
     let (a, b) = (simulate(&cfg), simulate(&cfg));
-    let strip = |l: &cascade::sim::FlightLog| {
+    let strip = |l: &analysis::sim::FlightLog| {
         l.records
             .iter()
             .map(|r| (r.plant, r.setpoint, r.command))

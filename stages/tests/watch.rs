@@ -1,11 +1,11 @@
-//! The inner loop's watch (`cascade::watch::InnerWatch`), rule by rule, to the cycle.
+//! The inner loop's watch (`stages::watch::InnerWatch`), rule by rule, to the cycle.
 
-use cascade::watch::InnerWatch;
 use protocol::StateEstimate;
 use protocol::flags;
 use protocol::validate::Limits;
 use protocol::{Header, Plain};
 use runtime::Stats;
+use stages::watch::InnerWatch;
 
 /// Deadlines of these tests: setpoints 50 cycles, estimates 100 cycles, at 1 kHz.
 const SP: u64 = 50;

@@ -2,7 +2,7 @@
 //! the plant as their closed forms say (steady hover offsets under a mass error and a wind),
 //! which integral action and the acceleration-error observer remove.
 
-use cascade::campaign::{self, CampaignFile, Draw, Uncertainty};
+use analysis::campaign::{self, CampaignFile, Draw, Uncertainty};
 use config::{FlightConfig, TrajectoryConfig};
 use std::path::Path;
 
@@ -313,7 +313,7 @@ fn agile_paths_on_a_slow_motor_vehicle_stay_within_5_cm_with_the_motor_law_and_n
     }
 }
 
-/// The agile table of docs/campaign.md: `cargo test --release -p cascade --test campaign --
+/// The agile table of docs/campaign.md: `cargo test --release -p analysis --test campaign --
 /// --ignored --nocapture agile_table`.
 #[test]
 #[ignore = "prints the docs' agile table (about a minute)"]

@@ -3,7 +3,7 @@
 //! reduced plant, e(t) = exp(A t) e(0) with A = [[0, I], [−K_p, −K_v]] — for the position loop
 //! once ξ(0) = ξ_d(0), ξ̇(0) = ξ̇_d(0), and for the attitude loop from any start.
 
-use cascade::sim::{FlightLog, simulate};
+use analysis::sim::{FlightLog, simulate};
 use config::FlightConfig;
 use nalgebra::{SVector, Vector3};
 use protocol::{Header, StateEstimate};
@@ -199,7 +199,7 @@ fn with_linear_drag_the_quadrotor_position_error_is_still_the_linear_ode_solutio
     let mut blind = cfg.clone();
     blind.vehicle.linear_drag_n_s_m = 0.0;
     stages.outer = blind.build().outer;
-    let log = cascade::sim::simulate_stages(&cfg, stages, |_, _| {});
+    let log = analysis::sim::simulate_stages(&cfg, stages, |_, _| {});
     let dev = max_deviation(&cfg, &log, false);
     assert!(dev > 1e-3, "the unmodelled drag leaves only {dev:e} m");
 }

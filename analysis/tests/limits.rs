@@ -4,7 +4,7 @@
 //! and converges — where the first limit, which kept the thrust m‖w‖ while cutting the tilt,
 //! climbed away (6.7 km in 30 s from 11 m off with a 25° limit).
 
-use cascade::sim::{FlightLog, simulate};
+use analysis::sim::{FlightLog, simulate};
 use config::FlightConfig;
 use std::f64::consts::{FRAC_PI_2, PI};
 use std::path::Path;
