@@ -555,11 +555,8 @@ impl FlightConfig {
 
     fn validate_pipeline_and_failsafe(&self) -> R {
         let pl = &self.pipeline;
-        for name in ["logger", "bridge"] {
-            let sc = self
-                .stages
-                .of(protocol::StageId::from_name(name).unwrap_or_default());
-            if sc.remote {
+        for (name, sc) in &self.stages.0 {
+            if ["logger", "bridge"].contains(&name.as_str()) && sc.remote {
                 return Err(ConfigError::invalid(
                     format!("stages.{name}.remote"),
                     true,

@@ -54,7 +54,17 @@ fn every_shipped_config_loads() {
         "paper/experiment",
     ] {
         let p = format!("{}/../configs/{f}.toml", env!("CARGO_MANIFEST_DIR"));
-        FlightConfig::load(std::path::Path::new(&p)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        let loaded = FlightConfig::load(std::path::Path::new(&p));
+        if f == "lmi-designed" && !cfg!(feature = "lmi") {
+            // (`cargo test -p cascade-config` alone): its gains are LMI specs, and a build
+            // without the solver says which feature it needs
+            let e = loaded
+                .expect_err("synthesized gains without the solver")
+                .to_string();
+            assert!(e.contains("`lmi` feature"), "{e}");
+            continue;
+        }
+        loaded.unwrap_or_else(|e| panic!("{f}: {e}"));
     }
 }
 

@@ -36,29 +36,24 @@ pub trait WireType: Copy + 'static {
     const TYPE_NAME: &'static str;
 }
 
-impl WireType for Header {
-    const TYPE_NAME: &'static str = "cascade.Header.v5";
+/// `WireType` for each sample type, with the name its iceoryx2 `type_name` carries.
+macro_rules! wire_types {
+    ($($t:ty => $name:literal,)*) => {
+        $(impl WireType for $t {
+            const TYPE_NAME: &'static str = $name;
+        })*
+    };
 }
-impl WireType for PlantSample {
-    const TYPE_NAME: &'static str = "cascade.PlantSample.v5";
-}
-impl WireType for SensorSample {
-    const TYPE_NAME: &'static str = "cascade.SensorSample.v5";
-}
-impl WireType for StateEstimate {
-    const TYPE_NAME: &'static str = "cascade.StateEstimate.v5";
-}
-impl WireType for AttitudeSetpoint {
-    const TYPE_NAME: &'static str = "cascade.AttitudeSetpoint.v5";
-}
-impl WireType for ActuatorCommand {
-    const TYPE_NAME: &'static str = "cascade.ActuatorCommand.v5";
-}
-impl WireType for ReferenceCommand {
-    const TYPE_NAME: &'static str = "cascade.ReferenceCommand.v5";
-}
-impl WireType for Heartbeat {
-    const TYPE_NAME: &'static str = "cascade.Heartbeat.v5";
+
+wire_types! {
+    Header => "cascade.Header.v5",
+    PlantSample => "cascade.PlantSample.v5",
+    SensorSample => "cascade.SensorSample.v5",
+    StateEstimate => "cascade.StateEstimate.v5",
+    AttitudeSetpoint => "cascade.AttitudeSetpoint.v5",
+    ActuatorCommand => "cascade.ActuatorCommand.v5",
+    ReferenceCommand => "cascade.ReferenceCommand.v5",
+    Heartbeat => "cascade.Heartbeat.v5",
 }
 
 /// Largest number of rotors carried by a sample.
