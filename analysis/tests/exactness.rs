@@ -274,6 +274,9 @@ fn attitude_error_is_the_linear_ode_solution_from_any_start() {
     }
 }
 
+/// Below this |cos θ| the ξ⃛_d check skips a sample (gimbal lock, see the test).
+const MIN_COS_PITCH_FD: f64 = 0.1;
+
 #[test]
 fn desired_attitude_derivatives_match_finite_differences() {
     for (vehicle, law) in [
@@ -292,6 +295,7 @@ fn desired_attitude_derivatives_match_finite_differences() {
         let r = &log.records;
         let h = 1.0 / cfg.controller.rate_hz;
         let mut checked = 0;
+        let (mut worst3, mut peak3) = (0.0f64, 0.0f64);
         for k in (1..r.len() - 1).step_by(7) {
             for i in 0..3 {
                 let fd1 = (r[k + 1].setpoint.xi_d[i] - r[k - 1].setpoint.xi_d[i]) / (2.0 * h);
@@ -308,9 +312,32 @@ fn desired_attitude_derivatives_match_finite_differences() {
                     "{law} t={} axis {i}: ξ̈_d {d2} vs FD {fd2}",
                     r[k].plant.header.t
                 );
+                // ξ⃛_d, where the law carries it (the quadrotor's): on this flight the attitude
+                // is on ξ_d, the premise its η⁗ is taken on
+                // Not through the Euler angles' gimbal lock (this start pitches the vehicle
+                // through θ = 90° at t = 0.027 s): there W_n is singular, and the SO(3) law,
+                // which works on R and Ω, leaves ξ_d by rounding amplified by W_n⁻¹ — the
+                // premise (ξ̈ = ξ̈_d) holds to 1e-11 rad only.
+                let lock = r[k].estimate.euler[1].cos().abs() < MIN_COS_PITCH_FD;
+                if vehicle == "quadrotor" && k >= 2 && k + 2 < r.len() && !lock {
+                    // Richardson on central differences over h and 2h: O(h⁴), so that the
+                    // check is far tighter than the FD's own O(h²) error (~1e-5 here)
+                    let dd = |j: usize| r[j].setpoint.xi_d_ddot[i];
+                    let fd_h = (dd(k + 1) - dd(k - 1)) / (2.0 * h);
+                    let fd_2h = (dd(k + 2) - dd(k - 2)) / (4.0 * h);
+                    let fd3 = (4.0 * fd_h - fd_2h) / 3.0;
+                    let d3 = r[k].setpoint.xi_d_dddot[i];
+                    worst3 = worst3.max((fd3 - d3).abs() / (1.0 + d3.abs()));
+                    peak3 = peak3.max(d3.abs());
+                }
                 checked += 1;
             }
         }
         assert!(checked > 1000);
+        if vehicle == "quadrotor" {
+            eprintln!("{law}: ξ⃛_d up to {peak3:.3} rad/s³, FD mismatch ≤ {worst3:e} (relative)");
+            assert!(peak3 > 0.1, "{law}: ξ⃛_d too small to test ({peak3})");
+            assert!(worst3 < 1e-6, "{law}: ξ⃛_d departs from FD by {worst3:e}");
+        }
     }
 }

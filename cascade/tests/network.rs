@@ -664,7 +664,7 @@ fn hostile_references_are_all_accounted_for_and_one_taken_at_speed_keeps_inside_
         let (encoding, bytes): (&str, Vec<u8>) = match i % 7 {
             0 => {
                 let n = rng.below(400) as usize;
-                let enc = ["text/plain", "cascade.StateEstimate.v5", "", name];
+                let enc = ["text/plain", "cascade.StateEstimate.v6", "", name];
                 (enc[rng.below(4) as usize], rng.bytes(n))
             }
             1 => {

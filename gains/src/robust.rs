@@ -13,7 +13,9 @@
 //!   extended-state observer ζ̇ = g θ + d̂ + 3L ε, d̂̇ = δ + 3L² ε, δ̇ = L³ ε, ε = ẋ − ζ, with d̂
 //!   and δ in the law's derivatives);
 //! - the attitude law: the computed torque (21) (u_c = θ̈_d + K_pξ e + K_vξ ė) or the motor
-//!   law (u_c = û + τ̂ j, û̇ = j, j its third-order error law), with its attitude observer.
+//!   law (u_c = û + τ̂ j, û̇ = j, j = θ⃛_d + its third-order error law), with its attitude
+//!   observer; θ⃛_d as the outer loop gives it, on its premise θ̈ = θ̈_d in the model's x⁗ and
+//!   with the integral's and the observer's next derivatives left out, as the code does.
 //!
 //! The closed-loop matrix A is multilinear in (ρ, m̂/m, 𝓘̂/𝓘, 1/τ_m, 1/d) (μ = ρ m̂/m and
 //! b = ρ 𝓘̂/𝓘 enter one entry each, 1/τ_m and c = 2/d one row each), so every A of the box
@@ -203,6 +205,8 @@ impl AxisLoop {
         let v_dot = -self.kp * xd - self.kv * xdd_model - self.ki * x - d_rate;
         let v_ddot = -self.kp * xdd_model - self.kv * xddd_model - self.ki * xd;
         let (th_d, th_d_dot, th_d_ddot) = (v / g, v_dot / g, v_ddot / g);
+        // θ⃛_d: the model's x⁗ = g θ̈ taken at θ̈ = θ̈_d
+        let th_d_dddot = (-self.kp * xddd_model - self.kv * g * th_d_ddot) / g;
         let (e, e_dot) = (th_d - th, th_d_dot - thd);
         let (command, model_rate, att_rate) = match self.motor {
             None => (th_d_ddot + self.kp_att * e + self.kv_att * e_dot, 0.0, 0.0),
@@ -210,7 +214,8 @@ impl AxisLoop {
                 let d_th = self.attitude_observer * (thd - zeta_th);
                 let xi_ddot = uh + d_th;
                 let e_ddot = th_d_ddot - xi_ddot;
-                let j = (self.kv_att + lambda) * e_ddot
+                let j = th_d_dddot
+                    + (self.kv_att + lambda) * e_ddot
                     + (self.kp_att + lambda * self.kv_att) * e_dot
                     + lambda * self.kp_att * e;
                 (uh + tau_hat * j, j, xi_ddot)
@@ -693,6 +698,61 @@ mod tests {
             (triple.iter().sum::<f64>() / 3.0 + 8.0).abs() < 1e-3,
             "{poles:?}"
         );
+    }
+
+    #[test]
+    fn through_motors_of_the_modelled_lag_the_motor_cascade_has_the_poles_its_premise_gives() {
+        // with θ⃛_d carried, the motor law on its own model (τ_m = τ̂): the position error has
+        // the paper's separated −2, −2, and the motor its own −1/τ_m. The attitude error is
+        // (s² + 40 s + 400)(s + λ) but for θ⃛_d's premise θ̈ = θ̈_d: the outer loop's θ⃛_d holds
+        // −K_vη θ̈_d where the truth has −K_vη θ̈, which adds K_vη ë_θ to e⃛_θ, so its polynomial
+        // is s³ + (K_vξ + λ − K_vη) s² + (K_pξ + λ K_vξ) s + λ K_pξ
+        let l = motor_loop();
+        let tau = 0.07;
+        let p = Plant {
+            mu: 1.0,
+            b: 1.0,
+            motor_time_constant_s: tau,
+            delay_s: 1e-7,
+        };
+        let poles: Vec<nalgebra::Complex<f64>> = l
+            .closed_loop(&p)
+            .complex_eigenvalues()
+            .iter()
+            .filter(|z| z.re > -1e5)
+            .copied()
+            .collect();
+        let (position, rest): (Vec<_>, Vec<_>) = poles
+            .iter()
+            .copied()
+            .partition(|z| (z.re + 2.0).abs() < 0.1);
+        assert_eq!(position.len(), 2, "{poles:?}");
+        for z in &position {
+            assert!((z.re + 2.0).abs() < 1e-2 && z.im.abs() < 1e-1, "{poles:?}");
+        }
+        let (motor, attitude): (Vec<_>, Vec<_>) = rest
+            .into_iter()
+            .partition(|z| (z.re + 1.0 / tau).abs() < 1e-6);
+        assert_eq!((motor.len(), attitude.len()), (1, 3), "{poles:?}");
+        // the attitude cubic's coefficients from its roots (Vieta), against the closed form (to
+        // the near-zero delay's and lag's perturbation, a few 1e-6)
+        let (a, b, c) = (attitude[0], attitude[1], attitude[2]);
+        let s1 = -(a + b + c);
+        let s2 = a * b + b * c + c * a;
+        let s3 = -(a * b * c);
+        let (lambda, kv) = (l.motor.unwrap().1, l.kv);
+        let want = [
+            l.kv_att + lambda - kv,
+            l.kp_att + lambda * l.kv_att,
+            lambda * l.kp_att,
+        ];
+        for (have, want) in [s1, s2, s3].iter().zip(want) {
+            assert!(
+                (have.re - want).abs() < 1e-5 * want && have.im.abs() < 1e-5 * want,
+                "{:?} vs {want:?} ({poles:?})",
+                [s1, s2, s3]
+            );
+        }
     }
 
     #[test]

@@ -10,8 +10,8 @@
 //!   model run on the stage's own commands): Ω̇ = 𝓘⁻¹(τ_b(ω) − Ω × 𝓘Ω),
 //!   ξ̈ = W_n⁻¹(Ω̇ − Ẇ_n ξ̇) (4);
 //! - the jerk that makes the error linear:
-//!   ξ⃛_c = (K_vξ + λ) ë_ξ + (K_pξ + λ K_vξ) ė_ξ + λ K_pξ e_ξ, plus ξ⃛_d (zero here: the
-//!   setpoint carries ξ_d to its second derivative), so e⃛_ξ = −(K_vξ + λ) ë_ξ − (K_pξ + λ K_vξ) ė_ξ − λ K_pξ e_ξ, the characteristic polynomial
+//!   ξ⃛_c = ξ⃛_d + (K_vξ + λ) ë_ξ + (K_pξ + λ K_vξ) ė_ξ + λ K_pξ e_ξ (the setpoint carries
+//!   ξ⃛_d), so e⃛_ξ = −(K_vξ + λ) ë_ξ − (K_pξ + λ K_vξ) ė_ξ − λ K_pξ e_ξ, the characteristic polynomial
 //!   (s² + K_vξ s + K_pξ)(s + λ): (21)'s poles and one more at −λ;
 //! - the torque rate that gives it: Ω̈ = W_n ξ⃛ + 2 Ẇ_n ξ̈ + Ẅ_n ξ̇ (W_n, Ẇ_n, Ẅ_n exactly, on
 //!   jets), τ̇_b = 𝓘 Ω̈ + Ω̇ × 𝓘Ω + Ω × 𝓘Ω̇ (Euler's equation differentiated);
@@ -116,8 +116,10 @@ pub fn command(
     let e_dot = Vector3::from(sp.xi_d_dot) - xi_dot;
     let e_ddot = Vector3::from(sp.xi_d_ddot) - xi_ddot;
     let tau_tilde = Vector3::from(sp.xi_d_ddot) + kp * e + kv * e_dot;
-    let xi_dddot =
-        (kv + Matrix3::identity() * lambda) * e_ddot + (kp + kv * lambda) * e_dot + kp * e * lambda;
+    let xi_dddot = Vector3::from(sp.xi_d_dddot)
+        + (kv + Matrix3::identity() * lambda) * e_ddot
+        + (kp + kv * lambda) * e_dot
+        + kp * e * lambda;
     // the torque rate that gives it
     let jets = euler_rate_rows(jet3((*xi).into(), (*xi_dot).into(), xi_ddot.into()));
     let (w1, w2) = (matrix(jets, |j| j.d), matrix(jets, |j| j.dd));
@@ -229,7 +231,8 @@ mod tests {
     fn through_first_order_rotors_the_attitude_error_obeys_its_third_order_ode_exactly() {
         // The truth: (10) driven by the torque of rotors that lag by exactly τ̂, the law
         // evaluated at every RK4 stage on the true rotor speeds (ESC telemetry), the setpoint a
-        // quadratic in time (ξ⃛_d = 0); the error (e, ė, ë) against exp(A t) of its linear ODE.
+        // cubic in time (ξ⃛_d constant, not zero: the law must take it from the setpoint); the
+        // error (e, ė, ë) against exp(A t) of its linear ODE.
         let p = VehicleParams::m100(RotorLayout::QuadX);
         let mixer = Mixer::new(&p);
         let gains = PdGains {
@@ -237,15 +240,17 @@ mod tests {
             kv: Matrix3::new(40.0, 0.0, 2.0, 0.0, 35.0, 0.0, 1.0, 0.0, 38.0),
         };
         let m = model();
-        let (xd0, xd1, xd2) = (
+        let (xd0, xd1, xd2, xd3) = (
             Vector3::new(0.2, 0.05, -0.04),
             Vector3::new(0.1, -0.05, 0.08),
             Vector3::new(-0.02, 0.03, 0.01),
+            Vector3::new(0.03, -0.02, 0.025),
         );
         let sp_at = |t: f64| AttitudeSetpoint {
-            xi_d: (xd0 + xd1 * t + xd2 * (t * t / 2.0)).into(),
-            xi_d_dot: (xd1 + xd2 * t).into(),
-            xi_d_ddot: xd2.into(),
+            xi_d: (xd0 + xd1 * t + xd2 * (t * t / 2.0) + xd3 * (t * t * t / 6.0)).into(),
+            xi_d_dot: (xd1 + xd2 * t + xd3 * (t * t / 2.0)).into(),
+            xi_d_ddot: (xd2 + xd3 * t).into(),
+            xi_d_dddot: xd3.into(),
             force_body: [0.0, 0.0, p.weight()],
             ..Default::default()
         };

@@ -534,7 +534,7 @@ mod tests {
         let name = type_name::<ReferenceCommand>();
         assert!(b.reference(name, good.as_bytes(), &e).is_some());
         assert!(
-            b.reference("cascade.StateEstimate.v5", good.as_bytes(), &e)
+            b.reference("cascade.StateEstimate.v6", good.as_bytes(), &e)
                 .is_none()
         );
         assert!(b.reference(name, &good.as_bytes()[1..], &e).is_none());

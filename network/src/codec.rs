@@ -1,5 +1,5 @@
 //! The bytes on the network: a sample's `#[repr(C)]` bytes exactly as in shared memory and in
-//! the recordings, with its versioned type name (`cascade.StateEstimate.v5`) as the Zenoh
+//! the recordings, with its versioned type name (`cascade.StateEstimate.v6`) as the Zenoh
 //! encoding; docs/stages.md gives every field's offset. A receiver checks both before a byte
 //! becomes a sample: another type, another version or another size is refused, never misread.
 
@@ -120,6 +120,6 @@ mod tests {
             Err(Refusal::WrongSize)
         );
         assert!(is_plain_type(name));
-        assert!(!is_plain_type("cascade.Header.v5"));
+        assert!(!is_plain_type("cascade.Header.v6"));
     }
 }

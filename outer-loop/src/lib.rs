@@ -128,7 +128,7 @@ pub fn nearest_copy(a: Jet, near: f64) -> Jet {
         return a;
     }
     let k = ((near - a.v) / TAU).round();
-    Jet::new(a.v + k * TAU, a.d, a.dd)
+    Jet::new3(a.v + k * TAU, a.d, a.dd, a.ddd)
 }
 
 /// The airframe a law is written for.
@@ -314,7 +314,7 @@ impl OuterLoop {
         let mut r = self.trajectory.sample(t, self.yaw);
         if let Some(y) = &self.yaw_path {
             let s = y.sample(t);
-            r.yaw = [s[0].x, s[1].x, s[2].x];
+            r.yaw = [s[0].x, s[1].x, s[2].x, s[3].x];
         }
         r
     }
@@ -395,6 +395,7 @@ impl OuterLoop {
             xi_d: out.xi_d.map(|j| j.v),
             xi_d_dot: out.xi_d.map(|j| j.d),
             xi_d_ddot: out.xi_d.map(|j| j.dd),
+            xi_d_dddot: out.xi_d.map(|j| j.ddd),
             thrust: out.thrust,
             force_body: out.force_body.into(),
             position_d: r.pos[0].into(),

@@ -13,6 +13,8 @@
 //!
 //! ψ_d = φ_d = 0. θ̇_d = v̇_z and θ̈_d = v̈_z, with ë and e⃛ from the plant model (39) at the
 //! current state and input, as for the other laws.
+//! θ⃛_d is not carried (the setpoint's ξ⃛_d is zero): the motor-level inner law, the one that
+//! reads it, is flown on the quadrotor.
 
 use crate::limits::CommandLimits;
 use crate::trajectory::Reference;

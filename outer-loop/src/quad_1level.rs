@@ -5,7 +5,10 @@
 //! u = m‖w‖ (equal to (34)); with p = w_x cψ_d + w_y sψ_d, q = w_x sψ_d − w_y cψ_d, r = w_z:
 //! θ_d = atan2(p, r), φ_d = atan2(q, √(p² + r²)) (equal to (35)). ψ_d is free (the
 //! reference's yaw). Evaluated on [`Jet`]s, this gives ξ̇_d and ξ̈_d exactly from ẇ, ẅ, which
-//! need ë and e⃛ from the plant model (28) at the current state and thrust.
+//! need ë and e⃛ from the plant model (28) at the current state and thrust; and ξ⃛_d (for the
+//! motor-level inner law) from w⃛, which needs e⁗, the model's η⁗: that depends on ξ̈, which
+//! the outer loop does not measure, and is taken on the cascade's own premise that the attitude
+//! follows ξ_d (ξ̈ = ξ̈_d), with the thrust's ü from ẅ.
 
 use crate::limits::{CommandLimits, flown_thrust};
 use crate::trajectory::Reference;
@@ -13,7 +16,7 @@ use crate::{Airframe, Kinematic, Law, LawEntry, LawOutput, nearest_copy};
 use nalgebra::Vector3;
 use protocol::flags;
 use vehicle::PdGains;
-use vehicle::jet::{Jet, Real, jet3};
+use vehicle::jet::{Jet, Real, jet3, jet3_3};
 use vehicle::reduced::quadrotor_accel;
 
 /// Below this ‖w‖ (m/s²) the commanded specific force vanishes: free fall, attitude undefined.
@@ -152,11 +155,37 @@ impl Law for Quad1Level {
         let v2 = r.pos[4] + kp * e_ddot + kv * e_dddot + r.feedback[2];
         let w2 = with_drag(v2, jerk);
         let w = jet3(w0.into(), w1.into(), w2.into());
+        let psi = Jet::new3(r.yaw[0], r.yaw[1], r.yaw[2], r.yaw[3]);
+        // one order further, for ξ⃛_d: ξ̈ = ξ̈_d (the cascade's premise) in the model's η⁗
+        let w3 = {
+            let cut_w = cut(w).map_or(w, |a| a.w);
+            solve_attitude(m, cut_w, psi).map(|(_, theta, phi)| {
+                let xi_jet = jet3(xi, k.xi_dot.into(), [r.yaw[2], theta.dd, phi.dd]);
+                let b3 = vehicle::kinematics::thrust_axis(xi_jet);
+                let along = |w: &[Jet; 3]| w[0] * b3[0] + w[1] * b3[1] + w[2] * b3[2];
+                let b3z = xi_jet[1].cos() * xi_jet[2].cos();
+                // the thrust on jets, in the regime u0 and u1 were chosen in
+                let u = match (projected, limited.and_then(|_| cut(w))) {
+                    (true, None) => m * along(&w),
+                    (true, Some(a)) => m * along(&a.w),
+                    (false, None) => m * crate::limits::norm(&w),
+                    (false, Some(a)) => m * flown_thrust(&a.w, b3z),
+                };
+                let snap = quadrotor_accel(m, g, xi_jet, u).map(|a| a.dd);
+                let snap = with_drag(Vector3::from(snap), -jerk);
+                let e_ddddot = r.pos[4] - snap;
+                let v3 = r.pos[5] + kp * e_dddot + kv * e_ddddot;
+                with_drag(v3, snap)
+            })
+        };
+        let w = match w3 {
+            Some(w3) => jet3_3(w0.into(), w1.into(), w2.into(), w3.into()),
+            None => w,
+        };
         let (w, limit_flags) = match cut(w) {
             Some(a) => (a.w, a.flags),
             None => (w, 0),
         };
-        let psi = Jet::new(r.yaw[0], r.yaw[1], r.yaw[2]);
         match solve_attitude(m, w, psi) {
             Some((u, theta, phi)) if u.is_finite() && theta.is_finite() && phi.is_finite() => {
                 let theta = nearest_copy(theta, k.xi[1]);

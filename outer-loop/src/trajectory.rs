@@ -1,23 +1,31 @@
-//! Reference trajectories η_d(t) with derivatives up to the 4th (the outer loop needs η̈_d for
-//! (34), and η⃛_d, η⁗_d for the exact ξ̇_d, ξ̈_d of the inner loop (21)), and a yaw reference.
+//! Reference trajectories η_d(t) with derivatives up to the 5th (the outer loop needs η̈_d for
+//! (34), η⃛_d, η⁗_d for the exact ξ̇_d, ξ̈_d of the inner loop (21), and η⁽⁵⁾_d for the ξ⃛_d of
+//! the motor-level law), and a yaw reference.
 
 use nalgebra::{Matrix4, Vector3, Vector4};
 
-/// One sample of the reference: η_d and its derivatives, and ψ_d with two derivatives.
+/// How many of η_d's derivatives a reference carries, the value included: η_d … η⁽⁵⁾_d.
+pub const ORDERS: usize = 6;
+
+/// η_d and its derivatives, [η_d, η̇_d, η̈_d, η⃛_d, η⁗_d, η⁽⁵⁾_d].
+pub type Derivatives = [Vector3<f64>; ORDERS];
+
+/// One sample of the reference: η_d and its derivatives, and ψ_d with three derivatives.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Reference {
-    /// [η_d, η̇_d, η̈_d, η⃛_d, η⁗_d].
-    pub pos: [Vector3<f64>; 5],
-    /// [ψ_d, ψ̇_d, ψ̈_d].
-    pub yaw: [f64; 3],
+    /// [η_d, η̇_d, η̈_d, η⃛_d, η⁗_d, η⁽⁵⁾_d].
+    pub pos: Derivatives,
+    /// [ψ_d, ψ̇_d, ψ̈_d, ψ⃛_d].
+    pub yaw: [f64; 4],
     /// A term a added to every law's v = η̈_d + K_p e + K_v ė, with ȧ and ä for the exact
-    /// ξ̇_d, ξ̈_d: the position loop's integral action a = K_i ∫e (zero without one).
+    /// ξ̇_d, ξ̈_d: the position loop's integral action a = K_i ∫e (zero without one). Its third
+    /// derivative is taken as zero in ξ⃛_d (K_i ë: the integral is the slow loop).
     pub feedback: [Vector3<f64>; 3],
     /// What the vehicle accelerates beyond the law's model, m/s², and its rate, m/s³: the
     /// laws add them to the model's η̈ and η⃛ where they need ë and e⃛ for ξ̇_d, ξ̈_d (an
     /// observer's estimate d̂ and δ; zero without one). A model that misses a steady force
     /// otherwise feeds the inner loop a ξ̇_d that never settles, and one that misses a
-    /// turning force an attitude that lags it.
+    /// turning force an attitude that lags it. Its second derivative is taken as zero in ξ⃛_d.
     pub accel_error: [Vector3<f64>; 2],
 }
 
@@ -95,15 +103,22 @@ pub struct PhaseRamp {
 }
 
 impl PhaseRamp {
-    /// [s, ṡ, s̈, s⃛, s⁗] at time t for final rate ω.
-    pub fn phase(&self, omega: f64, t: f64) -> [f64; 5] {
+    /// [s, ṡ, s̈, s⃛, s⁗, s⁽⁵⁾] at time t for final rate ω.
+    pub fn phase(&self, omega: f64, t: f64) -> [f64; ORDERS] {
         let t = t - self.hold;
         if t <= 0.0 {
-            return [0.0; 5];
+            return [0.0; ORDERS];
         }
         let big_t = self.entry;
         if t >= big_t {
-            return [omega * (0.5 * big_t + (t - big_t)), omega, 0.0, 0.0, 0.0];
+            return [
+                omega * (0.5 * big_t + (t - big_t)),
+                omega,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ];
         }
         let x = t / big_t;
         let (x2, x3) = (x * x, x * x * x);
@@ -115,13 +130,15 @@ impl PhaseRamp {
         let s3 = omega / (big_t * big_t) * x2 * (420.0 - 1680.0 * x + 2100.0 * x2 - 840.0 * x3);
         let s4 =
             omega / (big_t * big_t * big_t) * x * (840.0 - 5040.0 * x + 8400.0 * x2 - 4200.0 * x3);
-        [s, s1, s2, s3, s4]
+        let s5 = omega / (big_t * big_t * big_t * big_t)
+            * (840.0 - 10080.0 * x + 25200.0 * x2 - 16800.0 * x3);
+        [s, s1, s2, s3, s4, s5]
     }
 }
 
-/// Derivatives 0..4 of f(s(t)) from those of f (at s) and of s (Faà di Bruno).
-fn compose(f: [f64; 5], s: [f64; 5]) -> [f64; 5] {
-    let [_, s1, s2, s3, s4] = s;
+/// Derivatives 0..5 of f(s(t)) from those of f (at s) and of s (Faà di Bruno).
+fn compose(f: [f64; ORDERS], s: [f64; ORDERS]) -> [f64; ORDERS] {
+    let [_, s1, s2, s3, s4, s5] = s;
     [
         f[0],
         f[1] * s1,
@@ -131,11 +148,16 @@ fn compose(f: [f64; 5], s: [f64; 5]) -> [f64; 5] {
             + 6.0 * f[3] * s1 * s1 * s2
             + f[2] * (3.0 * s2 * s2 + 4.0 * s1 * s3)
             + f[1] * s4,
+        f[5] * s1.powi(5)
+            + 10.0 * f[4] * s1.powi(3) * s2
+            + f[3] * (15.0 * s1 * s2 * s2 + 10.0 * s1 * s1 * s3)
+            + f[2] * (10.0 * s2 * s3 + 5.0 * s1 * s4)
+            + f[1] * s5,
     ]
 }
 
-/// Derivatives 0..4 of a sin(k s) with respect to s.
-fn sin_derivs(a: f64, k: f64, s: f64) -> [f64; 5] {
+/// Derivatives 0..5 of a sin(k s) with respect to s.
+fn sin_derivs(a: f64, k: f64, s: f64) -> [f64; ORDERS] {
     let (sn, cs) = (k * s).sin_cos();
     [
         a * sn,
@@ -143,13 +165,14 @@ fn sin_derivs(a: f64, k: f64, s: f64) -> [f64; 5] {
         -a * k * k * sn,
         -a * k.powi(3) * cs,
         a * k.powi(4) * sn,
+        a * k.powi(5) * cs,
     ]
 }
 
 impl Trajectory {
     /// The reference at time t, ψ_d = `yaw` (constant).
     pub fn sample(&self, t: f64, yaw: f64) -> Reference {
-        let mut pos = [Vector3::zeros(); 5];
+        let mut pos = [Vector3::zeros(); ORDERS];
         match self {
             Trajectory::Hover { position } => pos[0] = *position,
             Trajectory::Sinusoids { offset, terms } => {
@@ -176,11 +199,12 @@ impl Trajectory {
                 ramp,
             } => {
                 let s = ramp.phase(*omega, t);
-                let shifted = [s[0] + phase, s[1], s[2], s[3], s[4]];
+                let mut shifted = s;
+                shifted[0] += phase;
                 let quarter = std::f64::consts::FRAC_PI_2;
                 let x = compose(sin_derivs(*radius, 1.0, shifted[0] + quarter), shifted);
                 let y = compose(sin_derivs(*radius, 1.0, shifted[0]), shifted);
-                for k in 0..5 {
+                for k in 0..ORDERS {
                     pos[k] = Vector3::new(x[k], y[k], 0.0);
                 }
                 pos[0] += center;
@@ -194,7 +218,7 @@ impl Trajectory {
                 let s = ramp.phase(*omega, t);
                 let x = compose(sin_derivs(*size, 1.0, s[0]), s);
                 let y = compose(sin_derivs(0.5 * size, 2.0, s[0]), s);
-                for k in 0..5 {
+                for k in 0..ORDERS {
                     pos[k] = Vector3::new(x[k], y[k], 0.0);
                 }
                 pos[0] += center;
@@ -204,7 +228,7 @@ impl Trajectory {
         }
         Reference {
             pos,
-            yaw: [yaw, 0.0, 0.0],
+            yaw: [yaw, 0.0, 0.0, 0.0],
             feedback: [Vector3::zeros(); 3],
             accel_error: [Vector3::zeros(); 2],
         }
@@ -276,9 +300,9 @@ impl PolySegments {
         }
     }
 
-    /// [η_d, …, η⁗_d] at t (held at the last point after the end).
-    pub fn sample(&self, t: f64) -> [Vector3<f64>; 5] {
-        let mut out = [Vector3::zeros(); 5];
+    /// [η_d, …, η⁽⁵⁾_d] at t (held at the last point after the end).
+    pub fn sample(&self, t: f64) -> Derivatives {
+        let mut out = [Vector3::zeros(); ORDERS];
         let last = self.coeffs.len() - 1;
         let i = self.times[1..last + 1]
             .partition_point(|&ti| ti <= t)
@@ -318,7 +342,7 @@ mod tests {
                 tr.sample(t, 0.0),
                 tr.sample(t + h, 0.0),
             );
-            for k in 0..4 {
+            for k in 0..ORDERS - 1 {
                 let fd = (c.pos[k] - a.pos[k]) / (2.0 * h);
                 let scale = 1.0 + b.pos[k + 1].norm();
                 assert!(
@@ -361,6 +385,7 @@ mod tests {
                 Vector3::new(-t.cos(), t.sin(), -0.8 * (2.0 * t).sin()),
                 Vector3::new(t.sin(), t.cos(), -1.6 * (2.0 * t).cos()),
                 Vector3::new(t.cos(), -t.sin(), 3.2 * (2.0 * t).sin()),
+                Vector3::new(-t.sin(), -t.cos(), 6.4 * (2.0 * t).cos()),
             ];
             for (k, ex) in expect.iter().enumerate() {
                 assert!((r.pos[k] - ex).norm() < 1e-14, "k={k}");

@@ -21,7 +21,7 @@
 //! Fixed size: a [`Transfer`] is two segments in place, so taking a reference allocates
 //! nothing.
 
-use crate::trajectory::{falling, septic};
+use crate::trajectory::{Derivatives, ORDERS, falling, septic};
 use nalgebra::Vector3;
 
 /// The box a reference's transfer must stay in, and its speed limit.
@@ -123,9 +123,9 @@ impl Segment {
         self.t0 + self.duration
     }
 
-    /// [η_d, …, η⁗_d] at t; at rest on its end point after it (exactly that point).
-    pub fn sample(&self, t: f64) -> [Vector3<f64>; 5] {
-        let mut out = [Vector3::zeros(); 5];
+    /// [η_d, …, η⁽⁵⁾_d] at t; at rest on its end point after it (exactly that point).
+    pub fn sample(&self, t: f64) -> Derivatives {
+        let mut out = [Vector3::zeros(); ORDERS];
         if t >= self.t1() {
             out[0] = self.end;
             return out;
@@ -258,8 +258,8 @@ impl Transfer {
         }
     }
 
-    /// [η_d, …, η⁗_d] at t.
-    pub fn sample(&self, t: f64) -> [Vector3<f64>; 5] {
+    /// [η_d, …, η⁽⁵⁾_d] at t.
+    pub fn sample(&self, t: f64) -> Derivatives {
         let s = &self.segments[..self.count];
         match s.iter().find(|g| t < g.t1()) {
             Some(g) => g.sample(t),

@@ -27,7 +27,7 @@ pub mod topology;
 pub mod validate;
 
 /// Version of the wire contract; part of every `type_name`.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// A sample type of the contract, with its versioned wire name (iceoryx2's `type_name` of the
 /// same type, checked equal in the tests).
@@ -46,14 +46,14 @@ macro_rules! wire_types {
 }
 
 wire_types! {
-    Header => "cascade.Header.v5",
-    PlantSample => "cascade.PlantSample.v5",
-    SensorSample => "cascade.SensorSample.v5",
-    StateEstimate => "cascade.StateEstimate.v5",
-    AttitudeSetpoint => "cascade.AttitudeSetpoint.v5",
-    ActuatorCommand => "cascade.ActuatorCommand.v5",
-    ReferenceCommand => "cascade.ReferenceCommand.v5",
-    Heartbeat => "cascade.Heartbeat.v5",
+    Header => "cascade.Header.v6",
+    PlantSample => "cascade.PlantSample.v6",
+    SensorSample => "cascade.SensorSample.v6",
+    StateEstimate => "cascade.StateEstimate.v6",
+    AttitudeSetpoint => "cascade.AttitudeSetpoint.v6",
+    ActuatorCommand => "cascade.ActuatorCommand.v6",
+    ReferenceCommand => "cascade.ReferenceCommand.v6",
+    Heartbeat => "cascade.Heartbeat.v6",
 }
 
 /// Largest number of rotors carried by a sample.
@@ -105,7 +105,7 @@ impl StageId {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.Header.v5")
+    type_name("cascade.Header.v6")
 )]
 pub struct Header {
     /// Per-publisher sequence number, starting at 0, +1 per sample.
@@ -182,7 +182,7 @@ pub mod flags {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.PlantSample.v5")
+    type_name("cascade.PlantSample.v6")
 )]
 pub struct PlantSample {
     /// Header.
@@ -225,7 +225,7 @@ pub mod sensor {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.SensorSample.v5")
+    type_name("cascade.SensorSample.v6")
 )]
 pub struct SensorSample {
     /// Header.
@@ -270,7 +270,7 @@ pub const ERROR_STATES: usize = 15;
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.StateEstimate.v5")
+    type_name("cascade.StateEstimate.v6")
 )]
 pub struct StateEstimate {
     /// Header.
@@ -300,7 +300,7 @@ pub struct StateEstimate {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.AttitudeSetpoint.v5")
+    type_name("cascade.AttitudeSetpoint.v6")
 )]
 pub struct AttitudeSetpoint {
     /// Header.
@@ -311,6 +311,8 @@ pub struct AttitudeSetpoint {
     pub xi_d_dot: [f64; 3],
     /// ξ̈_d, rad/s².
     pub xi_d_ddot: [f64; 3],
+    /// ξ⃛_d, rad/s³ (the motor-level law commands the torque's rate from it).
+    pub xi_d_dddot: [f64; 3],
     /// Collective thrust u along body z, N (quadrotor (34); octorotor: u_z).
     pub thrust: f64,
     /// Body force U = (u_x, u_y, u_z), N ((39); (0, 0, u) for the quadrotor).
@@ -327,7 +329,7 @@ pub struct AttitudeSetpoint {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.ActuatorCommand.v5")
+    type_name("cascade.ActuatorCommand.v6")
 )]
 pub struct ActuatorCommand {
     /// Header.
@@ -354,7 +356,7 @@ pub struct ActuatorCommand {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.ReferenceCommand.v5")
+    type_name("cascade.ReferenceCommand.v6")
 )]
 pub struct ReferenceCommand {
     /// Header (`sequence` counts the sender's references; `t` is ignored: the outer loop
@@ -393,7 +395,7 @@ pub mod lifecycle {
 #[cfg_attr(
     feature = "iceoryx2",
     derive(ZeroCopySend),
-    type_name("cascade.Heartbeat.v5")
+    type_name("cascade.Heartbeat.v6")
 )]
 pub struct Heartbeat {
     /// Header (`stage` says who).

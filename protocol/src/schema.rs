@@ -160,6 +160,7 @@ pub fn types() -> Vec<TypeDoc> {
                 xi_d: "rad", "ξ_d";
                 xi_d_dot: "rad/s", "ξ̇_d, exact";
                 xi_d_ddot: "rad/s²", "ξ̈_d, exact";
+                xi_d_dddot: "rad/s³", "ξ⃛_d: exact on the law's model with the attitude on ξ_d (ξ̈ = ξ̈_d in its η⁗); zero from the laws that do not carry it";
                 thrust: "N", "collective thrust u along body z (34) (octorotor: u_z)";
                 force_body: "N", "U = (u_x, u_y, u_z), body frame (39); (0, 0, u) for the quadrotor";
                 position_d: "m", "reference η_d (logs, monitors)";
@@ -340,7 +341,7 @@ const PROSE_ZENOH: &str = "## On Zenoh
 
 The same bytes travel over Zenoh (the `network` crate, docs/network.md): each sample is one
 put of the type's bytes above, in this layout (little-endian, no padding), with its type name
-(`cascade.StateEstimate.v5`, …) as the Zenoh encoding. A receiver refuses another encoding or
+(`cascade.StateEstimate.v6`, …) as the Zenoh encoding. A receiver refuses another encoding or
 size; only these plain types are ever rebuilt from network bytes.
 
 | key | carries |

@@ -63,7 +63,7 @@ pub struct Limits {
     pub max_angle_rad: f64,
     /// |ξ̇|, |ω| component bound, rad/s.
     pub max_rate_rad_s: f64,
-    /// Accelerometer and ξ̈_d component bound, m/s² or rad/s².
+    /// Accelerometer, ξ̈_d and ξ⃛_d component bound, m/s², rad/s² or rad/s³ (plausibility, not a limit).
     pub max_accel: f64,
     /// Thrust, force and torque component bound, N or N·m.
     pub max_force_n: f64,
@@ -207,6 +207,7 @@ impl Checked for AttitudeSetpoint {
         within(&s.xi_d, lim.max_angle_rad)?;
         within(&s.xi_d_dot, lim.max_rate_rad_s)?;
         within(&s.xi_d_ddot, lim.max_accel)?;
+        within(&s.xi_d_dddot, lim.max_accel)?;
         within(&[s.thrust], lim.max_force_n)?;
         within(&s.force_body, lim.max_force_n)?;
         within(&s.position_d, lim.max_position_m)?;

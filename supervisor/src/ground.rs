@@ -197,7 +197,7 @@ fn send_invalid(g: &Ground, vehicle: &str, mut cmd: ReferenceCommand, kind: Inva
     use protocol::Plain;
     let name = network::codec::type_name::<ReferenceCommand>();
     match kind {
-        Invalid::WrongType => g.send_raw(vehicle, "cascade.StateEstimate.v5", cmd.as_bytes())?,
+        Invalid::WrongType => g.send_raw(vehicle, "cascade.StateEstimate.v6", cmd.as_bytes())?,
         Invalid::Short => {
             let b = cmd.as_bytes();
             g.send_raw(vehicle, name, &b[..b.len() - 1])?
