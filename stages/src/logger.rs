@@ -1,0 +1,444 @@
+//! The logger process: every sample of every channel, the heartbeats and its events, streamed
+//! to the flight's recording.
+
+use crate::pipeline::StageArgs;
+use anyhow::{Context, Result, bail};
+use config::FlightConfig;
+use protocol::Channel;
+use protocol::flags;
+use protocol::validate::{Checked, Limits, Reject};
+use protocol::{
+    ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, StageId, StateEstimate,
+};
+use runtime::stage::is_evaluation;
+use runtime::transport::{Subscribe, Transport, WaitPolicy};
+use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
+use std::time::{Duration, Instant};
+
+/// The logger's bookkeeping, bounded: which samples the cycles of a sliding window have (to
+/// know when the flight's last cycle is complete), sequence gaps and invalid samples. The
+/// record itself is the recording; nothing here grows with the flight.
+struct Book {
+    /// (cycle, present bits) per slot `cycle % WINDOW`.
+    window: Vec<(u64, u8)>,
+    complete: u64,
+    last_cycle: u64,
+    seqs: [Option<u64>; CHANNELS],
+    gaps: [u64; CHANNELS],
+    invalid: [u64; CHANNELS],
+    /// Samples booked per channel.
+    seen: [u64; CHANNELS],
+    /// Whether a channel's silence was said.
+    silent_said: [bool; CHANNELS],
+    limits: Limits,
+}
+
+/// A recorded channel that has delivered nothing while the plant's truth delivered this many
+/// samples is said to be missing (its subscription delivers nothing: a recording must never
+/// lack a channel silently).
+const SILENT_AFTER: u64 = 500;
+
+/// Cycles the logger's window spans (samples of a cycle arrive within a few cycles of each
+/// other; one older than this still goes into the recording, it only cannot complete a cycle).
+const WINDOW: usize = 1 << 13;
+
+/// Channels the logger records by cycle, from the graph.
+pub const CHANNELS: usize = protocol::topology::RECORDED_COUNT;
+const ALL: u8 = protocol::topology::ALL_PRESENT;
+
+impl Book {
+    fn new(cfg: &FlightConfig) -> Self {
+        Book {
+            window: vec![(u64::MAX, 0); WINDOW],
+            complete: 0,
+            last_cycle: cfg.cycles(),
+            seqs: [None; CHANNELS],
+            gaps: [0; CHANNELS],
+            invalid: [0; CHANNELS],
+            seen: [0; CHANNELS],
+            silent_said: [false; CHANNELS],
+            limits: cfg.limits(),
+        }
+    }
+
+    /// Books sample `s` of channel `ch`, unless it is a valid evaluation (not a cycle: neither
+    /// booked nor recorded; a corrupt sample is whatever its flags say). `Err`: skip it;
+    /// `Ok(what)`: record it, and say `what` if anything.
+    fn take<T: Checked>(&mut self, ch: Channel, s: &T) -> Result<Option<String>, ()> {
+        let checked = s.check_values(&self.limits);
+        if checked.is_ok() && is_evaluation(s) {
+            return Err(());
+        }
+        let i = protocol::topology::recorded_index(ch);
+        self.seen[i] += 1;
+        let mut said = None;
+        if let Err(e) = checked {
+            self.invalid[i] += 1;
+            said = Some(format!(
+                "invalid sample on {} (cycle {}): {}",
+                recorder::topic(ch),
+                s.header().cycle,
+                e.name()
+            ));
+        } else {
+            let mut gaps = Stats::default();
+            gaps.track_sequence(&mut self.seqs[i], s.header().sequence);
+            if gaps.dropped > 0 {
+                said = Some(format!(
+                    "{} sample(s) missing on {} before sequence {}",
+                    gaps.dropped,
+                    recorder::topic(ch),
+                    s.header().sequence
+                ));
+            }
+            self.gaps[i] = self.gaps[i].saturating_add(gaps.dropped);
+        }
+        let c = s.header().cycle;
+        if c > self.last_cycle {
+            return Ok(said);
+        }
+        let slot = &mut self.window[c as usize % WINDOW];
+        if slot.0 != c {
+            if slot.0 != u64::MAX && slot.0 > c {
+                return Ok(said); // older than the window
+            }
+            *slot = (c, 0);
+        }
+        if slot.1 & (1 << i) == 0 {
+            slot.1 |= 1 << i;
+            if slot.1 == ALL {
+                self.complete += 1;
+            }
+        }
+        Ok(said)
+    }
+
+    /// The recorded channels that have delivered nothing while the truth delivered `after`
+    /// samples (at least one), each said once.
+    fn silent(&mut self, after: u64) -> Vec<String> {
+        let truth = self.seen[protocol::topology::recorded_index(Channel::Truth)];
+        let mut out = Vec::new();
+        for (i, ch) in protocol::topology::RECORDED.iter().enumerate() {
+            if truth >= after.max(1) && self.seen[i] == 0 && !self.silent_said[i] {
+                self.silent_said[i] = true;
+                out.push(format!(
+                    "no sample of {} has arrived in {truth} cycles: the recording lacks that channel",
+                    recorder::topic(*ch)
+                ));
+            }
+        }
+        out
+    }
+
+    /// Whether the flight's last cycle has its true state.
+    fn saw_last(&self) -> bool {
+        let slot = self.window[self.last_cycle as usize % WINDOW];
+        slot.0 == self.last_cycle
+            && slot.1 & protocol::topology::present_bit(protocol::Channel::Truth) != 0
+    }
+}
+
+/// What the logger says about the stages from their heartbeats: a start, a restart (a new
+/// pid), a failure, new rejections.
+#[derive(Default)]
+struct Stages {
+    last: std::collections::HashMap<u32, protocol::Heartbeat>,
+}
+
+impl Stages {
+    fn take(&mut self, h: &protocol::Heartbeat, say: &mut impl FnMut(&str, String)) {
+        let name = StageId::from_wire(h.header.stage).map_or("?", |s| s.name());
+        let before = self.last.insert(h.header.stage, *h);
+        match before {
+            None => say(name, format!("{name} started (pid {})", h.pid)),
+            Some(b) if b.pid != h.pid => say(name, format!("{name} restarted (pid {})", h.pid)),
+            Some(b) => {
+                if h.state == protocol::lifecycle::FAILED && b.state != h.state {
+                    say(name, format!("{name} failed"));
+                }
+                for r in Reject::ALL {
+                    let (n, was) = (h.rejected[r as usize], b.rejected[r as usize]);
+                    if n > was {
+                        say(
+                            name,
+                            format!(
+                                "{name} rejected {} input sample(s): {} (total {n})",
+                                n - was,
+                                r.name()
+                            ),
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The logger's peak resident memory, KiB (VmHWM), if the kernel says.
+fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// After a signal the logger takes what still arrives until nothing has for this long.
+const DRAIN_QUIET: Duration = Duration::from_millis(100);
+/// … and for this long at most.
+const DRAIN_AT_MOST: Duration = Duration::from_secs(2);
+
+/// The logger: streams every sample of every channel, the heartbeats and its events to the
+/// flight's recording (`recorder`) as they arrive. log.csv, the summary and the plots are
+/// derived from the recording afterwards (`cascade export`, which the supervisor runs).
+pub(crate) fn logger<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
+    let out_dir = args.out.clone().context("the logger needs --out DIR")?;
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let me = p.id.name();
+    let woken = |c| protocol::topology::woken(c, p.id, args.lockstep);
+    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Truth, me, woken(Channel::Truth))?;
+    let sensors: X::Rx<SensorSample> =
+        x.subscriber(Channel::Sensors, me, woken(Channel::Sensors))?;
+    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, woken(Channel::State))?;
+    let setpoints: X::Rx<AttitudeSetpoint> =
+        x.subscriber(Channel::Setpoint, me, woken(Channel::Setpoint))?;
+    // lock-step: woken by each command, the last sample of a cycle or an evaluation
+    let commands: X::Rx<ActuatorCommand> =
+        x.subscriber(Channel::Command, me, woken(Channel::Command))?;
+    // the stages' heartbeats (over iceoryx2 whatever the data transport), polled
+    let heartbeats: runtime::transport::iceoryx2::Inbox<protocol::Heartbeat> =
+        runtime::transport::iceoryx2::Inbox::open_with(
+            &p.node,
+            &p.domain,
+            Channel::Heartbeat,
+            false,
+        )?;
+    // the references a ground station sent that the bridge passed (iceoryx2 too), polled
+    let references: runtime::transport::iceoryx2::Inbox<protocol::ReferenceCommand> =
+        runtime::transport::iceoryx2::Inbox::open_with(
+            &p.node,
+            &p.domain,
+            Channel::Reference,
+            false,
+        )?;
+    let mut book = Book::new(cfg);
+    let clock = p.clock.clone();
+    let flight = recorder::Flight {
+        config_toml: cfg.resolved_toml(),
+        mode: if args.lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        },
+        last_cycle: book.last_cycle,
+        rate_hz: cfg.controller.rate_hz,
+        injections: args.flight_faults.iter().map(|f| f.to_string()).collect(),
+    };
+    // a recording that cannot start or stops (a full disk) is said once; the vehicle flies on
+    // and the logger goes on reading, so no stage ever waits on it
+    // the live view is fed what the recorder is (and goes on when the disk is full)
+    let (live, mut feed) = match args.live.map(crate::live::Live::start).transpose() {
+        Ok(Some((l, f))) => (Some(l), Some(f)),
+        Ok(None) => (None, None),
+        Err(e) => bail!("{e}"),
+    };
+    if let Some(l) = &live {
+        eprintln!(
+            "logger: live view for Foxglove on ws://127.0.0.1:{} (Open connection → Foxglove WebSocket; Foxglove Studio 1.x: ws://127.0.0.1:{})",
+            l.port(),
+            l.v1_port()
+        );
+    }
+    let started =
+        recorder::Recorder::start(&out_dir, flight, clock.now_ns()).map(|r| match feed.take() {
+            Some(mut f) => r.with_tee(Box::new(move |topic, t_ns, data| f.send(topic, t_ns, data))),
+            None => r,
+        });
+    let mut rec = match started {
+        Ok(r) => {
+            eprintln!(
+                "logger: recording to {}",
+                r.path().map_or(String::new(), |p| p.display().to_string())
+            );
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("logger: {e}; the vehicle flies on without a record");
+            None
+        }
+    };
+    let mut stages = Stages::default();
+    // after the plant's last sample, what is still missing gets this long to arrive (a stage
+    // that failed or skipped a cycle never sends it)
+    let grace_ns = 200_000_000;
+    let mut last_truth_ns: Option<u64> = None;
+    let mut failsafe = false;
+    // `commands`: whether to drain the commands too (in lock-step they wake the loop, which
+    // takes them itself)
+    let mut step = |book: &mut Book,
+                    rec: &mut Option<recorder::Recorder>,
+                    stats: &mut Stats,
+                    commands_too: bool| {
+        let say = |rec: &mut Option<recorder::Recorder>, source: &str, what: String| {
+            eprintln!("logger: {what}");
+            if let Some(r) = rec.as_mut() {
+                r.event(source, &what);
+            }
+        };
+        macro_rules! drain {
+            ($rx:expr, $ch:expr) => {
+                while let Some(s) = $rx.try_next()? {
+                    match book.take($ch, &s) {
+                        Err(()) => continue,
+                        Ok(Some(what)) => say(rec, me, what),
+                        Ok(None) => {}
+                    }
+                    if $ch == Channel::Truth {
+                        let fs = s.header().flags & flags::FAILSAFE != 0;
+                        if fs != failsafe {
+                            failsafe = fs;
+                            let what = if fs {
+                                format!("the plant flies its failsafe (cycle {})", s.header().cycle)
+                            } else {
+                                format!("the plant's failsafe ended (cycle {})", s.header().cycle)
+                            };
+                            say(rec, "plant-sim", what);
+                        }
+                    }
+                    if let Some(r) = rec.as_mut() {
+                        r.record($ch, &s);
+                    }
+                }
+            };
+        }
+        drain!(plants, Channel::Truth);
+        drain!(sensors, Channel::Sensors);
+        drain!(states, Channel::State);
+        drain!(setpoints, Channel::Setpoint);
+        if commands_too {
+            drain!(commands, Channel::Command);
+        }
+        for what in book.silent(SILENT_AFTER) {
+            say(rec, me, what);
+        }
+        while let Some(h) = heartbeats.next()? {
+            stages.take(&h, &mut |source, what| say(rec, source, what));
+            if let Some(r) = rec.as_mut() {
+                r.record(Channel::Heartbeat, &h);
+            }
+        }
+        while let Some(c) = references.next()? {
+            if let Some(r) = rec.as_mut() {
+                r.record(Channel::Reference, &c);
+            }
+        }
+        if let Some(r) = rec.as_mut()
+            && let Err(e) = r.tick(clock.now_ns())
+        {
+            eprintln!("logger: {e}; the vehicle flies on");
+        }
+        stats.cycles = book.complete;
+        if book.saw_last() {
+            last_truth_ns.get_or_insert_with(|| clock.now_ns());
+        }
+        let done = book.complete > book.last_cycle
+            || last_truth_ns.is_some_and(|t| clock.now_ns() > t + grace_ns);
+        Ok::<_, RuntimeError>(if done { Flow::Done } else { Flow::Continue })
+    };
+    let exit = if args.lockstep {
+        // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
+        // per cycle): drain at every command, or the buffers overflow between polls
+        p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
+            if let Ok(what) = book.take(Channel::Command, c) {
+                if let Some(w) = what {
+                    eprintln!("logger: {w}");
+                }
+                if let Some(r) = rec.as_mut() {
+                    r.record(Channel::Command, c);
+                }
+            }
+            step(&mut book, &mut rec, stats, false)
+        })?
+    } else {
+        // real time: polled, never woken per sample; a wake-up per sample would cost the
+        // control stages more than anything else in their cycle
+        let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
+        p.run_every(poll, |stats| step(&mut book, &mut rec, stats, true))?
+    };
+    if exit == Exit::Signal {
+        // stopped by a signal: what the stages published before they stopped is still in the
+        // buffers, and a stage signalled with it may still be finishing its cycle; take all
+        // of it, until nothing new has come for a while
+        let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
+        let mut stats = Stats::default();
+        let (since, mut quiet_since) = (Instant::now(), Instant::now());
+        let mut seen = rec.as_ref().map_or(0, |r| r.samples);
+        while since.elapsed() < DRAIN_AT_MOST && quiet_since.elapsed() < DRAIN_QUIET {
+            step(&mut book, &mut rec, &mut stats, true)?;
+            let now = rec.as_ref().map_or(0, |r| r.samples);
+            if now != seen {
+                (seen, quiet_since) = (now, Instant::now());
+            }
+            std::thread::sleep(poll);
+        }
+    }
+    // a channel that never delivered is said before the file closes, however short the flight
+    for what in book.silent(1) {
+        eprintln!("logger: {what}");
+        if let Some(r) = rec.as_mut() {
+            r.event(me, &what);
+        }
+    }
+    // the view sends what is queued and stops; what it could not take is said
+    let live_dropped = live.map(|l| l.finish());
+    if let Some(n) = live_dropped.filter(|&n| n > 0) {
+        eprintln!(
+            "logger: the live view dropped {n} messages (its queue was full); the recording has them"
+        );
+    }
+    let Some(mut r) = rec else {
+        return Ok(exit);
+    };
+    if let Some(e) = r.take_stopped() {
+        eprintln!("logger: {e}; the vehicle flies on");
+    }
+    let samples = r.samples;
+    let mut end = std::collections::BTreeMap::from([
+        ("cycles_complete".to_string(), book.complete.to_string()),
+        // per recorded channel, in graph order: a channel short of the truth's is visible
+        ("samples".to_string(), format!("{:?}", book.seen)),
+        ("gaps".to_string(), format!("{:?}", book.gaps)),
+        ("invalid".to_string(), format!("{:?}", book.invalid)),
+        (
+            "ended".to_string(),
+            match exit {
+                Exit::Done => "the flight's last cycle",
+                _ => "a signal",
+            }
+            .to_string(),
+        ),
+    ]);
+    if let Some(kib) = peak_rss_kib() {
+        end.insert("logger_peak_rss_kib".into(), kib.to_string());
+    }
+    if let Some(n) = live_dropped {
+        end.insert("live_view_dropped".into(), n.to_string());
+    }
+    match r.finish(&end) {
+        Ok(files) => eprintln!(
+            "logger: recorded {samples} samples ({} complete cycles) in {}",
+            book.complete,
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        Err(e) => eprintln!("logger: {e}"),
+    }
+    Ok(exit)
+}
