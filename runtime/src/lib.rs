@@ -14,6 +14,7 @@
 pub mod clock;
 pub mod inject;
 pub mod process;
+pub mod sink;
 pub mod stage;
 pub mod transport;
 

@@ -10,10 +10,14 @@ use protocol::validate::{Checked, Limits, Reject};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, StageId, StateEstimate,
 };
+use runtime::clock::Clock;
+use runtime::inject::Plain;
+use runtime::sink::{Sink, SinkWiring, run_sink};
 use runtime::stage::is_evaluation;
-use runtime::transport::{Subscribe, Transport, WaitPolicy};
+use runtime::transport::iceoryx2::Inbox;
+use runtime::transport::{Subscribe, Transport};
 use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The logger's bookkeeping, bounded: which samples the cycles of a sliding window have (to
 /// know when the flight's last cycle is complete), sequence gaps and invalid samples. The
@@ -185,10 +189,152 @@ fn peak_rss_kib() -> Option<u64> {
 const DRAIN_QUIET: Duration = Duration::from_millis(100);
 /// … and for this long at most.
 const DRAIN_AT_MOST: Duration = Duration::from_secs(2);
+/// After the plant's last sample, what is still missing gets this long to arrive (a stage that
+/// failed or skipped a cycle never sends it), ns.
+const GRACE_NS: u64 = 200_000_000;
+
+/// The logger's subscriptions: the control chain's channels, and the stages' heartbeats and
+/// the references the bridge passed (over iceoryx2 whatever the data transport), polled.
+struct Inputs<X: Transport> {
+    plants: X::Rx<PlantSample>,
+    sensors: X::Rx<SensorSample>,
+    states: X::Rx<StateEstimate>,
+    setpoints: X::Rx<AttitudeSetpoint>,
+    heartbeats: Inbox<protocol::Heartbeat>,
+    references: Inbox<protocol::ReferenceCommand>,
+}
+
+/// What the logger keeps: its books, what it said about the stages, the recording.
+struct Books {
+    me: &'static str,
+    book: Book,
+    stages: Stages,
+    rec: Option<recorder::Recorder>,
+    clock: Clock,
+    last_truth_ns: Option<u64>,
+    failsafe: bool,
+}
+
+/// The logger: its inputs and its books.
+struct Logger<X: Transport> {
+    rx: Inputs<X>,
+    books: Books,
+}
+
+/// Says `what` on stderr and as an event of `source` in the recording.
+fn say(rec: &mut Option<recorder::Recorder>, source: &str, what: &str) {
+    eprintln!("logger: {what}");
+    if let Some(r) = rec.as_mut() {
+        r.event(source, what);
+    }
+}
+
+impl Books {
+    /// Books and records every sample waiting on `rx`, channel `ch`.
+    fn drain<T: Sample + Checked + Plain, R: Subscribe<T>>(
+        &mut self,
+        rx: &R,
+        ch: Channel,
+    ) -> Result<(), RuntimeError> {
+        while let Some(s) = rx.try_next()? {
+            self.take(ch, &s);
+        }
+        Ok(())
+    }
+
+    /// Books and records one sample; the plant's failsafe switches are said.
+    fn take<T: Sample + Checked + Plain>(&mut self, ch: Channel, s: &T) {
+        match self.book.take(ch, s) {
+            Err(()) => return,
+            Ok(Some(what)) => say(&mut self.rec, self.me, &what),
+            Ok(None) => {}
+        }
+        if ch == Channel::Truth {
+            let fs = s.header().flags & flags::FAILSAFE != 0;
+            if fs != self.failsafe {
+                self.failsafe = fs;
+                let k = s.header().cycle;
+                let what = if fs {
+                    format!("the plant flies its failsafe (cycle {k})")
+                } else {
+                    format!("the plant's failsafe ended (cycle {k})")
+                };
+                say(&mut self.rec, "plant-sim", &what);
+            }
+        }
+        if let Some(r) = self.rec.as_mut() {
+            r.record(ch, s);
+        }
+    }
+
+    /// The heartbeats (what they say about the stages) and the references.
+    fn drain_polled<X: Transport>(&mut self, rx: &Inputs<X>) -> Result<(), RuntimeError> {
+        while let Some(h) = rx.heartbeats.next()? {
+            let rec = &mut self.rec;
+            self.stages
+                .take(&h, &mut |source, what| say(rec, source, &what));
+            if let Some(r) = rec.as_mut() {
+                r.record(Channel::Heartbeat, &h);
+            }
+        }
+        while let Some(c) = rx.references.next()? {
+            if let Some(r) = self.rec.as_mut() {
+                r.record(Channel::Reference, &c);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<X: Transport> Sink for Logger<X> {
+    // lock-step: woken by each command, the last sample of a cycle or an evaluation
+    type Wake = ActuatorCommand;
+
+    fn woken(&mut self, c: &ActuatorCommand) {
+        self.books.take(Channel::Command, c);
+    }
+
+    fn poll<R: Subscribe<ActuatorCommand>>(
+        &mut self,
+        stats: &mut Stats,
+        commands: Option<&R>,
+    ) -> Result<Flow, RuntimeError> {
+        let (rx, b) = (&self.rx, &mut self.books);
+        b.drain(&rx.plants, Channel::Truth)?;
+        b.drain(&rx.sensors, Channel::Sensors)?;
+        b.drain(&rx.states, Channel::State)?;
+        b.drain(&rx.setpoints, Channel::Setpoint)?;
+        if let Some(commands) = commands {
+            b.drain(commands, Channel::Command)?;
+        }
+        for what in b.book.silent(SILENT_AFTER) {
+            say(&mut b.rec, b.me, &what);
+        }
+        b.drain_polled(rx)?;
+        if let Some(r) = b.rec.as_mut()
+            && let Err(e) = r.tick(b.clock.now_ns())
+        {
+            eprintln!("logger: {e}; the vehicle flies on");
+        }
+        stats.cycles = b.book.complete;
+        if b.book.saw_last() {
+            b.last_truth_ns.get_or_insert_with(|| b.clock.now_ns());
+        }
+        let done = b.book.complete > b.book.last_cycle
+            || b.last_truth_ns
+                .is_some_and(|t| b.clock.now_ns() > t + GRACE_NS);
+        Ok(if done { Flow::Done } else { Flow::Continue })
+    }
+
+    fn taken(&self) -> u64 {
+        self.books.rec.as_ref().map_or(0, |r| r.samples)
+    }
+}
 
 /// The logger: streams every sample of every channel, the heartbeats and its events to the
-/// flight's recording (`recorder`) as they arrive. log.csv, the summary and the plots are
-/// derived from the recording afterwards (`cascade export`, which the supervisor runs).
+/// flight's recording (`recorder`) as they arrive, on the runtime's sink loop
+/// ([`runtime::sink`]). log.csv, the summary and the plots are derived from the recording
+/// afterwards (`cascade export`, which the supervisor runs).
 pub(crate) fn logger<X: Transport>(
     p: &mut StageProcess,
     x: &X,
@@ -200,33 +346,17 @@ pub(crate) fn logger<X: Transport>(
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
     let me = p.id.name();
     let woken = |c| protocol::topology::woken(c, p.id, args.lockstep);
-    let plants: X::Rx<PlantSample> = x.subscriber(Channel::Truth, me, woken(Channel::Truth))?;
-    let sensors: X::Rx<SensorSample> =
-        x.subscriber(Channel::Sensors, me, woken(Channel::Sensors))?;
-    let states: X::Rx<StateEstimate> = x.subscriber(Channel::State, me, woken(Channel::State))?;
-    let setpoints: X::Rx<AttitudeSetpoint> =
-        x.subscriber(Channel::Setpoint, me, woken(Channel::Setpoint))?;
-    // lock-step: woken by each command, the last sample of a cycle or an evaluation
     let commands: X::Rx<ActuatorCommand> =
         x.subscriber(Channel::Command, me, woken(Channel::Command))?;
-    // the stages' heartbeats (over iceoryx2 whatever the data transport), polled
-    let heartbeats: runtime::transport::iceoryx2::Inbox<protocol::Heartbeat> =
-        runtime::transport::iceoryx2::Inbox::open_with(
-            &p.node,
-            &p.domain,
-            Channel::Heartbeat,
-            false,
-        )?;
-    // the references a ground station sent that the bridge passed (iceoryx2 too), polled
-    let references: runtime::transport::iceoryx2::Inbox<protocol::ReferenceCommand> =
-        runtime::transport::iceoryx2::Inbox::open_with(
-            &p.node,
-            &p.domain,
-            Channel::Reference,
-            false,
-        )?;
-    let mut book = Book::new(cfg);
-    let clock = p.clock.clone();
+    let rx = Inputs::<X> {
+        plants: x.subscriber(Channel::Truth, me, woken(Channel::Truth))?,
+        sensors: x.subscriber(Channel::Sensors, me, woken(Channel::Sensors))?,
+        states: x.subscriber(Channel::State, me, woken(Channel::State))?,
+        setpoints: x.subscriber(Channel::Setpoint, me, woken(Channel::Setpoint))?,
+        heartbeats: Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?,
+        references: Inbox::open_with(&p.node, &p.domain, Channel::Reference, false)?,
+    };
+    let book = Book::new(cfg);
     let flight = recorder::Flight {
         config_toml: cfg.resolved_toml(),
         mode: if args.lockstep {
@@ -238,10 +368,43 @@ pub(crate) fn logger<X: Transport>(
         rate_hz: cfg.controller.rate_hz,
         injections: args.flight_faults.iter().map(|f| f.to_string()).collect(),
     };
-    // a recording that cannot start or stops (a full disk) is said once; the vehicle flies on
-    // and the logger goes on reading, so no stage ever waits on it
-    // the live view is fed what the recorder is (and goes on when the disk is full)
-    let (live, mut feed) = match args.live.map(crate::live::Live::start).transpose() {
+    let (live, rec) = open_recording(&out_dir, flight, args.live, &p.clock)?;
+    let mut logger = Logger::<X> {
+        rx,
+        books: Books {
+            me,
+            book,
+            stages: Stages::default(),
+            rec,
+            clock: p.clock.clone(),
+            last_truth_ns: None,
+            failsafe: false,
+        },
+    };
+    // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations per
+    // cycle): drained at every command, or the buffers overflow between polls
+    let wiring = SinkWiring {
+        woken: args.lockstep,
+        period: Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3),
+        drain_quiet: DRAIN_QUIET,
+        drain_at_most: DRAIN_AT_MOST,
+    };
+    let exit = run_sink(p, &commands, &wiring, &mut logger)?;
+    close_recording(logger.books, live, exit);
+    Ok(exit)
+}
+
+/// The recording, and the live view it feeds when asked for. A recording that cannot start
+/// (or later stops: a full disk) is said once; the vehicle flies on and the logger goes on
+/// reading, so no stage ever waits on it; the live view is fed what the recorder is (and goes
+/// on when the disk is full).
+fn open_recording(
+    out_dir: &std::path::Path,
+    flight: recorder::Flight,
+    live: Option<u16>,
+    clock: &Clock,
+) -> Result<(Option<crate::live::Live>, Option<recorder::Recorder>)> {
+    let (live, mut feed) = match live.map(crate::live::Live::start).transpose() {
         Ok(Some((l, f))) => (Some(l), Some(f)),
         Ok(None) => (None, None),
         Err(e) => bail!("{e}"),
@@ -254,11 +417,11 @@ pub(crate) fn logger<X: Transport>(
         );
     }
     let started =
-        recorder::Recorder::start(&out_dir, flight, clock.now_ns()).map(|r| match feed.take() {
+        recorder::Recorder::start(out_dir, flight, clock.now_ns()).map(|r| match feed.take() {
             Some(mut f) => r.with_tee(Box::new(move |topic, t_ns, data| f.send(topic, t_ns, data))),
             None => r,
         });
-    let mut rec = match started {
+    let rec = match started {
         Ok(r) => {
             eprintln!(
                 "logger: recording to {}",
@@ -271,127 +434,15 @@ pub(crate) fn logger<X: Transport>(
             None
         }
     };
-    let mut stages = Stages::default();
-    // after the plant's last sample, what is still missing gets this long to arrive (a stage
-    // that failed or skipped a cycle never sends it)
-    let grace_ns = 200_000_000;
-    let mut last_truth_ns: Option<u64> = None;
-    let mut failsafe = false;
-    // `commands`: whether to drain the commands too (in lock-step they wake the loop, which
-    // takes them itself)
-    let mut step = |book: &mut Book,
-                    rec: &mut Option<recorder::Recorder>,
-                    stats: &mut Stats,
-                    commands_too: bool| {
-        let say = |rec: &mut Option<recorder::Recorder>, source: &str, what: String| {
-            eprintln!("logger: {what}");
-            if let Some(r) = rec.as_mut() {
-                r.event(source, &what);
-            }
-        };
-        macro_rules! drain {
-            ($rx:expr, $ch:expr) => {
-                while let Some(s) = $rx.try_next()? {
-                    match book.take($ch, &s) {
-                        Err(()) => continue,
-                        Ok(Some(what)) => say(rec, me, what),
-                        Ok(None) => {}
-                    }
-                    if $ch == Channel::Truth {
-                        let fs = s.header().flags & flags::FAILSAFE != 0;
-                        if fs != failsafe {
-                            failsafe = fs;
-                            let what = if fs {
-                                format!("the plant flies its failsafe (cycle {})", s.header().cycle)
-                            } else {
-                                format!("the plant's failsafe ended (cycle {})", s.header().cycle)
-                            };
-                            say(rec, "plant-sim", what);
-                        }
-                    }
-                    if let Some(r) = rec.as_mut() {
-                        r.record($ch, &s);
-                    }
-                }
-            };
-        }
-        drain!(plants, Channel::Truth);
-        drain!(sensors, Channel::Sensors);
-        drain!(states, Channel::State);
-        drain!(setpoints, Channel::Setpoint);
-        if commands_too {
-            drain!(commands, Channel::Command);
-        }
-        for what in book.silent(SILENT_AFTER) {
-            say(rec, me, what);
-        }
-        while let Some(h) = heartbeats.next()? {
-            stages.take(&h, &mut |source, what| say(rec, source, what));
-            if let Some(r) = rec.as_mut() {
-                r.record(Channel::Heartbeat, &h);
-            }
-        }
-        while let Some(c) = references.next()? {
-            if let Some(r) = rec.as_mut() {
-                r.record(Channel::Reference, &c);
-            }
-        }
-        if let Some(r) = rec.as_mut()
-            && let Err(e) = r.tick(clock.now_ns())
-        {
-            eprintln!("logger: {e}; the vehicle flies on");
-        }
-        stats.cycles = book.complete;
-        if book.saw_last() {
-            last_truth_ns.get_or_insert_with(|| clock.now_ns());
-        }
-        let done = book.complete > book.last_cycle
-            || last_truth_ns.is_some_and(|t| clock.now_ns() > t + grace_ns);
-        Ok::<_, RuntimeError>(if done { Flow::Done } else { Flow::Continue })
-    };
-    let exit = if args.lockstep {
-        // lock-step runs as fast as it can (continuous-time configs send dozens of evaluations
-        // per cycle): drain at every command, or the buffers overflow between polls
-        p.run_on(&commands, WaitPolicy::Block, |stats, c, _| {
-            if let Ok(what) = book.take(Channel::Command, c) {
-                if let Some(w) = what {
-                    eprintln!("logger: {w}");
-                }
-                if let Some(r) = rec.as_mut() {
-                    r.record(Channel::Command, c);
-                }
-            }
-            step(&mut book, &mut rec, stats, false)
-        })?
-    } else {
-        // real time: polled, never woken per sample; a wake-up per sample would cost the
-        // control stages more than anything else in their cycle
-        let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
-        p.run_every(poll, |stats| step(&mut book, &mut rec, stats, true))?
-    };
-    if exit == Exit::Signal {
-        // stopped by a signal: what the stages published before they stopped is still in the
-        // buffers, and a stage signalled with it may still be finishing its cycle; take all
-        // of it, until nothing new has come for a while
-        let poll = Duration::from_secs_f64(cfg.pipeline.logger_poll_ms * 1e-3);
-        let mut stats = Stats::default();
-        let (since, mut quiet_since) = (Instant::now(), Instant::now());
-        let mut seen = rec.as_ref().map_or(0, |r| r.samples);
-        while since.elapsed() < DRAIN_AT_MOST && quiet_since.elapsed() < DRAIN_QUIET {
-            step(&mut book, &mut rec, &mut stats, true)?;
-            let now = rec.as_ref().map_or(0, |r| r.samples);
-            if now != seen {
-                (seen, quiet_since) = (now, Instant::now());
-            }
-            std::thread::sleep(poll);
-        }
-    }
+    Ok((live, rec))
+}
+
+/// Closes the recording with the flight's end: what never arrived is said first, the live
+/// view's losses after, and the summary of what was recorded last.
+fn close_recording(mut b: Books, live: Option<crate::live::Live>, exit: Exit) {
     // a channel that never delivered is said before the file closes, however short the flight
-    for what in book.silent(1) {
-        eprintln!("logger: {what}");
-        if let Some(r) = rec.as_mut() {
-            r.event(me, &what);
-        }
+    for what in b.book.silent(1) {
+        say(&mut b.rec, b.me, &what);
     }
     // the view sends what is queued and stops; what it could not take is said
     let live_dropped = live.map(|l| l.finish());
@@ -400,13 +451,14 @@ pub(crate) fn logger<X: Transport>(
             "logger: the live view dropped {n} messages (its queue was full); the recording has them"
         );
     }
-    let Some(mut r) = rec else {
-        return Ok(exit);
+    let Some(mut r) = b.rec else {
+        return;
     };
     if let Some(e) = r.take_stopped() {
         eprintln!("logger: {e}; the vehicle flies on");
     }
     let samples = r.samples;
+    let book = &b.book;
     let mut end = std::collections::BTreeMap::from([
         ("cycles_complete".to_string(), book.complete.to_string()),
         // per recorded channel, in graph order: a channel short of the truth's is visible
@@ -440,5 +492,4 @@ pub(crate) fn logger<X: Transport>(
         ),
         Err(e) => eprintln!("logger: {e}"),
     }
-    Ok(exit)
 }

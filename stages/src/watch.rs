@@ -1,8 +1,8 @@
 //! The inner loop's watch over its two inputs — a pure state machine, no I/O, no clock: the
 //! plant's cycle count is its time, so every rule is tested to the cycle
 //! (`stages/tests/watch.rs`: the crate's lib and bin are not compiled a second time as test
-//! harnesses). The inner-loop
-//! stage process books into it what it reads and flies what it says.
+//! harnesses). The inner-loop stage ([`crate::inner`]) books into it what the runtime admits
+//! and flies what it says.
 //!
 //! The rules: without a setpoint for more than the setpoint deadline, hold level on the newest
 //! estimate (commands flagged [`flags::STALE_INPUT`]); without a fresh (unflagged) estimate for
@@ -11,9 +11,7 @@
 //! starts its descent clock over. In lock-step there are no deadlines.
 
 use protocol::flags;
-use protocol::validate::{Checked, Gate, Limits};
 use protocol::{ActuatorCommand, StateEstimate};
-use runtime::Stats;
 use runtime::stage::is_evaluation;
 
 /// The inner loop's view of its two inputs, and what it flies when they go stale. Deadlines
@@ -21,8 +19,6 @@ use runtime::stage::is_evaluation;
 /// actuator side's watchdog: a plant that stalls (a simulator descheduled) trips nothing, a
 /// stage that stops while the plant runs does.
 pub struct InnerWatch {
-    /// Newest admitted estimate.
-    pub state: Option<StateEstimate>,
     /// Newest plant cycle seen.
     now: u64,
     /// Cycle of the newest admitted, unflagged estimate.
@@ -34,9 +30,6 @@ pub struct InnerWatch {
     /// Deadlines (setpoint, estimate), cycles; `None` in lock-step (nothing can be late).
     timeouts: Option<(u64, u64)>,
     rate_hz: f64,
-    gate: Gate,
-    clock_gate: Gate,
-    seq: Option<u64>,
 }
 
 impl InnerWatch {
@@ -44,16 +37,12 @@ impl InnerWatch {
     /// the control rate, Hz.
     pub fn new(timeouts: Option<(u64, u64)>, rate_hz: f64) -> Self {
         Self {
-            state: None,
             now: 0,
             fresh: 0,
             setpoint: 0,
             hold_since: None,
             timeouts,
             rate_hz,
-            gate: Gate::new(),
-            clock_gate: Gate::new(),
-            seq: None,
         }
     }
 
@@ -63,33 +52,19 @@ impl InnerWatch {
         (self.setpoint, self.hold_since) = (self.now, None);
     }
 
-    /// Books an estimate taken at `now_ns`; false if rejected.
-    pub fn take(
-        &mut self,
-        stats: &mut Stats,
-        s: &StateEstimate,
-        lim: &Limits,
-        now_ns: u64,
-    ) -> bool {
-        if !stats.admit(&mut self.gate, s, lim, now_ns) {
-            return false;
-        }
+    /// Books an admitted estimate (the runtime validated it; an evaluation moves no clock).
+    pub fn take(&mut self, s: &StateEstimate) {
         if !is_evaluation(s) {
-            stats.track_sequence(&mut self.seq, s.header.sequence);
             if !s.header.has(flags::STALE_INPUT) {
                 self.fresh = self.fresh.max(s.header.cycle);
             }
             self.now = self.now.max(s.header.cycle);
         }
-        self.state = Some(*s);
-        true
     }
 
-    /// Books a sample of the plant's clock.
-    pub fn tick<T: Checked>(&mut self, stats: &mut Stats, s: &T, lim: &Limits, now_ns: u64) {
-        if !is_evaluation(s) && stats.admit(&mut self.clock_gate, s, lim, now_ns) {
-            self.now = self.now.max(s.header().cycle);
-        }
+    /// Books an admitted sample of the plant's clock, of plant cycle `cycle`.
+    pub fn tick(&mut self, cycle: u64) {
+        self.now = self.now.max(cycle);
     }
 
     /// The newest plant cycle seen.
@@ -103,14 +78,18 @@ impl InnerWatch {
             .is_some_and(|(_, e)| at.saturating_sub(self.fresh) > e)
     }
 
-    /// The level hold of the newest estimate once setpoints are past their deadline (flagged
-    /// stale; and a failsafe request when the estimate is stale too).
-    pub fn hold(&mut self, law: &config::FailsafeLaw) -> Option<ActuatorCommand> {
+    /// The level hold of `state`, the newest estimate, once setpoints are past their deadline
+    /// (flagged stale; and a failsafe request when the estimate is stale too).
+    pub fn hold(
+        &mut self,
+        law: &config::FailsafeLaw,
+        state: Option<&StateEstimate>,
+    ) -> Option<ActuatorCommand> {
         let (sp_timeout, _) = self.timeouts?;
         if self.now.saturating_sub(self.setpoint) <= sp_timeout {
             return None;
         }
-        let st = self.state?;
+        let st = *state?;
         let since = *self.hold_since.get_or_insert(self.now);
         let mut c = law.hold(&st, (self.now - since) as f64 / self.rate_hz);
         c.header.flags |= flags::STALE_INPUT;

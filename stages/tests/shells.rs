@@ -308,6 +308,47 @@ fn bad_setpoints_are_rejected_counted_and_never_flown() {
 }
 
 #[test]
+fn a_rejected_estimate_is_counted_and_the_command_pairs_with_the_one_before() {
+    // the runtime's gate on the paired input: the bad estimate of cycle 50 is never flown; the
+    // setpoint of cycle 50 pairs with the estimate of cycle 49, flagged STALE_INPUT
+    let (cfg, path) = config("reject-state", "", 0.2);
+    let m = Memory::with_clock(Clock::manual(T0));
+    let bad = 50;
+    script(
+        &m,
+        cfg.cycles(),
+        |k| {
+            let (t, mut s) = estimate(k, k);
+            if k == bad {
+                s.position[0] = f64::NAN;
+            }
+            Some((t, s))
+        },
+        |k| Some(setpoint(&cfg, k, k)),
+    );
+    let stats = run_inner(&m, &cfg, &path, "reject-state");
+    let out = commands(&m);
+    assert_eq!(
+        out.len() as u64,
+        cfg.cycles() + 1,
+        "one command per setpoint"
+    );
+    assert_eq!(stats.rejected[Reject::NonFinite as usize], 1);
+    for (_, c) in &out {
+        let k = c.header.cycle;
+        assert_eq!(
+            is(c, flags::STALE_INPUT),
+            k == bad,
+            "cycle {k}: stale only where its estimate was refused"
+        );
+        assert!(c.tau.iter().all(|x| x.is_finite()), "cycle {k}");
+    }
+    // and the sequence it admits skips it, as for every gated input
+    assert_eq!(stats.dropped, 1);
+    std::fs::remove_file(path).ok();
+}
+
+#[test]
 fn a_restarted_outer_loop_is_resynchronised_and_ends_the_hold() {
     let (cfg, path) = config("restart", "", 0.5);
     let m = Memory::with_clock(Clock::manual(T0));

@@ -2,9 +2,7 @@
 
 use protocol::StateEstimate;
 use protocol::flags;
-use protocol::validate::Limits;
 use protocol::{Header, Plain};
-use runtime::Stats;
 use stages::watch::InnerWatch;
 
 /// Deadlines of these tests: setpoints 50 cycles, estimates 100 cycles, at 1 kHz.
@@ -34,35 +32,46 @@ fn estimate(cycle: u64, flags: u32) -> StateEstimate {
     }
 }
 
+/// A watch with the newest estimate it was given (the runtime keeps it; the hold flies it).
+struct Fed {
+    w: InnerWatch,
+    state: Option<StateEstimate>,
+}
+
+impl Fed {
+    fn take(&mut self, s: StateEstimate) {
+        self.w.take(&s);
+        self.state = Some(s);
+    }
+
+    fn hold(&mut self, law: &config::FailsafeLaw) -> Option<protocol::ActuatorCommand> {
+        self.w.hold(law, self.state.as_ref())
+    }
+}
+
 /// A watch that saw estimates and setpoints up to cycle `k`, then only estimates (their
 /// flags `est_flags`) up to cycle `until`.
-fn setpoints_stop(k: u64, until: u64, est_flags: u32) -> (InnerWatch, Stats) {
-    let (mut w, mut stats, lim) = (
-        InnerWatch::new(Some((SP, EST)), RATE),
-        Stats::default(),
-        Limits::default(),
-    );
+fn setpoints_stop(k: u64, until: u64, est_flags: u32) -> Fed {
+    let mut f = Fed {
+        w: InnerWatch::new(Some((SP, EST)), RATE),
+        state: None,
+    };
     for c in 0..=until {
-        assert!(w.take(
-            &mut stats,
-            &estimate(c, if c <= k { 0 } else { est_flags }),
-            &lim,
-            0
-        ));
+        f.take(estimate(c, if c <= k { 0 } else { est_flags }));
         if c <= k {
-            w.setpoint_at(c);
+            f.w.setpoint_at(c);
         }
     }
-    (w, stats)
+    f
 }
 
 #[test]
 fn the_level_hold_starts_the_cycle_after_the_setpoint_deadline() {
     let law = law();
     // the last setpoint at cycle 10: up to cycle 10 + 50 it is still in time
-    let (mut w, _) = setpoints_stop(10, 10 + SP, 0);
+    let mut w = setpoints_stop(10, 10 + SP, 0);
     assert_eq!(w.hold(&law), None);
-    let (mut w, _) = setpoints_stop(10, 10 + SP + 1, 0);
+    let mut w = setpoints_stop(10, 10 + SP + 1, 0);
     let c = w.hold(&law).expect("past the deadline by one cycle");
     assert!(c.header.has(flags::STALE_INPUT));
     assert!(!c.header.has(flags::FAILSAFE), "the estimate is fresh");
@@ -82,22 +91,21 @@ fn the_level_hold_starts_the_cycle_after_the_setpoint_deadline() {
 #[test]
 fn the_hold_clock_counts_cycles_from_the_hold_start_and_a_setpoint_starts_it_over() {
     let law = law();
-    let (mut w, mut stats) = setpoints_stop(0, SP + 1, 0);
-    let lim = Limits::default();
+    let mut w = setpoints_stop(0, SP + 1, 0);
     assert!(w.hold(&law).is_some());
     // 700 cycles later the hold has run 0.7 s
     for c in SP + 2..=SP + 701 {
-        w.take(&mut stats, &estimate(c, 0), &lim, 0);
+        w.take(estimate(c, 0));
     }
     let c = w.hold(&law).unwrap();
     let mut want = law.hold(&estimate(SP + 701, 0), 0.7);
     want.header.flags |= flags::STALE_INPUT;
     assert_eq!(c.as_bytes(), want.as_bytes());
     // a setpoint ends the hold; when they stop again, its clock starts from zero
-    w.setpoint_at(SP + 701);
+    w.w.setpoint_at(SP + 701);
     assert_eq!(w.hold(&law), None);
     for c in SP + 702..=2 * SP + 702 {
-        w.take(&mut stats, &estimate(c, 0), &lim, 0);
+        w.take(estimate(c, 0));
     }
     let c = w.hold(&law).unwrap();
     let mut want = law.hold(&estimate(2 * SP + 702, 0), 0.0);
@@ -109,15 +117,15 @@ fn the_hold_clock_counts_cycles_from_the_hold_start_and_a_setpoint_starts_it_ove
 fn stale_estimates_past_their_deadline_turn_the_hold_into_a_failsafe_request() {
     let law = law();
     // after cycle 10 every estimate comes flagged STALE_INPUT: none is fresh
-    let (mut w, _) = setpoints_stop(10, 10 + EST, flags::STALE_INPUT);
-    assert!(!w.estimate_stale(10 + EST));
+    let mut w = setpoints_stop(10, 10 + EST, flags::STALE_INPUT);
+    assert!(!w.w.estimate_stale(10 + EST));
     let c = w.hold(&law).unwrap();
     assert!(
         !c.header.has(flags::FAILSAFE),
         "still within the estimate deadline"
     );
-    let (mut w, _) = setpoints_stop(10, 10 + EST + 1, flags::STALE_INPUT);
-    assert!(w.estimate_stale(10 + EST + 1));
+    let mut w = setpoints_stop(10, 10 + EST + 1, flags::STALE_INPUT);
+    assert!(w.w.estimate_stale(10 + EST + 1));
     let c = w.hold(&law).unwrap();
     assert!(c.header.has(flags::FAILSAFE) && c.header.has(flags::STALE_INPUT));
 }
@@ -126,14 +134,11 @@ fn stale_estimates_past_their_deadline_turn_the_hold_into_a_failsafe_request() {
 fn the_plants_clock_alone_advances_the_deadlines() {
     // the estimator stopped: its last estimate at cycle 10, the plant's clock runs on
     let law = law();
-    let (mut w, mut stats) = setpoints_stop(10, 10, 0);
-    let lim = Limits::default();
+    let mut w = setpoints_stop(10, 10, 0);
     for c in 11..=10 + EST + 1 {
-        let mut tick = estimate(c, 0);
-        tick.header.sequence = c;
-        w.tick(&mut stats, &tick, &lim, 0);
+        w.w.tick(c);
     }
-    assert!(w.estimate_stale(10 + EST + 1));
+    assert!(w.w.estimate_stale(10 + EST + 1));
     let c = w.hold(&law).unwrap();
     assert!(c.header.has(flags::FAILSAFE));
     // on the last estimate it has, the one of cycle 10
@@ -141,20 +146,17 @@ fn the_plants_clock_alone_advances_the_deadlines() {
 }
 
 #[test]
-fn a_rejected_estimate_changes_nothing_and_lock_step_never_holds() {
+fn lock_step_never_holds() {
+    // no deadlines, however long nothing comes (a rejected estimate is the runtime's: see
+    // `a_rejected_estimate_is_counted_and_the_command_pairs_with_the_one_before`)
     let law = law();
-    let (mut w, mut stats) = setpoints_stop(10, 20, 0);
-    let lim = Limits::default();
-    let mut bad = estimate(21, 0);
-    bad.position[0] = f64::NAN;
-    assert!(!w.take(&mut stats, &bad, &lim, 0));
-    assert_eq!(w.state.unwrap().header.cycle, 20);
-    assert_eq!(stats.rejected.iter().sum::<u64>(), 1);
-    // lock-step: no deadlines, however long nothing comes
-    let mut w = InnerWatch::new(None, RATE);
+    let mut w = Fed {
+        w: InnerWatch::new(None, RATE),
+        state: None,
+    };
     for c in 0..10_000 {
-        w.take(&mut stats, &estimate(c, flags::STALE_INPUT), &lim, 0);
+        w.take(estimate(c, flags::STALE_INPUT));
     }
     assert_eq!(w.hold(&law), None);
-    assert!(!w.estimate_stale(10_000));
+    assert!(!w.w.estimate_stale(10_000));
 }
