@@ -6,7 +6,7 @@ use config::{EstimatorKind, FlightConfig};
 use protocol::Channel;
 use protocol::flags;
 use protocol::record::Cycle;
-use protocol::validate::{Gate, Reject};
+use protocol::validate::{Gate, Limits, Reject};
 use protocol::{ActuatorCommand, PlantSample, Sample, SensorSample};
 use runtime::clock::Clock;
 use runtime::inject::{Fault, FaultKind, Outlet};
@@ -171,7 +171,32 @@ fn await_command<R: Subscribe<ActuatorCommand>>(
     }
 }
 
-/// The plant: the cycle's clock.
+/// The simulated vehicle, what it publishes and how it takes commands.
+struct Sim<S, T> {
+    out: PlantOut<S, T>,
+    plant: plant_sim::Plant,
+    sensors: plant_sim::Sensors,
+    sched: plant_sim::Schedule,
+    gate: Gate,
+    seq: Option<u64>,
+    limits: Limits,
+    last: u64,
+    clock: Clock,
+}
+
+/// What the real-time plant flies on: the newest command, and the watchdog's failsafe.
+struct Flying {
+    latest: ActuatorCommand,
+    watchdog: plant_sim::watchdog::Watchdog,
+    engaged: Option<plant_sim::watchdog::Engaged>,
+    failsafe: config::FailsafeLaw,
+    rate: f64,
+    start_ns: u64,
+    period_ns: u64,
+}
+
+/// The plant: the cycle's clock — the runtime's command-woken loop in lock-step, its periodic
+/// source loop ([`StageProcess::run_ticks`]) in real time.
 pub(crate) fn plant<X: Transport>(
     p: &mut StageProcess,
     x: &X,
@@ -190,7 +215,7 @@ pub(crate) fn plant<X: Transport>(
     } else {
         (faults, &[][..])
     };
-    let mut out = PlantOut {
+    let out = PlantOut {
         sensors: Outlet::new(x.publisher(Channel::Sensors)?, p.id, f_sensors, limits)
             .with_clock(p.clock.clone()),
         truth: Outlet::new(x.publisher(Channel::Truth)?, p.id, f_truth, limits)
@@ -205,96 +230,159 @@ pub(crate) fn plant<X: Transport>(
         replay,
         clock: p.clock.clone(),
     };
-    let clock = p.clock.clone();
-    let mut gate = Gate::new();
     let woken = protocol::topology::woken(Channel::Command, p.id, lockstep);
     let commands: X::Rx<ActuatorCommand> = x.subscriber(Channel::Command, p.id.name(), woken)?;
     let b = cfg.build();
-    let (mut plant, mut sensors) = (b.plant, b.sensors);
-    let sched = cfg.schedule();
-    let last = cfg.cycles();
+    let mut sim = Sim {
+        out,
+        plant: b.plant,
+        sensors: b.sensors,
+        sched: cfg.schedule(),
+        gate: Gate::new(),
+        seq: None,
+        limits,
+        last: cfg.cycles(),
+        clock: p.clock.clone(),
+    };
     p.beat(protocol::lifecycle::READY);
-    let now = clock.now_ns();
-    out.publish(&sched, &mut plant, &mut sensors, 0, (now, now))?;
+    let now = sim.clock.now_ns();
+    sim.publish(0, (now, now))?;
     if lockstep {
         let mut k = 0u64;
-        let mut seq = None;
         return Ok(p.run_on(&commands, WaitPolicy::Block, |stats, cmd, wake| {
-            if !stats.admit(&mut gate, cmd, &limits, wake) {
-                return Ok(Flow::Continue);
-            }
-            stats.track_sequence(&mut seq, cmd.header.sequence);
-            if cmd.header.cycle != k {
-                stats.dropped += 1;
-                return Ok(Flow::Continue);
-            }
-            if k == last {
-                return Ok(step_done(stats, wake, k, last, &clock));
-            }
-            if continuous {
-                // the controller inside every RK4 stage, one round trip per evaluation
-                let mut failure = None;
-                for _ in 0..sched.substeps {
-                    plant.advance(sched.step_s(), k, &mut |s| match evaluate_remote(
-                        &mut out.truth,
-                        &commands,
-                        s,
-                        &clock,
-                    ) {
-                        Ok(c) => c,
-                        Err(e) => {
-                            failure.get_or_insert(e);
-                            ActuatorCommand::default()
-                        }
-                    });
-                }
-                if let Some(e) = failure {
-                    return Err(RuntimeError(format!("plant-sim: {e}")));
-                }
-            } else {
-                sched.hold(&mut plant, k, cmd);
-            }
-            k += 1;
-            let now = clock.now_ns();
-            let due = cmd.header.publish_time_ns;
-            out.publish(&sched, &mut plant, &mut sensors, k, (due, now))?;
-            Ok(step_done(stats, wake, k - 1, last, &clock))
+            sim.on_command(stats, cmd, wake, &mut k, &commands, continuous)
         })?);
     }
     // real time: after the first, commands are read at each tick, never waited for
-    let mut latest = await_command(p, &commands, 0, Duration::from_secs(10))?;
-    let period = (1e9 / cfg.controller.rate_hz).round() as u64;
-    let start = clock.now_ns();
-    let mut seq = Some(latest.header.sequence);
-    let mut watchdog = cfg.watchdog();
-    let failsafe = cfg.failsafe_law();
-    let rate = cfg.controller.rate_hz;
-    // flies period k on the newest command — never one older than the deadline, flagged or
-    // not finite: the failsafe then — and books its compute against tick k + 1
-    let fly_period = |stats: &mut Stats,
-                      plant: &mut plant_sim::Plant,
-                      k: u64,
-                      latest: &ActuatorCommand,
-                      engaged: Option<plant_sim::watchdog::Engaged>| {
-        let t0 = clock.now_ns();
-        match engaged {
-            None => sched.hold(plant, k, latest),
+    let latest = await_command(p, &commands, 0, Duration::from_secs(10))?;
+    sim.seq = Some(latest.header.sequence);
+    let mut fl = Flying {
+        latest,
+        watchdog: cfg.watchdog(),
+        engaged: None,
+        failsafe: cfg.failsafe_law(),
+        rate: cfg.controller.rate_hz,
+        start_ns: sim.clock.now_ns(),
+        period_ns: (1e9 / cfg.controller.rate_hz).round() as u64,
+    };
+    fl.engaged = fl.watchdog.check(0, &fl.latest);
+    sim.fly_period(&mut p.stats, 0, &fl);
+    let (start, period, last) = (fl.start_ns, fl.period_ns, sim.last);
+    let on_tick = |stats: &mut Stats, t: runtime::Tick| sim.on_tick(stats, t, &mut fl, &commands);
+    Ok(p.run_ticks(start, period, 1..=last, runtime::Late::CatchUp, on_tick)?)
+}
+
+impl<S: Publish<SensorSample>, T: Publish<PlantSample>> Sim<S, T> {
+    /// Publishes the samples of cycle `k`.
+    fn publish(&mut self, k: u64, (due_ns, wake_ns): (u64, u64)) -> Result<(), RuntimeError> {
+        self.out.publish(
+            &self.sched,
+            &mut self.plant,
+            &mut self.sensors,
+            k,
+            (due_ns, wake_ns),
+        )
+    }
+
+    /// Lock-step: the command of cycle `k` steps the plant by a period (or, continuous, by
+    /// its substeps with an evaluation round trip at each RK4 stage), then sample k + 1 goes
+    /// out; a command of another cycle is dropped.
+    fn on_command<R: Subscribe<ActuatorCommand>>(
+        &mut self,
+        stats: &mut Stats,
+        cmd: &ActuatorCommand,
+        wake: u64,
+        k: &mut u64,
+        commands: &R,
+        continuous: bool,
+    ) -> Result<Flow, RuntimeError> {
+        if !stats.admit(&mut self.gate, cmd, &self.limits, wake) {
+            return Ok(Flow::Continue);
+        }
+        stats.track_sequence(&mut self.seq, cmd.header.sequence);
+        if cmd.header.cycle != *k {
+            stats.dropped += 1;
+            return Ok(Flow::Continue);
+        }
+        if *k == self.last {
+            return Ok(step_done(stats, wake, *k, self.last, &self.clock));
+        }
+        if continuous {
+            self.advance_evaluated(*k, commands)?;
+        } else {
+            self.sched.hold(&mut self.plant, *k, cmd);
+        }
+        *k += 1;
+        let now = self.clock.now_ns();
+        self.publish(*k, (cmd.header.publish_time_ns, now))?;
+        Ok(step_done(stats, wake, *k - 1, self.last, &self.clock))
+    }
+
+    /// Period `k` with the controller inside every RK4 stage, one round trip per evaluation.
+    fn advance_evaluated<R: Subscribe<ActuatorCommand>>(
+        &mut self,
+        k: u64,
+        commands: &R,
+    ) -> Result<(), RuntimeError> {
+        let Sim {
+            plant,
+            out,
+            sched,
+            clock,
+            ..
+        } = self;
+        let mut failure = None;
+        for _ in 0..sched.substeps {
+            plant.advance(sched.step_s(), k, &mut |s| match evaluate_remote(
+                &mut out.truth,
+                commands,
+                s,
+                clock,
+            ) {
+                Ok(c) => c,
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    ActuatorCommand::default()
+                }
+            });
+        }
+        match failure {
+            Some(e) => Err(RuntimeError(format!("plant-sim: {e}"))),
+            None => Ok(()),
+        }
+    }
+
+    /// Real time: flies period `k` on the newest command — never one older than the
+    /// deadline, flagged or not finite: the failsafe then — and books its compute against
+    /// tick k + 1.
+    fn fly_period(&mut self, stats: &mut Stats, k: u64, fl: &Flying) {
+        let t0 = self.clock.now_ns();
+        match fl.engaged {
+            None => self.sched.hold(&mut self.plant, k, &fl.latest),
             Some(e) => {
-                let since = (k - e.cycle) as f64 / rate;
-                let c = failsafe.command(&sched.sample(plant, k), since);
-                sched.hold(plant, k, &c);
+                let since = (k - e.cycle) as f64 / fl.rate;
+                let c = fl
+                    .failsafe
+                    .command(&self.sched.sample(&self.plant, k), since);
+                self.sched.hold(&mut self.plant, k, &c);
             }
         }
-        let done = clock.now_ns();
+        let done = self.clock.now_ns();
         stats.max_step_ns = stats.max_step_ns.max(done - t0);
-        if done > start + (k + 1) * period {
+        if done > fl.start_ns + (k + 1) * fl.period_ns {
             stats.overruns += 1;
         }
-    };
-    let mut engaged = watchdog.check(0, &latest);
-    fly_period(&mut p.stats, &mut plant, 0, &latest, engaged);
-    let on_tick = |stats: &mut Stats, t: runtime::Tick| -> Result<Flow, RuntimeError> {
-        // tick j ends period k = j − 1
+    }
+
+    /// Real time, tick j (the end of period j − 1): the newest admitted command, the
+    /// watchdog's verdict, sample j, then period j flown.
+    fn on_tick<R: Subscribe<ActuatorCommand>>(
+        &mut self,
+        stats: &mut Stats,
+        t: runtime::Tick,
+        fl: &mut Flying,
+        commands: &R,
+    ) -> Result<Flow, RuntimeError> {
         let (j, wake) = (t.k, t.wake_ns);
         let k = j - 1;
         while let Some(c) = commands.try_next()? {
@@ -303,43 +391,42 @@ pub(crate) fn plant<X: Transport>(
                 stats.rejected[Reject::Future as usize] += 1;
                 continue;
             }
-            if stats.admit(&mut gate, &c, &limits, wake) {
-                stats.track_sequence(&mut seq, c.header.sequence);
-                latest = c;
+            if stats.admit(&mut self.gate, &c, &self.limits, wake) {
+                stats.track_sequence(&mut self.seq, c.header.sequence);
+                fl.latest = c;
             }
         }
         // the command of cycle k should be here by tick k + 1 (the failsafe needs none)
-        if latest.header.cycle < k && engaged.is_none() {
+        if fl.latest.header.cycle < k && fl.engaged.is_none() {
             stats.overruns += 1;
         }
         // decided before sample j goes out, so it is flagged when period j is not flown on a
         // command
-        let was = engaged;
-        engaged = watchdog.check(j, &latest);
-        if was.is_some() && engaged.is_none() {
-            out.flags &= !flags::FAILSAFE;
+        let was = fl.engaged;
+        fl.engaged = fl.watchdog.check(j, &fl.latest);
+        if was.is_some() && fl.engaged.is_none() {
+            self.out.flags &= !flags::FAILSAFE;
             eprintln!(
                 "plant-sim: failsafe released at t = {:.3} s (fresh commands for failsafe.release_after_s)",
-                j as f64 / rate
+                j as f64 / fl.rate
             );
         }
-        if let Some(e) = engaged
+        if let Some(e) = fl.engaged
             && e.cycle == j
         {
-            out.flags |= flags::FAILSAFE;
+            self.out.flags |= flags::FAILSAFE;
             eprintln!(
                 "plant-sim: failsafe at t = {:.3} s ({}; last command of cycle {})",
-                e.cycle as f64 / rate,
+                e.cycle as f64 / fl.rate,
                 e.reason.name(),
-                latest.header.cycle
+                fl.latest.header.cycle
             );
         }
-        out.publish(&sched, &mut plant, &mut sensors, j, (t.deadline_ns, wake))?;
+        self.publish(j, (t.deadline_ns, wake))?;
         stats.cycles += 1;
-        if j < last {
-            fly_period(stats, &mut plant, j, &latest, engaged);
+        if j < self.last {
+            self.fly_period(stats, j, fl);
         }
         Ok(Flow::Continue)
-    };
-    Ok(p.run_ticks(start, period, 1..=last, runtime::Late::CatchUp, on_tick)?)
+    }
 }
