@@ -126,6 +126,89 @@ fn be_nicer() {
     }
 }
 
+/// The live view's server side, up: its channels (the recorder's topics), the events topic's
+/// index and latch, the server and its `foxglove.websocket.v1` door.
+struct Up {
+    channels: Vec<Arc<RawChannel>>,
+    events: usize,
+    latch: Arc<Latch>,
+    server: foxglove::WebSocketServerHandle,
+    door: v1::Door,
+}
+
+impl Up {
+    /// Starts the server on 127.0.0.1:`port` and its door.
+    fn open(port: u16) -> Result<Self, String> {
+        let channels = channels()?;
+        let events = recorder::TOPICS
+            .iter()
+            .position(|t| t.kind == recorder::Kind::Events)
+            .expect("an events topic");
+        let latch = Arc::new(Latch {
+            events: Mutex::new(Default::default()),
+            channel: channels[events].clone(),
+        });
+        let server = WebSocketServer::new()
+            .name("cascade")
+            .bind("127.0.0.1", port)
+            .capabilities([Capability::Time])
+            .listener(latch.clone())
+            .start_blocking()
+            .map_err(|e| {
+                format!("cannot start the Foxglove live server on 127.0.0.1:{port}: {e}")
+            })?;
+        let door = v1::Door::open(server.port())?;
+        Ok(Up {
+            channels,
+            events,
+            latch,
+            server,
+            door,
+        })
+    }
+
+    /// Sends what the feed queued, every [`POLL`], until `halt` (then once more), and stops.
+    fn pump(self, rx: &mut rtrb::Consumer<Slot>, halt: &AtomicBool) {
+        let mut newest = 0u64;
+        loop {
+            let last_round = halt.load(Ordering::Acquire);
+            let mut moved = false;
+            while let Ok(s) = rx.pop() {
+                let data = &s.data[..s.len as usize];
+                let topic = s.topic as usize;
+                if topic == self.events {
+                    let mut e = self.latch.events.lock().unwrap_or_else(|e| e.into_inner());
+                    if e.len() == LATCHED_EVENTS {
+                        e.pop_front();
+                    }
+                    e.push_back((s.t_ns, data.to_vec()));
+                }
+                let c = &self.channels[topic];
+                // only when a client subscribed: no copy otherwise
+                if c.has_sinks() {
+                    let meta = PartialMetadata {
+                        log_time: Some(s.t_ns),
+                    };
+                    c.log_with_meta(data, meta);
+                }
+                if s.t_ns > newest {
+                    newest = s.t_ns;
+                    moved = true;
+                }
+            }
+            if moved {
+                self.server.broadcast_time(newest);
+            }
+            if last_round {
+                break;
+            }
+            std::thread::sleep(POLL);
+        }
+        drop(self.door);
+        let _ = self.server.stop();
+    }
+}
+
 impl Live {
     /// Starts the view on 127.0.0.1:`port` (0: any free port), and its `foxglove.websocket.v1`
     /// door on another free loopback port.
@@ -138,77 +221,15 @@ impl Live {
             .name("live-view".into())
             .spawn(move || {
                 be_nicer();
-                let up = (|| {
-                    let channels = channels()?;
-                    let events = recorder::TOPICS
-                        .iter()
-                        .position(|t| t.kind == recorder::Kind::Events)
-                        .expect("an events topic");
-                    let latch = Arc::new(Latch {
-                        events: Mutex::new(Default::default()),
-                        channel: channels[events].clone(),
-                    });
-                    let server = WebSocketServer::new()
-                        .name("cascade")
-                        .bind("127.0.0.1", port)
-                        .capabilities([Capability::Time])
-                        .listener(latch.clone())
-                        .start_blocking()
-                        .map_err(|e| {
-                            format!(
-                                "cannot start the Foxglove live server on 127.0.0.1:{port}: {e}"
-                            )
-                        })?;
-                    let door = v1::Door::open(server.port())?;
-                    Ok::<_, String>((channels, events, latch, server, door))
-                })();
-                let (channels, events, latch, server, door) = match up {
-                    Ok((c, e, l, s, d)) => {
-                        let _ = ready_tx.send(Ok((s.port(), d.port())));
-                        (c, e, l, s, d)
+                match Up::open(port) {
+                    Ok(up) => {
+                        let _ = ready_tx.send(Ok((up.server.port(), up.door.port())));
+                        up.pump(&mut rx, &halt);
                     }
                     Err(e) => {
                         let _ = ready_tx.send(Err(e));
-                        return;
                     }
-                };
-                let mut newest = 0u64;
-                loop {
-                    let last_round = halt.load(Ordering::Acquire);
-                    let mut moved = false;
-                    while let Ok(s) = rx.pop() {
-                        let data = &s.data[..s.len as usize];
-                        let topic = s.topic as usize;
-                        if topic == events {
-                            let mut e = latch.events.lock().unwrap_or_else(|e| e.into_inner());
-                            if e.len() == LATCHED_EVENTS {
-                                e.pop_front();
-                            }
-                            e.push_back((s.t_ns, data.to_vec()));
-                        }
-                        let c = &channels[topic];
-                        // only when a client subscribed: no copy otherwise
-                        if c.has_sinks() {
-                            let meta = PartialMetadata {
-                                log_time: Some(s.t_ns),
-                            };
-                            c.log_with_meta(data, meta);
-                        }
-                        if s.t_ns > newest {
-                            newest = s.t_ns;
-                            moved = true;
-                        }
-                    }
-                    if moved {
-                        server.broadcast_time(newest);
-                    }
-                    if last_round {
-                        break;
-                    }
-                    std::thread::sleep(POLL);
                 }
-                drop(door);
-                let _ = server.stop();
             })
             .map_err(|e| format!("cannot start the live view's thread: {e}"))?;
         let (port, v1_port) = ready_rx
