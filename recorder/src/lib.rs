@@ -89,7 +89,8 @@ pub struct Stopped {
     pub path: PathBuf,
     /// The error.
     pub error: String,
-    /// Flight time of the last sample in a chunk written out before the error, s.
+    /// Flight time of the last sample the file holds as a reader gets it (where it cannot be
+    /// read, of the last chunk flushed before the error), s.
     pub kept_until_t: Option<f64>,
 }
 
@@ -296,10 +297,17 @@ impl Recorder {
         // dropped without a summary: the writer is in an unknown state (its Drop tries
         // to finish and ignores the error)
         self.seg = None;
+        // what the file really holds, as a reader gets it: between two flushes the writer
+        // sends out a chunk of its own once one is full, so more than the last flush may be
+        // on disk (read once, at the failure; the reader stops at the first broken record)
+        let mut last: Option<u64> = None;
+        let _ = read::read(&path, |m| {
+            last = Some(last.map_or(m.log_time, |l| l.max(m.log_time)))
+        });
         Stopped {
             path,
             error,
-            kept_until_t: self.flushed_t_ns.map(|t| t as f64 * 1e-9),
+            kept_until_t: last.or(self.flushed_t_ns).map(|t| t as f64 * 1e-9),
         }
     }
 
