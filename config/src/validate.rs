@@ -502,12 +502,13 @@ impl FlightConfig {
                 "1 to 64 of A-Z a-z 0-9 _ - (it is a Zenoh key chunk)",
             ));
         }
-        const CHANNELS: [&str; 5] = ["truth", "sensors", "state", "setpoint", "command"];
-        if let Some(c) = z.channels.iter().find(|c| !CHANNELS.contains(&c.as_str())) {
+        // the channels recorded per cycle, by their network key (the graph's)
+        let keys: Vec<&str> = protocol::topology::telemetry().map(|(k, _)| k).collect();
+        if let Some(c) = z.channels.iter().find(|c| !keys.contains(&c.as_str())) {
             return Err(ConfigError::invalid(
                 "telemetry.zenoh.channels",
                 format!("{c:?}"),
-                format!("one of {CHANNELS:?}"),
+                format!("one of {keys:?}"),
             ));
         }
         if !(1..=100_000).contains(&z.decimation) {

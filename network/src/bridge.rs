@@ -22,7 +22,8 @@ use protocol::{
     ActuatorCommand, AttitudeSetpoint, Heartbeat, Plain, PlantSample, ReferenceCommand, Sample,
     SensorSample, StageId, StateEstimate, flags, lifecycle,
 };
-use runtime::transport::iceoryx2::{Inbox, Outbox};
+use runtime::transport::iceoryx2::Inbox;
+use runtime::transport::{Publish, Subscribe, Transport};
 use runtime::{Exit, Flow, RuntimeError, StageProcess};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -68,21 +69,9 @@ pub const REFERENCE_QUEUE: usize = 64;
 /// channel's buffer (16) never overwrites one.
 pub const MAX_IN_FLIGHT: u64 = 8;
 
-/// The channels a bridge may publish, by their key suffix.
-pub const CHANNELS: [(&str, Channel); 5] = [
-    ("truth", Channel::Truth),
-    ("sensors", Channel::Sensors),
-    ("state", Channel::State),
-    ("setpoint", Channel::Setpoint),
-    ("command", Channel::Command),
-];
-
-/// The key suffix of a data channel.
+/// The key suffix of a data channel (the last part of its path, [`protocol::topology::key`]).
 pub fn channel_key(c: Channel) -> &'static str {
-    CHANNELS
-        .iter()
-        .find(|(_, ch)| *ch == c)
-        .map_or("unknown", |(k, _)| k)
+    protocol::topology::key(c)
 }
 
 /// `cascade/<vehicle>/<suffix>`.
@@ -245,9 +234,8 @@ impl Book {
             failsafe: self.failsafe,
             state_flags: s.header.flags,
             stages,
-            published: CHANNELS
-                .iter()
-                .map(|(k, c)| (*k, self.published[*c as usize]))
+            published: protocol::topology::telemetry()
+                .map(|(k, c)| (k, self.published[c as usize]))
                 .filter(|(_, n)| *n > 0)
                 .collect(),
             references_received: self.received,
@@ -304,22 +292,24 @@ impl Book {
     }
 }
 
-/// A shared-memory reader of one channel, publishing to Zenoh.
-struct Tap<T: runtime::Payload> {
+/// A polled reader of one channel on the flight's transport, publishing to Zenoh.
+struct Tap<T: runtime::Payload, R> {
     channel: Channel,
-    inbox: Inbox<T>,
+    inbox: R,
     publisher: Option<zenoh::pubsub::Publisher<'static>>,
+    _t: std::marker::PhantomData<T>,
 }
 
-impl<T: runtime::Payload + Plain + Sample> Tap<T> {
-    fn open(
-        p: &StageProcess,
+impl<T: runtime::Payload + Plain + Sample, R: Subscribe<T>> Tap<T, R> {
+    fn open<X: Transport<Rx<T> = R>>(
+        x: &X,
         session: &zenoh::Session,
         s: &BridgeSettings,
         channel: Channel,
     ) -> Result<Self, NetError> {
-        let inbox =
-            Inbox::open_with(&p.node, &p.domain, channel, false).map_err(|e| NetError(e.0))?;
+        let inbox = x
+            .subscriber::<T>(channel, StageId::Bridge.name(), false)
+            .map_err(|e| NetError(e.0))?;
         let publisher = if s.channels.contains(&channel) {
             let k = key(&s.vehicle, channel_key(channel));
             Some(
@@ -338,6 +328,7 @@ impl<T: runtime::Payload + Plain + Sample> Tap<T> {
             channel,
             inbox,
             publisher,
+            _t: std::marker::PhantomData,
         })
     }
 
@@ -348,7 +339,7 @@ impl<T: runtime::Payload + Plain + Sample> Tap<T> {
         decimation: u64,
         mut seen: impl FnMut(&mut Book, &T),
     ) -> Result<(), RuntimeError> {
-        while let Some(v) = self.inbox.next()? {
+        while let Some(v) = self.inbox.try_next()? {
             seen(book, &v);
             if let Some(p) = &self.publisher
                 && book.due(self.channel, decimation)
@@ -361,44 +352,101 @@ impl<T: runtime::Payload + Plain + Sample> Tap<T> {
     }
 }
 
-/// Runs the bridge as the process `p` until the flight's last cycle or a signal.
-pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeError> {
+/// The references a ground station puts on `cascade/<vehicle>/reference`: counted as they
+/// arrive, on Zenoh's thread, and queued for the bridge's poll (a full queue drops one,
+/// counted).
+struct Inbound {
+    arrived: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+    queue: std::sync::mpsc::Receiver<(String, Vec<u8>)>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Inbound {
+    fn open(session: &zenoh::Session, s: &BridgeSettings) -> Result<Self, NetError> {
+        let reference_key = key(&s.vehicle, "reference");
+        let arrived = Arc::new(AtomicU64::new(0));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let (queue, references) =
+            std::sync::mpsc::sync_channel::<(String, Vec<u8>)>(REFERENCE_QUEUE);
+        let (a, d) = (arrived.clone(), dropped.clone());
+        let subscriber = session
+            .declare_subscriber(reference_key.clone())
+            .callback(move |r| {
+                a.fetch_add(1, Ordering::Relaxed);
+                let item = (
+                    r.encoding().to_string(),
+                    r.payload().to_bytes().into_owned(),
+                );
+                if queue.try_send(item).is_err() {
+                    d.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .wait()
+            .map_err(|e| zerr(&format!("cannot subscribe to {reference_key}"), e))?;
+        Ok(Self {
+            arrived,
+            dropped,
+            queue: references,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// Passes the queued references the envelope admits to the outer loop, numbered and
+    /// stamped with the newest state's time, while fewer than [`MAX_IN_FLIGHT`] are unanswered.
+    fn pass<P: Publish<ReferenceCommand>>(
+        &self,
+        book: &mut Book,
+        to_outer: &mut P,
+        sequence: &mut u64,
+        now: u64,
+        envelope: &Envelope,
+    ) -> Result<(), RuntimeError> {
+        // dropped before received: a put is never seen as pending that was already dropped
+        book.dropped = self.dropped.load(Ordering::Relaxed);
+        book.received = self.arrived.load(Ordering::Relaxed);
+        while book.in_flight() < MAX_IN_FLIGHT
+            && let Ok((encoding, bytes)) = self.queue.try_recv()
+        {
+            if let Some(mut cmd) = book.reference(&encoding, &bytes, envelope) {
+                cmd.header.sequence = *sequence;
+                // the flight time it was taken at (its place in the recording)
+                cmd.header.t = book.state.map_or(0.0, |s| s.header.t);
+                cmd.header.cycle = book.state.map_or(0, |s| s.header.cycle);
+                cmd.header.publish_time_ns = now;
+                cmd.header.stage = StageId::Bridge.wire();
+                *sequence += 1;
+                to_outer.send(&cmd)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs the bridge as the process `p` on the flight's transport `x` until the flight's last
+/// cycle or a signal: the channels it taps and the references it passes on go through `x`,
+/// the stages' heartbeats it reports come from this host's shared memory.
+pub fn run<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    s: &BridgeSettings,
+) -> Result<Exit, RuntimeError> {
     let session = s.link.open(FIELD, Mode::Peer)?;
-    let truth: Tap<PlantSample> = Tap::open(p, &session, s, Channel::Truth)?;
-    let sensors: Tap<SensorSample> = Tap::open(p, &session, s, Channel::Sensors)?;
-    let state: Tap<StateEstimate> = Tap::open(p, &session, s, Channel::State)?;
-    let setpoint: Tap<AttitudeSetpoint> = Tap::open(p, &session, s, Channel::Setpoint)?;
-    let command: Tap<ActuatorCommand> = Tap::open(p, &session, s, Channel::Command)?;
+    let truth = Tap::<PlantSample, _>::open(x, &session, s, Channel::Truth)?;
+    let sensors = Tap::<SensorSample, _>::open(x, &session, s, Channel::Sensors)?;
+    let state = Tap::<StateEstimate, _>::open(x, &session, s, Channel::State)?;
+    let setpoint = Tap::<AttitudeSetpoint, _>::open(x, &session, s, Channel::Setpoint)?;
+    let command = Tap::<ActuatorCommand, _>::open(x, &session, s, Channel::Command)?;
     let heartbeats: Inbox<Heartbeat> =
         Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?;
-    let to_outer: Outbox<ReferenceCommand> =
-        Outbox::open_with(&p.node, &p.domain, Channel::Reference, false)?;
+    let mut to_outer = x.publisher::<ReferenceCommand>(Channel::Reference)?;
     let status_key = key(&s.vehicle, "status");
     let status_pub = session
         .declare_publisher(status_key.clone())
         .encoding(Encoding::APPLICATION_JSON)
         .wait()
         .map_err(|e| zerr(&format!("cannot publish on {status_key}"), e))?;
-    let reference_key = key(&s.vehicle, "reference");
-    // every put is counted as it arrives, on Zenoh's thread; a full queue drops it, counted
-    let arrived = Arc::new(AtomicU64::new(0));
-    let dropped = Arc::new(AtomicU64::new(0));
-    let (queue, references) = std::sync::mpsc::sync_channel::<(String, Vec<u8>)>(REFERENCE_QUEUE);
-    let (a, d) = (arrived.clone(), dropped.clone());
-    let _subscriber = session
-        .declare_subscriber(reference_key.clone())
-        .callback(move |r| {
-            a.fetch_add(1, Ordering::Relaxed);
-            let item = (
-                r.encoding().to_string(),
-                r.payload().to_bytes().into_owned(),
-            );
-            if queue.try_send(item).is_err() {
-                d.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .wait()
-        .map_err(|e| zerr(&format!("cannot subscribe to {reference_key}"), e))?;
+    let inbound = Inbound::open(&session, s)?;
     let mut book = Book::default();
     let clock = p.clock.clone();
     let status_ns = s.status_period.as_nanos() as u64;
@@ -431,24 +479,7 @@ pub fn run(p: &mut StageProcess, s: &BridgeSettings) -> Result<Exit, RuntimeErro
             done |= h.header.stage == StageId::Plant.wire() && h.state >= lifecycle::DONE;
             book.beats.insert(h.header.stage, (h, now));
         }
-        // dropped before received: a put is never seen as pending that was already dropped
-        book.dropped = dropped.load(Ordering::Relaxed);
-        book.received = arrived.load(Ordering::Relaxed);
-        while book.in_flight() < MAX_IN_FLIGHT
-            && let Ok((encoding, bytes)) = references.try_recv()
-        {
-            if let Some(mut cmd) = book.reference(&encoding, &bytes, &s.envelope) {
-                cmd.header.sequence = sequence;
-                // the flight time it was taken at (its place in the recording)
-                cmd.header.t = book.state.map_or(0.0, |s| s.header.t);
-                cmd.header.cycle = book.state.map_or(0, |s| s.header.cycle);
-                cmd.header.publish_time_ns = now;
-                cmd.header.stage = StageId::Bridge.wire();
-                sequence += 1;
-                to_outer.send(&cmd)?;
-                to_outer.prepare();
-            }
-        }
+        inbound.pass(&mut book, &mut to_outer, &mut sequence, now, &s.envelope)?;
         if now >= next_status || done {
             next_status = now + status_ns;
             publish_status(&book, now);

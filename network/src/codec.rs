@@ -4,10 +4,7 @@
 //! becomes a sample: another type, another version or another size is refused, never misread.
 
 use iceoryx2::prelude::ZeroCopySend;
-use protocol::{
-    ActuatorCommand, AttitudeSetpoint, Heartbeat, Plain, PlantSample, ReferenceCommand,
-    SensorSample, StateEstimate,
-};
+use protocol::Plain;
 
 /// Why an input from the network was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,19 +54,11 @@ pub fn type_name<T: ZeroCopySend>() -> &'static str {
     unsafe { <T as ZeroCopySend>::type_name() }
 }
 
-/// The sample types that may be rebuilt from network bytes: every bit pattern of them is a
-/// valid value ([`Plain`]). Nothing else is ever decoded.
+/// The sample types that may be rebuilt from network bytes: those of the graph's channels
+/// (`protocol::topology::GRAPH`), each [`Plain`] — every bit pattern of them is a valid
+/// value. Nothing else is ever decoded.
 pub fn is_plain_type(name: &str) -> bool {
-    [
-        type_name::<PlantSample>(),
-        type_name::<SensorSample>(),
-        type_name::<StateEstimate>(),
-        type_name::<AttitudeSetpoint>(),
-        type_name::<ActuatorCommand>(),
-        type_name::<Heartbeat>(),
-        type_name::<ReferenceCommand>(),
-    ]
-    .contains(&name)
+    protocol::topology::GRAPH.iter().any(|e| e.wire == name)
 }
 
 /// `T` from bytes that arrived with `encoding`: refused unless the encoding is `T`'s type
@@ -87,6 +76,7 @@ pub fn decode<T: Plain + ZeroCopySend>(encoding: &str, bytes: &[u8]) -> Result<T
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::{AttitudeSetpoint, StateEstimate};
 
     #[test]
     fn a_sample_round_trips_and_anything_else_is_refused() {

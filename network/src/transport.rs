@@ -190,6 +190,14 @@ impl Transport for Zenoh {
             _t: PhantomData,
         })
     }
+
+    /// Every stage on Zenoh may be elsewhere: its heartbeats go to the supervisor's router.
+    fn heartbeats(
+        &self,
+        id: protocol::StageId,
+    ) -> Result<Option<runtime::HeartbeatMirror>, RuntimeError> {
+        self.heartbeat_mirror(id).map(Some).map_err(rt)
+    }
 }
 
 impl<T: Payload> Publish<T> for ZenohTx<T> {
@@ -291,11 +299,6 @@ impl Split {
     fn is_remote(&self, s: protocol::StageId) -> bool {
         self.remote.contains(&s)
     }
-
-    /// The Zenoh side (for [`Zenoh::heartbeat_mirror`]).
-    pub fn net(&self) -> &Zenoh {
-        &self.net
-    }
 }
 
 /// A [`Split`] publisher: shared memory, Zenoh, or both.
@@ -348,6 +351,18 @@ impl Transport for Split {
         } else {
             SplitRx::Shm(self.shm.subscriber(channel, consumer, trigger)?)
         })
+    }
+
+    /// A stage supervised from another host sends its heartbeats to the router too.
+    fn heartbeats(
+        &self,
+        id: protocol::StageId,
+    ) -> Result<Option<runtime::HeartbeatMirror>, RuntimeError> {
+        if self.is_remote(self.me) {
+            self.net.heartbeats(id)
+        } else {
+            Ok(None)
+        }
     }
 }
 

@@ -17,7 +17,7 @@ pub enum Channel {
     Command = 4,
     /// every stage → supervisor: [`crate::Heartbeat`].
     Heartbeat = 5,
-    /// bridge → outer-loop: [`crate::ReferenceCommand`] (sporadic, always on iceoryx2).
+    /// bridge → outer-loop: [`crate::ReferenceCommand`] (sporadic, on the flight's transport).
     Reference = 6,
 }
 

@@ -18,6 +18,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 pub use channel::{Channel, MAX_FANOUT, Qos, service_name};
+pub use stages::StageId;
 
 pub mod channel;
 pub mod record;
@@ -58,46 +59,6 @@ wire_types! {
 
 /// Largest number of rotors carried by a sample.
 pub const MAX_ROTORS: usize = 8;
-
-/// Which stage produced a sample (stored as `u32` in [`Header::stage`], so a corrupt value
-/// can never be an invalid enum).
-#[repr(u32)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum StageId {
-    /// Not set.
-    #[default]
-    Unknown = 0,
-    /// Plant simulator (or the hardware driver in its place).
-    Plant = 1,
-    /// State estimator.
-    Estimator = 2,
-    /// Position outer loop.
-    OuterLoop = 3,
-    /// Attitude inner loop.
-    InnerLoop = 4,
-    /// Flight logger.
-    Logger = 5,
-    /// Supervisor.
-    Supervisor = 6,
-    /// Extra subscribers on the state channel (the bench's fan-out).
-    Fanout = 7,
-    /// The bench's camera: image-like frames on a side channel (payload sweep).
-    Camera = 8,
-    /// The bench's vision front-end: woken by each camera frame, takes it (payload sweep).
-    Vision = 9,
-    /// The Zenoh bridge: telemetry out to the network, validated references in.
-    Bridge = 10,
-}
-
-impl StageId {
-    /// All stages that publish heartbeats, in start order of the supervisor.
-    pub const PROCESSES: [StageId; 5] = topology::PROCESSES;
-
-    /// The wire value.
-    pub const fn wire(self) -> u32 {
-        self as u32
-    }
-}
 
 /// Header carried by every sample.
 #[repr(C)]

@@ -5,8 +5,8 @@
 //! of docs/stages.md all come from this one table; a new stage is one line here (plus its
 //! runner in the pipeline's table and its config section).
 
+use crate::Channel;
 use crate::topology::GRAPH;
-use crate::{Channel, StageId};
 
 /// When the supervisor starts a stage's process.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,115 +41,75 @@ pub struct StageInfo {
     pub start: Start,
 }
 
-const fn stage(
-    id: StageId,
-    name: &'static str,
-    about: &'static str,
-    config: &'static str,
-    key: &'static str,
-    chain: Option<u8>,
-    start: Start,
-) -> StageInfo {
-    StageInfo {
-        id,
-        name,
-        about,
-        config,
-        key,
-        chain,
-        start,
+/// The registry: each line makes a [`StageId`] variant (at its wire value, documented by its
+/// `about`) and its [`StageInfo`] in [`STAGES`], in wire-id order. A new stage is one line.
+macro_rules! registry {
+    ($( $id:ident = $wire:literal : $name:literal, $about:literal, config $config:literal,
+        key $key:literal, chain $chain:expr, $start:expr; )*) => {
+        /// Which stage produced a sample (stored as `u32` in [`crate::Header::stage`], so a
+        /// corrupt value can never be an invalid enum). Made with [`STAGES`], from one line per
+        /// stage.
+        #[repr(u32)]
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub enum StageId {
+            $( #[doc = $about] $id = $wire, )*
+        }
+
+        /// The registry, in wire-id order (the index of an entry is its id's wire value).
+        pub const STAGES: &[StageInfo] = &[
+            $( StageInfo {
+                id: StageId::$id,
+                name: $name,
+                about: $about,
+                config: $config,
+                key: $key,
+                chain: $chain,
+                start: $start,
+            }, )*
+        ];
+    };
+}
+
+use Start::{Always, Never, WhenConfigured};
+
+registry! {
+    Unknown = 0: "unknown", "not set", config "", key "", chain None, Never;
+    Plant = 1: "plant-sim", "plant simulator (or the driver in its place)",
+        config "", key "plant", chain Some(0), Always(8);
+    Estimator = 2: "estimator", "state estimator",
+        config "", key "estimator", chain Some(1), Always(7);
+    OuterLoop = 3: "outer-loop", "position outer loop",
+        config "", key "outer_loop", chain Some(2), Always(5);
+    InnerLoop = 4: "inner-loop", "attitude inner loop",
+        config "", key "inner_loop", chain Some(3), Always(4);
+    Logger = 5: "logger", "flight logger", config "", key "logger", chain None, Always(0);
+    Supervisor = 6: "supervisor", "supervisor", config "", key "", chain None, Never;
+    Fanout = 7: "fanout", "extra state-channel subscribers (the bench's fan-out)",
+        config "pipeline.fanout", key "", chain None, WhenConfigured(3);
+    Camera = 8: "camera", "the bench's camera: image-like frames on a side channel",
+        config "pipeline.payload_bytes", key "", chain None, WhenConfigured(2);
+    Vision = 9: "vision", "the bench's vision front-end, woken by each camera frame",
+        config "pipeline.payload_bytes", key "", chain None, WhenConfigured(1);
+    Bridge = 10: "bridge", "the Zenoh bridge: telemetry out, validated references in",
+        config "telemetry.zenoh", key "bridge", chain None, WhenConfigured(6);
+}
+
+impl Default for StageId {
+    /// Not set.
+    fn default() -> Self {
+        StageId::Unknown
     }
 }
 
-use StageId::*;
-use Start::{Always, Never, WhenConfigured};
+impl StageId {
+    /// All stages that publish heartbeats, in start order of the supervisor.
+    pub const PROCESSES: [StageId; 5] = crate::topology::PROCESSES;
 
-/// The registry, in wire-id order (the index of an entry is its id's wire value).
-pub const STAGES: [StageInfo; 11] = [
-    stage(Unknown, "unknown", "not set", "", "", None, Never),
-    stage(
-        Plant,
-        "plant-sim",
-        "plant simulator (or the driver in its place)",
-        "",
-        "plant",
-        Some(0),
-        Always(8),
-    ),
-    stage(
-        Estimator,
-        "estimator",
-        "state estimator",
-        "",
-        "estimator",
-        Some(1),
-        Always(7),
-    ),
-    stage(
-        OuterLoop,
-        "outer-loop",
-        "position outer loop",
-        "",
-        "outer_loop",
-        Some(2),
-        Always(5),
-    ),
-    stage(
-        InnerLoop,
-        "inner-loop",
-        "attitude inner loop",
-        "",
-        "inner_loop",
-        Some(3),
-        Always(4),
-    ),
-    stage(
-        Logger,
-        "logger",
-        "flight logger",
-        "",
-        "logger",
-        None,
-        Always(0),
-    ),
-    stage(Supervisor, "supervisor", "supervisor", "", "", None, Never),
-    stage(
-        Fanout,
-        "fanout",
-        "extra state-channel subscribers (the bench's fan-out)",
-        "pipeline.fanout",
-        "",
-        None,
-        WhenConfigured(3),
-    ),
-    stage(
-        Camera,
-        "camera",
-        "the bench's camera: image-like frames on a side channel",
-        "pipeline.payload_bytes",
-        "",
-        None,
-        WhenConfigured(2),
-    ),
-    stage(
-        Vision,
-        "vision",
-        "the bench's vision front-end, woken by each camera frame",
-        "pipeline.payload_bytes",
-        "",
-        None,
-        WhenConfigured(1),
-    ),
-    stage(
-        Bridge,
-        "bridge",
-        "the Zenoh bridge: telemetry out, validated references in",
-        "telemetry.zenoh",
-        "bridge",
-        None,
-        WhenConfigured(6),
-    ),
-];
+    /// The wire value.
+    pub const fn wire(self) -> u32 {
+        self as u32
+    }
+}
 
 impl StageId {
     /// Its registry entry.
@@ -235,6 +195,7 @@ pub fn wire_values_doc() -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use StageId::*;
 
     #[test]
     fn each_entry_sits_at_its_wire_value_with_a_distinct_name_and_slot() {

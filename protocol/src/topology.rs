@@ -35,8 +35,11 @@ pub struct Edge {
     pub channel: Channel,
     /// Service path below `cascade/<domain>/`.
     pub path: &'static str,
-    /// The sample type (its Rust name; the wire name is `cascade.<name>.v<version>`).
+    /// The sample type (its Rust name).
     pub sample: &'static str,
+    /// Its wire name (`cascade.<name>.v<version>`, [`crate::WireType::TYPE_NAME`]): what the
+    /// network checks a sample's type by.
+    pub wire: &'static str,
     /// The publishing stage (`None`: every stage).
     pub publisher: Option<StageId>,
     /// The readers in delivery order: those that poll first, the one the channel wakes last
@@ -76,6 +79,7 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::Truth,
         path: "plant/truth",
         sample: "PlantSample",
+        wire: <crate::PlantSample as crate::WireType>::TYPE_NAME,
         publisher: Some(Plant),
         // the inner loop reads the plant's cycle to time its deadlines; the estimator in
         // ground-truth mode (else it reads the sensors)
@@ -93,6 +97,7 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::Sensors,
         path: "plant/sensors",
         sample: "SensorSample",
+        wire: <crate::SensorSample as crate::WireType>::TYPE_NAME,
         publisher: Some(Plant),
         readers: &[
             r(Logger, Polled),
@@ -108,6 +113,7 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::State,
         path: "estimator/state",
         sample: "StateEstimate",
+        wire: <crate::StateEstimate as crate::WireType>::TYPE_NAME,
         publisher: Some(Estimator),
         readers: &[
             r(InnerLoop, Polled),
@@ -123,6 +129,7 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::Setpoint,
         path: "outer-loop/setpoint",
         sample: "AttitudeSetpoint",
+        wire: <crate::AttitudeSetpoint as crate::WireType>::TYPE_NAME,
         publisher: Some(OuterLoop),
         readers: &[r(Logger, Polled), r(InnerLoop, Trigger)],
         rate: "one per estimate",
@@ -134,6 +141,7 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::Command,
         path: "inner-loop/command",
         sample: "ActuatorCommand",
+        wire: <crate::ActuatorCommand as crate::WireType>::TYPE_NAME,
         publisher: Some(InnerLoop),
         // the real-time plant reads it at its tick, but waits for its first one
         readers: &[r(Logger, TriggerInLockstep), r(Plant, Trigger)],
@@ -146,6 +154,7 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::Heartbeat,
         path: "heartbeat",
         sample: "Heartbeat",
+        wire: <crate::Heartbeat as crate::WireType>::TYPE_NAME,
         publisher: None,
         // the logger records them (and `cascade top` reads them, polled, from outside)
         readers: &[r(Supervisor, Trigger), r(Logger, Polled)],
@@ -163,9 +172,9 @@ pub const GRAPH: [Edge; 7] = [
         channel: Channel::Reference,
         path: "bridge/reference",
         sample: "ReferenceCommand",
+        wire: <crate::ReferenceCommand as crate::WireType>::TYPE_NAME,
         publisher: Some(Bridge),
-        // checked at each cycle; a control channel like the heartbeats: it stays on iceoryx2
-        // whatever the data transport
+        // checked at each cycle, polled: on the flight's transport like the data
         readers: &[r(OuterLoop, Polled)],
         rate: "when a ground station sends one",
         qos: Qos {
@@ -179,6 +188,17 @@ pub const GRAPH: [Edge; 7] = [
         flight_time: true,
     },
 ];
+
+/// The key suffix of `channel` on the network (the last part of its path: `truth`, `state`…).
+pub fn key(channel: Channel) -> &'static str {
+    let path = edge(channel).path;
+    path.rsplit('/').next().unwrap_or(path)
+}
+
+/// The channels recorded per cycle, by their network key: those a bridge may publish.
+pub fn telemetry() -> impl Iterator<Item = (&'static str, Channel)> {
+    RECORDED.iter().map(|&c| (key(c), c))
+}
 
 /// The entry of `channel`.
 pub const fn edge(channel: Channel) -> &'static Edge {
@@ -266,7 +286,10 @@ mod tests {
             assert!(!e.readers.is_empty(), "{:?} has no reader", e.channel);
             for f in &GRAPH[i + 1..] {
                 assert_ne!(e.path, f.path);
+                assert_ne!(key(e.channel), key(f.channel));
             }
+            let wire = format!("cascade.{}.v{}", e.sample, crate::PROTOCOL_VERSION);
+            assert_eq!(e.wire, wire, "{:?}", e.channel);
         }
     }
 

@@ -15,6 +15,7 @@ pub mod clock;
 pub mod inject;
 pub mod process;
 pub mod sink;
+pub mod source;
 pub mod stage;
 pub mod transport;
 

@@ -1,5 +1,6 @@
 //! The bench's fan-out: extra readers of the state channel.
 
+use crate::pipeline::StageArgs;
 use anyhow::Result;
 use config::FlightConfig;
 use protocol::Channel;
@@ -11,10 +12,11 @@ use std::time::Duration;
 
 /// Extra subscribers on the state channel (the bench's fan-out), each read every millisecond
 /// as a monitor or a telemetry link would.
-pub(crate) fn fanout<X: Transport>(
+pub(crate) fn run<X: Transport>(
     p: &mut StageProcess,
     x: &X,
     cfg: &FlightConfig,
+    _args: &StageArgs,
 ) -> Result<Exit> {
     let subs: Vec<X::Rx<StateEstimate>> = (0..cfg.pipeline.fanout)
         .map(|i| x.subscriber(Channel::State, &format!("fanout-{i}"), false))

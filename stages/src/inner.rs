@@ -6,13 +6,15 @@
 //! without a fresh estimate for `failsafe.estimate_timeout_s` it flags its commands
 //! [`flags::FAILSAFE`], which the actuator side answers with its failsafe.
 
+use crate::pipeline::StageArgs;
 use crate::watch::InnerWatch;
 use anyhow::Result;
-use config::FlightConfig;
+use config::{EstimatorKind, FlightConfig};
 use inner_loop::InnerLoop;
 use protocol::validate::Checked;
 use protocol::{
-    ActuatorCommand, AttitudeSetpoint, Channel, Stage, StateAndSetpoint, StateEstimate, flags,
+    ActuatorCommand, AttitudeSetpoint, Channel, PlantSample, SensorSample, Stage, StateAndSetpoint,
+    StateEstimate, flags,
 };
 use runtime::inject::Fault;
 use runtime::stage::{Paired, PairedWiring, run_paired};
@@ -80,10 +82,29 @@ impl Paired for InnerShell {
     }
 }
 
+/// The inner loop's runner: its deadlines timed by the truth's cycle when it flies on the
+/// truth, else by the sensors'.
+pub(crate) fn run<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
+    let (wait, f) = (
+        crate::pipeline::wait_policy(cfg, args.lockstep),
+        &args.inject,
+    );
+    if cfg.estimator.kind == EstimatorKind::Truth {
+        inner::<X, PlantSample>(p, x, wait, cfg, f, args.lockstep, Channel::Truth)
+    } else {
+        inner::<X, SensorSample>(p, x, wait, cfg, f, args.lockstep, Channel::Sensors)
+    }
+}
+
 /// The inner loop as the process `p` on `x`; the plant's clock is read from `clock`, the
 /// estimator's input (of type `C`).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn inner<X: Transport, C: Payload + Checked>(
+fn inner<X: Transport, C: Payload + Checked>(
     p: &mut StageProcess,
     x: &X,
     wait: WaitPolicy,

@@ -335,7 +335,7 @@ impl<X: Transport> Sink for Logger<X> {
 /// flight's recording (`recorder`) as they arrive, on the runtime's sink loop
 /// ([`runtime::sink`]). log.csv, the summary and the plots are derived from the recording
 /// afterwards (`cascade export`, which the supervisor runs).
-pub(crate) fn logger<X: Transport>(
+pub(crate) fn run<X: Transport>(
     p: &mut StageProcess,
     x: &X,
     cfg: &FlightConfig,

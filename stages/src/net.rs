@@ -2,7 +2,7 @@
 //! pipeline's Zenoh endpoints, TLS.
 
 use config::{FlightConfig, TlsConfig};
-use network::bridge::{BridgeSettings, CHANNELS, Envelope};
+use network::bridge::{BridgeSettings, Envelope};
 use network::{Link, Tls};
 use std::time::Duration;
 
@@ -28,10 +28,9 @@ pub fn bridge_settings(cfg: &FlightConfig) -> Option<BridgeSettings> {
     let z = cfg.telemetry.zenoh.as_ref()?;
     Some(BridgeSettings {
         vehicle: z.vehicle.clone(),
-        channels: CHANNELS
-            .iter()
+        channels: protocol::topology::telemetry()
             .filter(|(k, _)| z.channels.iter().any(|c| c == k))
-            .map(|(_, c)| *c)
+            .map(|(_, c)| c)
             .collect(),
         decimation: z.decimation,
         status_period: Duration::from_secs_f64(z.status_period_s),
@@ -68,4 +67,17 @@ pub fn stage_link(cfg: &FlightConfig) -> Link {
         },
         tls: tls(&z.tls),
     }
+}
+
+/// The bridge's runner: `[telemetry.zenoh]`'s bridge on the flight's transport.
+pub(crate) fn run<X: runtime::transport::Transport>(
+    p: &mut runtime::StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    _args: &crate::pipeline::StageArgs,
+) -> anyhow::Result<runtime::Exit> {
+    use anyhow::Context;
+    let s =
+        bridge_settings(cfg).context("the bridge runs only with a [telemetry.zenoh] section")?;
+    Ok(network::bridge::run(p, x, &s)?)
 }

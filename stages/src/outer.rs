@@ -1,27 +1,28 @@
 //! The outer loop with references from outside (a ground station through the bridge): the
 //! stage the runtime runs when the config has an envelope.
 
-use protocol::{AttitudeSetpoint, Stage, StateEstimate};
+use protocol::{AttitudeSetpoint, ReferenceCommand, Stage, StateEstimate};
+use runtime::transport::Subscribe;
 
 /// The outer loop with references from outside: before each step it takes the oldest
-/// reference the bridge passed, if any (a polled shared-memory read, no wake-up; one a cycle, so
+/// reference the bridge passed, if any (a polled read on the flight's transport, no wake-up; one a cycle, so
 /// that its setpoint's flags answer for exactly one), checks it against the envelope again (the
 /// bridge is another process) and retargets from that cycle on if a transfer to it keeps inside
 /// the envelope ([`outer_loop::OuterLoop::retarget`]). The setpoint of that cycle says which
 /// (`REFERENCE_TAKEN` or `REFERENCE_REFUSED`): the bridge counts its answers from them.
-pub(crate) struct Retargeting {
+pub(crate) struct Retargeting<R> {
     outer: outer_loop::OuterLoop,
-    inbox: runtime::transport::iceoryx2::Inbox<protocol::ReferenceCommand>,
+    inbox: R,
     envelope: network::bridge::Envelope,
     taken: u64,
     refused: u64,
 }
 
-impl Retargeting {
+impl<R: Subscribe<ReferenceCommand>> Retargeting<R> {
     /// The outer loop `outer`, taking references from `inbox` inside `envelope`.
     pub(crate) fn new(
         outer: outer_loop::OuterLoop,
-        inbox: runtime::transport::iceoryx2::Inbox<protocol::ReferenceCommand>,
+        inbox: R,
         envelope: network::bridge::Envelope,
     ) -> Self {
         Self {
@@ -34,7 +35,7 @@ impl Retargeting {
     }
 
     /// The verdict on `r` at flight time `t`: a flag for the setpoint.
-    fn take(&mut self, t: f64, r: &protocol::ReferenceCommand) -> u32 {
+    fn take(&mut self, t: f64, r: &ReferenceCommand) -> u32 {
         let planned = network::bridge::admit(&self.envelope, r)
             .ok()
             .filter(|_| t.is_finite())
@@ -55,12 +56,12 @@ impl Retargeting {
     }
 }
 
-impl Stage for Retargeting {
+impl<R: Subscribe<ReferenceCommand>> Stage for Retargeting<R> {
     type Input = StateEstimate;
     type Output = AttitudeSetpoint;
 
     fn step(&mut self, input: &StateEstimate) -> AttitudeSetpoint {
-        let verdict = match self.inbox.next() {
+        let verdict = match self.inbox.try_next() {
             Ok(Some(r)) => self.take(input.header.t, &r),
             _ => 0,
         };

@@ -1,21 +1,22 @@
 //! The stage processes of the real-time pipeline, run as `cascade stage <name>` (or by any
 //! executable the config names in their place): [`run_stage`] opens the configured transport
-//! and [`run_stage_on`] puts the stage's pure library inside its shell — the runtime's
-//! one-input loop for the estimator and the outer loop (`pipe`), and one file each for the
-//! others: [`crate::plant`], [`crate::inner`], [`crate::logger`], [`crate::fanout`],
-//! [`crate::vision`] (camera and vision) and [`crate::outer`] (references from a ground station).
+//! and [`run_stage_on`] runs the stage's runner from [`Runners::TABLE`], which puts its pure
+//! library inside its shell — the runtime's one-input loop for the estimator and the outer loop
+//! (`pipe`), and one file each for the others: [`crate::plant`], [`crate::inner`],
+//! [`crate::logger`], [`crate::fanout`], [`crate::vision`] (camera and vision), [`crate::net`]
+//! (the Zenoh bridge) and [`crate::outer`] (references from a ground station).
 //!
 //! Lock-step: the plant publishes sample k and steps only when the command of cycle k has
 //! arrived — deterministic, and equal to `cascade simulate` bit for bit. Real time: the plant
 //! ticks on an absolute clock, publishes sample k at tick k and integrates period k with the
 //! newest command at that tick (the command of cycle k−1: a one-cycle delay, as on hardware).
 
-use anyhow::{Context, Result, bail};
-use config::{EstimatorKind, FlightConfig, TransportChoice, WaitChoice};
+use anyhow::{Result, bail};
+use config::{FlightConfig, TransportChoice, WaitChoice};
 use estimator::Estimator;
 use protocol::Channel;
 use protocol::validate::Checked;
-use protocol::{PlantSample, Sample, SensorSample, Stage, StageId};
+use protocol::{ReferenceCommand, Sample, Stage, StageId};
 use runtime::Payload;
 use runtime::inject::{Fault, Plain};
 use runtime::stage::{OneInput, run_one_input};
@@ -26,12 +27,7 @@ use std::path::Path;
 
 pub use runtime::StageArgs;
 
-use crate::fanout::fanout;
-use crate::inner::inner;
-use crate::logger::logger;
 use crate::outer::Retargeting;
-use crate::plant::{load_replay, plant};
-use crate::vision::{camera, vision};
 
 /// Loads the config with the duration override applied.
 pub fn load_config(path: &Path, duration: Option<f64>) -> Result<FlightConfig> {
@@ -66,53 +62,90 @@ pub fn wait_policy(cfg: &FlightConfig, lockstep: bool) -> WaitPolicy {
     }
 }
 
-/// Runs stage `id` until its last cycle or a signal.
+/// How a stage's process runs: the registry's runner column ([`Runners::TABLE`]).
+pub enum Runner<X> {
+    /// Every channel through the flight's transport `X`.
+    OnTransport(fn(&mut StageProcess, &X, &FlightConfig, &StageArgs) -> Result<Exit>),
+    /// I/O of its own, opened from the config (the bench's frames beside the data channels).
+    OwnIo(fn(&mut StageProcess, &FlightConfig, &StageArgs) -> Result<Exit>),
+}
+
+impl<X> Clone for Runner<X> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<X> Copy for Runner<X> {}
+
+/// The runners of the stage processes, beside the registry (`protocol::stages::STAGES`, which
+/// says when each starts and what it reads and publishes): a new stage process is its file and
+/// one line here. A test checks that every stage the supervisor can start has one.
+pub struct Runners<X>(std::marker::PhantomData<X>);
+
+impl<X: Transport + 'static> Runners<X> {
+    /// Stage id → runner.
+    pub const TABLE: [(StageId, Runner<X>); 9] = [
+        (StageId::Plant, Runner::OnTransport(crate::plant::run::<X>)),
+        (StageId::Estimator, Runner::OnTransport(estimator::<X>)),
+        (StageId::OuterLoop, Runner::OnTransport(outer_loop::<X>)),
+        (
+            StageId::InnerLoop,
+            Runner::OnTransport(crate::inner::run::<X>),
+        ),
+        (
+            StageId::Logger,
+            Runner::OnTransport(crate::logger::run::<X>),
+        ),
+        (
+            StageId::Fanout,
+            Runner::OnTransport(crate::fanout::run::<X>),
+        ),
+        (StageId::Bridge, Runner::OnTransport(crate::net::run::<X>)),
+        (StageId::Camera, Runner::OwnIo(crate::vision::camera)),
+        (StageId::Vision, Runner::OwnIo(crate::vision::vision)),
+    ];
+
+    /// The runner of `id`, if it is a stage process.
+    pub fn of(id: StageId) -> Option<Runner<X>> {
+        Self::TABLE
+            .into_iter()
+            .find(|(s, _)| *s == id)
+            .map(|(_, r)| r)
+    }
+}
+
+/// Runs stage `id` until its last cycle or a signal, on the transport the config names.
 pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     let cfg = load_config(&args.config, args.duration)?;
     check_flyable(&cfg, args.lockstep)?;
     let mut p = StageProcess::new(id, &args.domain, &cfg.process_options(id, args.lockstep))?;
-    let fanout = cfg.pipeline.fanout;
-    let frames = match cfg.pipeline.transport {
-        // the config refuses frames over Zenoh
-        TransportChoice::Iceoryx2 | TransportChoice::Zenoh => frames::Kind::Iceoryx2,
-        TransportChoice::Uds => frames::Kind::Unix,
-        TransportChoice::Udp => frames::Kind::Udp,
-    };
-    let exit = match (id, cfg.pipeline.transport) {
-        (StageId::Camera, _) => camera(&mut p, &cfg, args, frames)?,
-        (StageId::Vision, _) => vision(&mut p, &cfg, args, frames)?,
-        (StageId::Bridge, _) => {
-            let s = crate::net::bridge_settings(&cfg)
-                .context("the bridge runs only with a [telemetry.zenoh] section")?;
-            network::bridge::run(&mut p, &s)?
-        }
+    let p = &mut p;
+    // the transports, one line each: a new one is its file in `runtime` (or `network`) and
+    // its config value
+    let exit = match (Runners::<Iceoryx2>::of(id), cfg.pipeline.transport) {
+        (None, _) => bail!("{} is not a stage process", id.name()),
+        (Some(Runner::OwnIo(run)), _) => run(p, &cfg, args)?,
         (_, TransportChoice::Zenoh) => {
             let x = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
-            // every stage may be elsewhere: its heartbeats go to the supervisor's router too
-            p.mirror_heartbeats(x.heartbeat_mirror(id)?);
-            run_stage_on(&mut p, &x, id, &cfg, args)?
+            run_stage_on(p, &x, id, &cfg, args)?
         }
         (_, TransportChoice::Iceoryx2) if !cfg.remote_stages().is_empty() => {
             let shm = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
             let net = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
             let x = network::transport::Split::new(shm, net, id, cfg.remote_stages());
-            if cfg.remote_stages().contains(&id) {
-                // supervised from another host: its heartbeats go to the router too
-                p.mirror_heartbeats(x.net().heartbeat_mirror(id)?);
-            }
-            run_stage_on(&mut p, &x, id, &cfg, args)?
+            run_stage_on(p, &x, id, &cfg, args)?
         }
         (_, TransportChoice::Iceoryx2) => {
             let x = Iceoryx2::new(p.node.clone(), &args.domain, cfg.wake())?;
-            run_stage_on(&mut p, &x, id, &cfg, args)?
+            run_stage_on(p, &x, id, &cfg, args)?
         }
         (_, TransportChoice::Uds) => {
-            let x = Sockets::new(SocketKind::Unix, &args.domain, fanout)?;
-            run_stage_on(&mut p, &x, id, &cfg, args)?
+            let x = Sockets::new(SocketKind::Unix, &args.domain, cfg.pipeline.fanout)?;
+            run_stage_on(p, &x, id, &cfg, args)?
         }
         (_, TransportChoice::Udp) => {
-            let x = Sockets::new(SocketKind::Udp, &args.domain, fanout)?;
-            run_stage_on(&mut p, &x, id, &cfg, args)?
+            let x = Sockets::new(SocketKind::Udp, &args.domain, cfg.pipeline.fanout)?;
+            run_stage_on(p, &x, id, &cfg, args)?
         }
     };
     if exit == Exit::Signal {
@@ -125,64 +158,73 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     Ok(())
 }
 
+/// The bench's frames go on the flight's transport kind (the config refuses them over Zenoh).
+pub(crate) fn frames_kind(cfg: &FlightConfig) -> frames::Kind {
+    match cfg.pipeline.transport {
+        TransportChoice::Iceoryx2 | TransportChoice::Zenoh => frames::Kind::Iceoryx2,
+        TransportChoice::Uds => frames::Kind::Unix,
+        TransportChoice::Udp => frames::Kind::Udp,
+    }
+}
+
 /// Runs stage `id` as the process `p` on transport `x` (the pipeline's, or
 /// [`runtime::transport::Memory`] in a test, on the process's clock) until its last cycle or a
-/// signal.
-pub fn run_stage_on<X: Transport>(
+/// signal: its runner from [`Runners::TABLE`], its heartbeats also where `x` sends them
+/// ([`Transport::heartbeats`]).
+pub fn run_stage_on<X: Transport + 'static>(
     p: &mut StageProcess,
     x: &X,
     id: StageId,
     cfg: &FlightConfig,
     args: &StageArgs,
 ) -> Result<Exit> {
-    let wait = wait_policy(cfg, args.lockstep);
-    let b = cfg.build();
-    let f = &args.inject;
-    Ok(match id {
-        StageId::Plant => {
-            let replay = match &args.replay {
-                Some(path) => Some(load_replay(path, cfg)?),
-                None => None,
-            };
-            plant(p, x, cfg, f, replay, args.lockstep)?
+    if let Some(mirror) = x.heartbeats(id)? {
+        p.mirror_heartbeats(mirror);
+    }
+    match Runners::<X>::of(id) {
+        Some(Runner::OnTransport(run)) => run(p, x, cfg, args),
+        Some(Runner::OwnIo(run)) => run(p, cfg, args),
+        None => bail!("{} is not a stage process", id.name()),
+    }
+}
+
+/// The estimator: the filter on the sensors, or the truth passed through.
+fn estimator<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
+    let (wait, f) = (wait_policy(cfg, args.lockstep), &args.inject);
+    match cfg.build().estimator {
+        Estimator::Truth(e) => pipe(p, x, wait, cfg, f, e, Channel::Truth, Channel::State),
+        Estimator::Eskf(e) => pipe(p, x, wait, cfg, f, *e, Channel::Sensors, Channel::State),
+    }
+}
+
+/// The outer loop, taking references from a bridge when the config has an envelope.
+fn outer_loop<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
+    let (wait, f) = (wait_policy(cfg, args.lockstep), &args.inject);
+    let outer = cfg.build().outer;
+    let (input, output) = (Channel::State, Channel::Setpoint);
+    match crate::net::envelope(cfg) {
+        // a bridge may send references: the outer loop checks for one every cycle
+        Some(envelope) => {
+            let inbox = x.subscriber::<ReferenceCommand>(
+                Channel::Reference,
+                StageId::OuterLoop.name(),
+                false,
+            )?;
+            let stage = Retargeting::new(outer, inbox, envelope);
+            pipe(p, x, wait, cfg, f, stage, input, output)
         }
-        StageId::Estimator => match b.estimator {
-            Estimator::Truth(e) => pipe(p, x, wait, cfg, f, e, Channel::Truth, Channel::State)?,
-            Estimator::Eskf(e) => pipe(p, x, wait, cfg, f, *e, Channel::Sensors, Channel::State)?,
-        },
-        StageId::OuterLoop => match crate::net::envelope(cfg) {
-            // a bridge may send references: the outer loop checks for one every cycle
-            Some(envelope) => {
-                let inbox = runtime::transport::iceoryx2::Inbox::open_with(
-                    &p.node,
-                    &p.domain,
-                    Channel::Reference,
-                    false,
-                )?;
-                let stage = Retargeting::new(b.outer, inbox, envelope);
-                pipe(p, x, wait, cfg, f, stage, Channel::State, Channel::Setpoint)?
-            }
-            None => pipe(
-                p,
-                x,
-                wait,
-                cfg,
-                f,
-                b.outer,
-                Channel::State,
-                Channel::Setpoint,
-            )?,
-        },
-        StageId::InnerLoop if cfg.estimator.kind == EstimatorKind::Truth => {
-            inner::<X, PlantSample>(p, x, wait, cfg, f, args.lockstep, Channel::Truth)?
-        }
-        StageId::InnerLoop => {
-            inner::<X, SensorSample>(p, x, wait, cfg, f, args.lockstep, Channel::Sensors)?
-        }
-        StageId::Logger => logger(p, x, cfg, args)?,
-        StageId::Fanout => fanout(p, x, cfg)?,
-        other => bail!("{} is not a stage process", other.name()),
-    })
+        None => pipe(p, x, wait, cfg, f, outer, input, output),
+    }
 }
 
 /// A one-input stage on [`runtime::stage::run_one_input`], with the config's limits, last
@@ -212,4 +254,33 @@ where
         faults,
     };
     Ok(run_one_input(p, x, &wiring, stage)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use runtime::transport::Memory;
+
+    #[test]
+    fn every_stage_the_supervisor_can_start_has_one_runner() {
+        let startable = protocol::stages::start_order(|_| true);
+        for id in &startable {
+            assert!(
+                Runners::<Memory>::of(*id).is_some(),
+                "{} has no runner",
+                id.name()
+            );
+        }
+        for (i, (id, _)) in Runners::<Memory>::TABLE.iter().enumerate() {
+            assert!(startable.contains(id), "{} is never started", id.name());
+            assert!(
+                Runners::<Memory>::TABLE[i + 1..]
+                    .iter()
+                    .all(|(o, _)| o != id),
+                "{} has two runners",
+                id.name()
+            );
+        }
+        assert!(Runners::<Memory>::of(StageId::Supervisor).is_none());
+    }
 }

@@ -1,6 +1,7 @@
 //! The plant process (or a replay of a recording in its place): the periodic source of the
 //! flight, lock-step or on an absolute clock.
 
+use crate::pipeline::StageArgs;
 use anyhow::{Context, Result, bail};
 use config::{EstimatorKind, FlightConfig};
 use protocol::Channel;
@@ -10,6 +11,7 @@ use protocol::validate::{Gate, Limits, Reject};
 use protocol::{ActuatorCommand, PlantSample, Sample, SensorSample};
 use runtime::clock::Clock;
 use runtime::inject::{Fault, FaultKind, Outlet};
+use runtime::source::{Schedule, Source, run_source};
 use runtime::stage::{is_evaluation, stamp, step_done};
 use runtime::transport::{Publish, Subscribe, Transport, WaitPolicy};
 use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats};
@@ -32,7 +34,7 @@ struct PlantOut<S, T> {
 }
 
 /// The cycles of the recording at `path`, indexed by cycle, covering the flight of `cfg`.
-pub(crate) fn load_replay(path: &Path, cfg: &FlightConfig) -> Result<Vec<Cycle>> {
+fn load_replay(path: &Path, cfg: &FlightConfig) -> Result<Vec<Cycle>> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("--replay {}: cannot read it", path.display()))?;
     let cycles = protocol::record::read(&bytes)
@@ -195,9 +197,40 @@ struct Flying {
     period_ns: u64,
 }
 
+impl Flying {
+    /// Flying from `now_ns` on the first command, `latest`, the watchdog already asked.
+    fn new(cfg: &FlightConfig, latest: ActuatorCommand, now_ns: u64) -> Self {
+        let mut watchdog = cfg.watchdog();
+        let engaged = watchdog.check(0, &latest);
+        Self {
+            latest,
+            watchdog,
+            engaged,
+            failsafe: cfg.failsafe_law(),
+            rate: cfg.controller.rate_hz,
+            start_ns: now_ns,
+            period_ns: (1e9 / cfg.controller.rate_hz).round() as u64,
+        }
+    }
+}
+
+/// The plant's runner: the simulator (or the replay of `--replay`) on transport `x`.
+pub(crate) fn run<X: Transport>(
+    p: &mut StageProcess,
+    x: &X,
+    cfg: &FlightConfig,
+    args: &StageArgs,
+) -> Result<Exit> {
+    let replay = match &args.replay {
+        Some(path) => Some(load_replay(path, cfg)?),
+        None => None,
+    };
+    plant(p, x, cfg, &args.inject, replay, args.lockstep)
+}
+
 /// The plant: the cycle's clock — the runtime's command-woken loop in lock-step, its periodic
-/// source loop ([`StageProcess::run_ticks`]) in real time.
-pub(crate) fn plant<X: Transport>(
+/// source loop ([`runtime::source::run_source`]) in real time.
+fn plant<X: Transport>(
     p: &mut StageProcess,
     x: &X,
     cfg: &FlightConfig,
@@ -256,20 +289,42 @@ pub(crate) fn plant<X: Transport>(
     // real time: after the first, commands are read at each tick, never waited for
     let latest = await_command(p, &commands, 0, Duration::from_secs(10))?;
     sim.seq = Some(latest.header.sequence);
-    let mut fl = Flying {
-        latest,
-        watchdog: cfg.watchdog(),
-        engaged: None,
-        failsafe: cfg.failsafe_law(),
-        rate: cfg.controller.rate_hz,
-        start_ns: sim.clock.now_ns(),
-        period_ns: (1e9 / cfg.controller.rate_hz).round() as u64,
-    };
-    fl.engaged = fl.watchdog.check(0, &fl.latest);
+    let fl = Flying::new(cfg, latest, sim.clock.now_ns());
     sim.fly_period(&mut p.stats, 0, &fl);
-    let (start, period, last) = (fl.start_ns, fl.period_ns, sim.last);
-    let on_tick = |stats: &mut Stats, t: runtime::Tick| sim.on_tick(stats, t, &mut fl, &commands);
-    Ok(p.run_ticks(start, period, 1..=last, runtime::Late::CatchUp, on_tick)?)
+    let schedule = Schedule {
+        start_ns: fl.start_ns,
+        period_ns: fl.period_ns,
+        ticks: 1..=sim.last,
+        // a simulator's time advances by every period, late ones back to back
+        late: runtime::Late::CatchUp,
+    };
+    let mut source = RealTime {
+        sim: &mut sim,
+        fl,
+        commands,
+    };
+    Ok(run_source(p, &schedule, &mut source)?)
+}
+
+/// The real-time plant as the runtime's periodic source: each tick integrates a period on the
+/// newest command and publishes the next samples.
+struct RealTime<'s, S, T, R> {
+    sim: &'s mut Sim<S, T>,
+    fl: Flying,
+    commands: R,
+}
+
+impl<S, T, R> Source for RealTime<'_, S, T, R>
+where
+    S: Publish<SensorSample>,
+    T: Publish<PlantSample>,
+    R: Subscribe<ActuatorCommand>,
+{
+    type Error = RuntimeError;
+
+    fn tick(&mut self, stats: &mut Stats, t: runtime::Tick) -> Result<Flow, RuntimeError> {
+        self.sim.on_tick(stats, t, &mut self.fl, &self.commands)
+    }
 }
 
 impl<S: Publish<SensorSample>, T: Publish<PlantSample>> Sim<S, T> {

@@ -3,6 +3,7 @@
 use crate::pipeline::StageArgs;
 use anyhow::{Context, Result};
 use config::FlightConfig;
+use runtime::source::{Schedule, Source, run_source};
 use runtime::transport::frames::{self, FrameRx, FrameTx};
 use runtime::{Exit, Flow, RuntimeError, StageProcess, Stats, Tick};
 use std::io::Write;
@@ -18,38 +19,48 @@ pub const FRAMES_CSV: &str = "frames.csv";
 
 /// The bench's camera: a frame of `pipeline.payload_bytes` every `1 / payload_rate_hz`, written
 /// in place and sent on the flight's transport ([`frames`]).
-pub(crate) fn camera(
-    p: &mut StageProcess,
-    cfg: &FlightConfig,
-    args: &StageArgs,
-    kind: frames::Kind,
-) -> Result<Exit> {
+pub(crate) fn camera(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<Exit> {
+    let kind = crate::pipeline::frames_kind(cfg);
     let bytes = cfg.pipeline.payload_bytes;
-    let mut tx = FrameTx::open(kind, &p.node, &args.domain, bytes)?;
-    let period = (1e9 / cfg.pipeline.payload_rate_hz).round() as u64;
-    let last = frame_count(cfg);
-    // the vision process subscribed before this one started; its socket may still be binding
-    let start = p.clock.now_ns() + period;
-    let on_tick = |stats: &mut Stats, _tick: Tick| -> Result<Flow, RuntimeError> {
-        if tx.send(bytes)? {
+    let mut camera = Camera {
+        tx: FrameTx::open(kind, &p.node, &args.domain, bytes)?,
+        bytes,
+    };
+    let period_ns = (1e9 / cfg.pipeline.payload_rate_hz).round() as u64;
+    let schedule = Schedule {
+        // the vision process subscribed before this one started; its socket may still be binding
+        start_ns: p.clock.now_ns() + period_ns,
+        period_ns,
+        ticks: 0..=frame_count(cfg),
+        late: runtime::Late::Skip,
+    };
+    Ok(run_source(p, &schedule, &mut camera)?)
+}
+
+/// The camera as the runtime's periodic source: a frame each tick.
+struct Camera {
+    tx: FrameTx,
+    bytes: usize,
+}
+
+impl Source for Camera {
+    type Error = RuntimeError;
+
+    fn tick(&mut self, stats: &mut Stats, _t: Tick) -> Result<Flow, RuntimeError> {
+        if self.tx.send(self.bytes)? {
             stats.cycles += 1;
         } else {
             stats.dropped += 1;
         }
         Ok(Flow::Continue)
-    };
-    Ok(p.run_ticks(start, period, 0..=last, runtime::Late::Skip, on_tick)?)
+    }
 }
 
 /// The bench's vision front-end: woken by each camera frame, takes it (header and last word:
 /// the image stays where it is), and at the end writes every frame's times to
 /// [`FRAMES_CSV`] in the flight's folder.
-pub(crate) fn vision(
-    p: &mut StageProcess,
-    cfg: &FlightConfig,
-    args: &StageArgs,
-    kind: frames::Kind,
-) -> Result<Exit> {
+pub(crate) fn vision(p: &mut StageProcess, cfg: &FlightConfig, args: &StageArgs) -> Result<Exit> {
+    let kind = crate::pipeline::frames_kind(cfg);
     let mut rx = FrameRx::open(kind, &p.node, &args.domain, cfg.pipeline.payload_bytes)?;
     let last = frame_count(cfg);
     let mut taken: Vec<frames::Taken> = Vec::with_capacity(last as usize + 1);

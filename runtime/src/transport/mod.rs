@@ -1,7 +1,9 @@
 //! The data transport of the stage loops, behind one trait so the bench swaps it and nothing
 //! else: iceoryx2 shared memory (the pipeline's), Unix-domain datagram sockets, or UDP on
-//! loopback. Heartbeats and the supervisor always use iceoryx2; only the four data channels of
-//! a cycle move.
+//! loopback, or (in `network`) Zenoh. Every channel a stage opens goes through it: the data of a
+//! cycle, the references, the heartbeats beyond this host ([`Transport::heartbeats`]).
+//! Heartbeats also always go on this host's shared memory, where the supervisor, the logger
+//! and `cascade top` read them (five a second: no cost to a cycle).
 //!
 //! A subscriber is either a *trigger* (its arrivals wake the stage: the estimator's plant
 //! samples, the outer loop's estimates, the inner loop's setpoints, the lock-step plant's
@@ -44,6 +46,17 @@ pub trait Transport {
         consumer: &str,
         trigger: bool,
     ) -> Result<Self::Rx<T>, RuntimeError>;
+
+    /// Where stage `id`'s heartbeats go besides this host's shared memory: a transport that
+    /// reaches another host sends them to the supervisor's side too. `None` (the default): the
+    /// shared memory is enough, every reader is on this host.
+    fn heartbeats(
+        &self,
+        id: protocol::StageId,
+    ) -> Result<Option<crate::HeartbeatMirror>, RuntimeError> {
+        let _ = id;
+        Ok(None)
+    }
 }
 
 /// The sending side of a channel. Never blocks: a subscriber that cannot take a sample loses
