@@ -18,7 +18,7 @@ use protocol::Channel;
 use protocol::validate::Checked;
 use protocol::{ReferenceCommand, Sample, Stage, StageId};
 use runtime::Payload;
-use runtime::inject::{Fault, Plain};
+use runtime::inject::Plain;
 use runtime::stage::{OneInput, run_one_input};
 use runtime::transport::frames::{self};
 use runtime::transport::{Iceoryx2, SocketKind, Sockets, Transport, WaitPolicy};
@@ -195,10 +195,9 @@ fn estimator<X: Transport>(
     cfg: &FlightConfig,
     args: &StageArgs,
 ) -> Result<Exit> {
-    let (wait, f) = (wait_policy(cfg, args.lockstep), &args.inject);
     match cfg.build().estimator {
-        Estimator::Truth(e) => pipe(p, x, wait, cfg, f, e, Channel::Truth, Channel::State),
-        Estimator::Eskf(e) => pipe(p, x, wait, cfg, f, *e, Channel::Sensors, Channel::State),
+        Estimator::Truth(e) => pipe(p, x, cfg, args, e, Channel::Truth, Channel::State),
+        Estimator::Eskf(e) => pipe(p, x, cfg, args, *e, Channel::Sensors, Channel::State),
     }
 }
 
@@ -209,7 +208,6 @@ fn outer_loop<X: Transport>(
     cfg: &FlightConfig,
     args: &StageArgs,
 ) -> Result<Exit> {
-    let (wait, f) = (wait_policy(cfg, args.lockstep), &args.inject);
     let outer = cfg.build().outer;
     let (input, output) = (Channel::State, Channel::Setpoint);
     match crate::net::envelope(cfg) {
@@ -221,21 +219,19 @@ fn outer_loop<X: Transport>(
                 false,
             )?;
             let stage = Retargeting::new(outer, inbox, envelope);
-            pipe(p, x, wait, cfg, f, stage, input, output)
+            pipe(p, x, cfg, args, stage, input, output)
         }
-        None => pipe(p, x, wait, cfg, f, outer, input, output),
+        None => pipe(p, x, cfg, args, outer, input, output),
     }
 }
 
 /// A one-input stage on [`runtime::stage::run_one_input`], with the config's limits, last
-/// cycle and wait policy.
-#[allow(clippy::too_many_arguments)]
+/// cycle and wait policy, and the faults of `--inject`.
 fn pipe<S, X: Transport>(
     p: &mut StageProcess,
     x: &X,
-    wait: WaitPolicy,
     cfg: &FlightConfig,
-    faults: &[Fault],
+    args: &StageArgs,
     stage: S,
     input: Channel,
     output: Channel,
@@ -248,10 +244,10 @@ where
     let wiring = OneInput {
         input,
         output,
-        wait,
+        wait: wait_policy(cfg, args.lockstep),
         limits: cfg.limits(),
         last_cycle: cfg.cycles(),
-        faults,
+        faults: &args.inject,
     };
     Ok(run_one_input(p, x, &wiring, stage)?)
 }

@@ -33,7 +33,6 @@ fn main() -> Result<()> {
     if a.lockstep {
         bail!("the MAVLink bridge flies a real vehicle: it cannot run in lock-step");
     }
-    o.check()?;
     let cfg = config::FlightConfig::load_for_flight(&a.config, a.duration)?;
     let id = StageId::Plant;
     let mut p = StageProcess::new(id, &a.domain, &cfg.process_options(id, false))?;
