@@ -229,3 +229,159 @@ impl<W: Write> Writer<W> {
         self.w.flush()
     }
 }
+
+/// A channel outside the cycle's record as CSV (`<key>.csv`): one row per sample, its columns
+/// its fields from the contract's table (`protocol::schema::types`), the header's flattened to
+/// `header.<field>` and arrays to `<field>[i]`. Nothing in it is written per type: a new
+/// channel's sample gets its file from its table.
+pub struct TableWriter<W: Write> {
+    out: io::BufWriter<W>,
+    /// (offset, kind) per column.
+    columns: Vec<(usize, Scalar)>,
+    size: usize,
+}
+
+/// A column's number type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Scalar {
+    F64,
+    U64,
+    U32,
+}
+
+impl Scalar {
+    fn of(ty: &str) -> Option<(Scalar, usize)> {
+        match ty {
+            "f64" => Some((Scalar::F64, 8)),
+            "u64" => Some((Scalar::U64, 8)),
+            "u32" => Some((Scalar::U32, 4)),
+            _ => None,
+        }
+    }
+}
+
+/// `[f64; 3]` → (`f64`, 3).
+fn array(ty: &str) -> Option<(&str, usize)> {
+    let inner = ty.strip_prefix('[')?.strip_suffix(']')?;
+    let (t, n) = inner.split_once(';')?;
+    Some((t.trim(), n.trim().parse().ok()?))
+}
+
+/// The columns of type `name` at `base`, each named with `prefix`.
+fn flatten(
+    name: &str,
+    base: usize,
+    prefix: &str,
+    names: &mut Vec<String>,
+    cols: &mut Vec<(usize, Scalar)>,
+) -> Result<(), String> {
+    let types = protocol::schema::types();
+    let t = types
+        .iter()
+        .find(|t| t.name == name)
+        .ok_or_else(|| format!("no wire type {name}"))?;
+    for f in &t.fields {
+        let at = base + f.offset;
+        let named = format!("{prefix}{}", f.name);
+        if let Some((s, _)) = Scalar::of(f.ty) {
+            names.push(named);
+            cols.push((at, s));
+        } else if let Some((s, w)) = array(f.ty).and_then(|(e, n)| Some((Scalar::of(e)?, n))) {
+            for i in 0..w {
+                names.push(format!("{named}[{i}]"));
+                cols.push((at + i * s.1, s.0));
+            }
+        } else {
+            flatten(f.ty, at, &format!("{named}."), names, cols)?;
+        }
+    }
+    Ok(())
+}
+
+impl<W: Write> TableWriter<W> {
+    /// A table of the contract's sample type `sample` (its Rust name), header row written.
+    pub fn new(out: W, sample: &str) -> io::Result<Self> {
+        let (mut names, mut columns) = (Vec::new(), Vec::new());
+        flatten(sample, 0, "", &mut names, &mut columns).map_err(io::Error::other)?;
+        let size = protocol::schema::types()
+            .iter()
+            .find(|t| t.name == sample)
+            .map_or(0, |t| t.size);
+        let mut out = io::BufWriter::new(out);
+        writeln!(out, "{}", names.join(","))?;
+        Ok(Self { out, columns, size })
+    }
+
+    /// One sample's row from its bytes as they travelled.
+    pub fn row(&mut self, bytes: &[u8]) -> io::Result<()> {
+        if bytes.len() != self.size {
+            return Err(io::Error::other(format!(
+                "a sample of {} bytes, its type has {}",
+                bytes.len(),
+                self.size
+            )));
+        }
+        for (i, &(at, s)) in self.columns.iter().enumerate() {
+            if i > 0 {
+                self.out.write_all(b",")?;
+            }
+            let word = |n: usize| -> [u8; 8] {
+                let mut b = [0u8; 8];
+                b[..n].copy_from_slice(&bytes[at..at + n]);
+                b
+            };
+            match s {
+                Scalar::F64 => write!(self.out, "{}", f64::from_ne_bytes(word(8)))?,
+                Scalar::U64 => write!(self.out, "{}", u64::from_ne_bytes(word(8)))?,
+                Scalar::U32 => {
+                    let b = word(4);
+                    write!(self.out, "{}", u32::from_ne_bytes([b[0], b[1], b[2], b[3]]))?
+                }
+            }
+        }
+        self.out.write_all(b"\n")
+    }
+
+    /// Flushes the file.
+    pub fn finish(mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+}
+
+#[cfg(test)]
+mod table_tests {
+    use super::*;
+    use protocol::{Plain, ReferenceCommand};
+
+    #[test]
+    fn a_table_has_every_field_of_its_type_and_its_values_as_they_travelled() {
+        let mut r = ReferenceCommand::default();
+        r.header.cycle = 7;
+        r.header.stage = 10;
+        r.position = [1.5, -2.0, 3.25];
+        r.yaw = -0.0;
+        r.speed_m_s = 0.1;
+        let mut buf = Vec::new();
+        let mut w = TableWriter::new(&mut buf, "ReferenceCommand").unwrap();
+        w.row(r.as_bytes()).unwrap();
+        assert!(
+            w.row(&r.as_bytes()[1..]).is_err(),
+            "a short sample is refused"
+        );
+        w.finish().unwrap();
+        let text = String::from_utf8(buf).unwrap();
+        let mut lines = text.lines();
+        let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let row: Vec<&str> = lines.next().unwrap().split(',').collect();
+        // the header's nine fields, three position components, yaw and speed
+        assert_eq!(head.len(), 9 + 3 + 2);
+        assert_eq!(row.len(), head.len());
+        let at = |name: &str| row[head.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(at("header.cycle"), "7");
+        assert_eq!(at("header.stage"), "10");
+        assert_eq!(at("position[2]"), "3.25");
+        assert_eq!(at("yaw"), "-0");
+        assert_eq!(at("speed_m_s").parse::<f64>().unwrap(), 0.1);
+        assert!(TableWriter::new(Vec::new(), "NoSuchType").is_err());
+    }
+}

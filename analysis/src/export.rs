@@ -1,6 +1,7 @@
 //! `cascade export RECORDING --out DIR`: the flight's files derived from its recording —
 //! log.csv, samples.bin (for `--replay`), timing.csv, summary.json and the plots — the same
-//! files `cascade simulate` writes. The supervisor runs it at the end of every flight; after a
+//! files `cascade simulate` writes, and a `<key>.csv` for each channel outside the cycle's
+//! record that has samples (`reference.csv`, a user stage's output). The supervisor runs it at the end of every flight; after a
 //! crash (a killed logger or supervisor) it reads whatever the recording's segments hold.
 
 /// The recorded channels (protocol::topology::RECORDED).
@@ -236,6 +237,12 @@ pub trait Cycles {
     /// The next cycle's record, in cycle order (its `present` bits say which samples were
     /// recorded).
     fn cycle(&mut self, r: &Record) -> Result<()>;
+    /// A recorded sample of a channel outside the cycle's record (the references, a user
+    /// stage's output), as it travelled, in recording order.
+    fn side(&mut self, ch: Channel, data: &[u8]) -> Result<()> {
+        let _ = (ch, data);
+        Ok(())
+    }
 }
 
 struct Export {
@@ -254,6 +261,13 @@ impl Cycles for Export {
             .as_mut()
             .expect("the config comes first")
             .take(r)
+    }
+
+    fn side(&mut self, ch: Channel, data: &[u8]) -> Result<()> {
+        self.outputs
+            .as_mut()
+            .expect("the config comes first")
+            .side(ch, data)
     }
 }
 
@@ -317,7 +331,11 @@ pub fn read_cycles(recording: &Path, sink: &mut dyn Cycles) -> Result<Reading> {
                 return;
             };
             let b = book.as_mut().expect("set above");
-            if let Err(e) = take(b, ch, m.data, &mut cycles, &mut |r| sink.cycle(r)) {
+            let taken = match protocol::topology::edge(ch).recorded {
+                true => take(b, ch, m.data, &mut cycles, &mut |r| sink.cycle(r)),
+                false => sink.side(ch, m.data),
+            };
+            if let Err(e) = taken {
                 failed = Some(e);
             }
         })
@@ -394,7 +412,7 @@ fn take(
             let s = decode::<ActuatorCommand>(ch, data)?;
             b.take(ch, s, cycles, emit, |r, s| r.command = s)
         }
-        Channel::Heartbeat | Channel::Reference => Ok(()),
+        _ => bail!("{} is not in a cycle's record", recorder::topic(ch)),
     }
 }
 
@@ -442,6 +460,8 @@ struct Outputs {
     last_logged: Option<Record>,
     plot: FlightLog,
     plot_every: usize,
+    /// `<key>.csv` per channel outside the cycle's record, made at its first sample.
+    sides: BTreeMap<usize, crate::csv::TableWriter<std::fs::File>>,
 }
 
 fn histogram() -> Histogram<u64> {
@@ -490,7 +510,28 @@ impl Outputs {
                 rotors,
             },
             plot_every: 1,
+            sides: BTreeMap::new(),
         })
+    }
+
+    /// A sample of a channel outside the cycle's record, as a row of its `<key>.csv`.
+    fn side(&mut self, ch: Channel, data: &[u8]) -> Result<()> {
+        let name = format!("{}.csv", protocol::topology::key(ch));
+        let w = match self.sides.entry(ch as usize) {
+            std::collections::btree_map::Entry::Occupied(o) => o.into_mut(),
+            std::collections::btree_map::Entry::Vacant(v) => {
+                let p = self.dir.join(&name);
+                let f = std::fs::File::create(&p)
+                    .with_context(|| format!("cannot write {}", p.display()))?;
+                self.files.push(p);
+                v.insert(crate::csv::TableWriter::new(
+                    f,
+                    protocol::topology::edge(ch).sample,
+                )?)
+            }
+        };
+        w.row(data)
+            .with_context(|| format!("a message on {}", recorder::topic(ch)))
     }
 
     /// Takes the next cycle: every cycle the plant lived through goes to log.csv, with what
@@ -547,6 +588,9 @@ impl Outputs {
 
     fn finish(mut self, read: Reading) -> Result<Exported> {
         self.csv.finish()?;
+        for (_, w) in std::mem::take(&mut self.sides) {
+            w.finish()?;
+        }
         std::io::Write::flush(&mut self.samples)?;
         std::io::Write::flush(&mut self.timing)?;
         let mut cfg = self.cfg.clone();

@@ -368,8 +368,13 @@ fn the_recordings_channels_schemas_and_counts_match_the_flight() {
             // t = 0 … 2 s at 1 kHz: one per cycle, evaluations and nothing else
             _ if e.recorded => assert_eq!(n, 2001, "{}", e.path),
             protocol::Channel::Heartbeat => assert!(n >= 5, "{n} heartbeats"),
-            // no bridge in this flight: no reference
-            protocol::Channel::Reference => assert_eq!(n, 0, "references"),
+            // no bridge, no monitor in this flight: nothing on their channels, yet a topic
+            _ if e
+                .publisher
+                .is_some_and(|p| !protocol::StageId::PROCESSES.contains(&p)) =>
+            {
+                assert_eq!(n, 0, "{}", e.path)
+            }
             other => panic!("{other:?} is neither recorded per cycle nor known here"),
         }
     }

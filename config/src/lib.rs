@@ -194,14 +194,23 @@ impl FlightConfig {
     }
 
     /// Whether this flight runs the optional stage `id` (the registry's `config` says which
-    /// setting adds it): the bench's fan-out, camera and vision (not in lock-step), the bridge.
+    /// setting adds it): the bench's fan-out, camera and vision (not in lock-step), the bridge,
+    /// and a stage without a built-in runner whose `[stages.<key>]` names its executable.
     pub fn adds_stage(&self, id: protocol::StageId, lockstep: bool) -> bool {
         use protocol::StageId;
+        use protocol::stages::Start;
         match id {
             StageId::Fanout => self.pipeline.fanout > 0,
             StageId::Camera | StageId::Vision => self.pipeline.payload_bytes > 0 && !lockstep,
             StageId::Bridge => self.telemetry.zenoh.is_some(),
-            _ => false,
+            _ => match id.info().start {
+                Start::External(_) => self
+                    .stages
+                    .0
+                    .get(id.info().key)
+                    .is_some_and(|s| s.executable.is_some()),
+                _ => false,
+            },
         }
     }
 

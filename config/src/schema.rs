@@ -665,7 +665,8 @@ pub struct StageProcessConfig {
 }
 
 /// `[stages]`: one optional `[stages.<key>]` section per stage of the registry
-/// (`protocol::stages::STAGES`' `key`: plant, estimator, outer_loop, inner_loop, logger, bridge);
+/// (`protocol::stages::STAGES`' `key`: plant, estimator, outer_loop, inner_loop, logger, bridge,
+/// and monitor, the template's example stage, which its section's `executable` adds);
 /// a key the registry does not have is refused by name.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(transparent)]

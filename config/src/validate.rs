@@ -449,6 +449,22 @@ impl FlightConfig {
                 ));
             }
         }
+        for s in protocol::stages::STAGES {
+            let external = matches!(s.start, protocol::stages::Start::External(_));
+            if external
+                && self
+                    .stages
+                    .0
+                    .get(s.key)
+                    .is_some_and(|c| c.executable.is_none())
+            {
+                return Err(ConfigError::invalid(
+                    format!("stages.{}.executable", s.key),
+                    "missing",
+                    format!("{} has no built-in runner: name its executable", s.name),
+                ));
+            }
+        }
         for (name, st) in &self.stages.0 {
             if let Some(p) = st.fifo_priority
                 && !(1..=99).contains(&p)

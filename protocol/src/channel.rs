@@ -2,24 +2,7 @@
 //! [`crate::topology::GRAPH`]). Which transport carries them is the runtime's business
 //! (`runtime::transport`); every process derives the same names and QoS from here.
 
-/// The channels of the cascade (their wiring: [`crate::topology::GRAPH`], in this order).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Channel {
-    /// plant-sim → logger (and the estimator in ground-truth mode): [`crate::PlantSample`].
-    Truth = 0,
-    /// plant-sim → estimator, logger: [`crate::SensorSample`].
-    Sensors = 1,
-    /// estimator → outer-loop, inner-loop, logger: [`crate::StateEstimate`].
-    State = 2,
-    /// outer-loop → inner-loop, logger: [`crate::AttitudeSetpoint`].
-    Setpoint = 3,
-    /// inner-loop → plant-sim, logger: [`crate::ActuatorCommand`].
-    Command = 4,
-    /// every stage → supervisor: [`crate::Heartbeat`].
-    Heartbeat = 5,
-    /// bridge → outer-loop: [`crate::ReferenceCommand`] (sporadic, on the flight's transport).
-    Reference = 6,
-}
+pub use crate::topology::Channel;
 
 /// QoS of a channel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

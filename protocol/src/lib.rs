@@ -55,6 +55,7 @@ wire_types! {
     ActuatorCommand => "cascade.ActuatorCommand.v6",
     ReferenceCommand => "cascade.ReferenceCommand.v6",
     Heartbeat => "cascade.Heartbeat.v6",
+    EnvelopeStatus => "cascade.EnvelopeStatus.v6",
 }
 
 /// Largest number of rotors carried by a sample.
@@ -331,6 +332,29 @@ pub struct ReferenceCommand {
     pub speed_m_s: f64,
 }
 
+/// Where the vehicle is against its flight envelope (a box and a speed limit), from one
+/// estimate: what the envelope monitor, the template's second example stage, publishes.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(ZeroCopySend),
+    type_name("cascade.EnvelopeStatus.v6")
+)]
+pub struct EnvelopeStatus {
+    /// Header (the estimate's cycle and time).
+    pub header: Header,
+    /// Signed distance from η to the box's nearest wall, m: positive inside, negative outside
+    /// (minus the distance to the box).
+    pub distance_m: f64,
+    /// ‖η̇‖, m/s.
+    pub speed_m_s: f64,
+    /// The speed limit less ‖η̇‖, m/s (negative: too fast).
+    pub speed_margin_m_s: f64,
+    /// Cycles so far outside the box or above the speed limit.
+    pub breach_cycles: u64,
+}
+
 impl Header {
     /// True when every bit of `f` is set.
     pub fn has(&self, f: u32) -> bool {
@@ -428,6 +452,8 @@ unsafe impl Plain for ActuatorCommand {}
 unsafe impl Plain for Heartbeat {}
 // SAFETY: as above.
 unsafe impl Plain for ReferenceCommand {}
+// SAFETY: as above.
+unsafe impl Plain for EnvelopeStatus {}
 
 /// Access to the header of any sample type.
 pub trait Sample: Copy {
@@ -456,7 +482,8 @@ impl_sample!(
     AttitudeSetpoint,
     ActuatorCommand,
     Heartbeat,
-    ReferenceCommand
+    ReferenceCommand,
+    EnvelopeStatus
 );
 
 /// A stage of the cascade: a pure step from its input to its output, with a lifecycle. The

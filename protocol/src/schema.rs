@@ -4,8 +4,8 @@
 //! exactly (offsets and sizes from the compiler), so the document cannot drift from the code.
 
 use crate::{
-    ActuatorCommand, AttitudeSetpoint, Header, Heartbeat, PlantSample, ReferenceCommand,
-    SensorSample, StateEstimate, WireType, flags, sensor,
+    ActuatorCommand, AttitudeSetpoint, EnvelopeStatus, Header, Heartbeat, PlantSample,
+    ReferenceCommand, SensorSample, StateEstimate, WireType, flags, sensor,
 };
 use std::fmt::Write;
 
@@ -204,6 +204,17 @@ pub fn types() -> Vec<TypeDoc> {
                 position: "m", "where to fly to and hold, world frame";
                 yaw: "rad", "ψ_d to hold";
                 speed_m_s: "m/s", "largest speed along the transfer (0: the envelope's `max_speed_m_s`)";
+            }),
+        ),
+        type_doc::<EnvelopeStatus>(
+            "EnvelopeStatus",
+            "Where the vehicle is against its flight envelope, from one estimate: the envelope monitor's output (the template's second example stage, `cascade/examples/envelope_monitor`).",
+            fields!(EnvelopeStatus {
+                header: "", "header (the estimate's cycle and time)";
+                distance_m: "m", "signed distance from η to the box's nearest wall: positive inside, negative outside";
+                speed_m_s: "m/s", "‖η̇‖";
+                speed_margin_m_s: "m/s", "the speed limit less ‖η̇‖ (negative: too fast)";
+                breach_cycles: "", "cycles so far outside the box or above the speed limit";
             }),
         ),
     ]

@@ -15,6 +15,9 @@ pub enum Start {
     Always(u8),
     /// At this slot when the config asks for it (the registry names the key).
     WhenConfigured(u8),
+    /// At this slot when the config's `[stages.<key>]` names its executable: a stage with no
+    /// built-in runner (a user's own, the template's examples).
+    External(u8),
     /// Not a process the supervisor starts.
     Never,
 }
@@ -70,18 +73,18 @@ macro_rules! registry {
     };
 }
 
-use Start::{Always, Never, WhenConfigured};
+use Start::{Always, External, Never, WhenConfigured};
 
 registry! {
     Unknown = 0: "unknown", "not set", config "", key "", chain None, Never;
     Plant = 1: "plant-sim", "plant simulator (or the driver in its place)",
-        config "", key "plant", chain Some(0), Always(8);
+        config "", key "plant", chain Some(0), Always(9);
     Estimator = 2: "estimator", "state estimator",
-        config "", key "estimator", chain Some(1), Always(7);
+        config "", key "estimator", chain Some(1), Always(8);
     OuterLoop = 3: "outer-loop", "position outer loop",
-        config "", key "outer_loop", chain Some(2), Always(5);
+        config "", key "outer_loop", chain Some(2), Always(6);
     InnerLoop = 4: "inner-loop", "attitude inner loop",
-        config "", key "inner_loop", chain Some(3), Always(4);
+        config "", key "inner_loop", chain Some(3), Always(5);
     Logger = 5: "logger", "flight logger", config "", key "logger", chain None, Always(0);
     Supervisor = 6: "supervisor", "supervisor", config "", key "", chain None, Never;
     Fanout = 7: "fanout", "extra state-channel subscribers (the bench's fan-out)",
@@ -91,7 +94,9 @@ registry! {
     Vision = 9: "vision", "the bench's vision front-end, woken by each camera frame",
         config "pipeline.payload_bytes", key "", chain None, WhenConfigured(1);
     Bridge = 10: "bridge", "the Zenoh bridge: telemetry out, validated references in",
-        config "telemetry.zenoh", key "bridge", chain None, WhenConfigured(6);
+        config "telemetry.zenoh", key "bridge", chain None, WhenConfigured(7);
+    Monitor = 11: "monitor", "the envelope monitor, an example stage (cascade/examples/envelope_monitor)",
+        config "stages.monitor.executable", key "monitor", chain None, External(4);
 }
 
 impl Default for StageId {
@@ -138,9 +143,12 @@ impl StageId {
     }
 }
 
-/// The stages that run as processes, by name (`cascade stage <name>`).
+/// The built-in stage processes, by name (`cascade stage <name>`).
 pub fn process_names() -> impl Iterator<Item = &'static str> {
-    STAGES.iter().filter(|s| s.start != Never).map(|s| s.name)
+    STAGES
+        .iter()
+        .filter(|s| matches!(s.start, Always(_) | WhenConfigured(_)))
+        .map(|s| s.name)
 }
 
 /// The processes of a flight in the supervisor's start order: every `Always` stage, and each
@@ -150,7 +158,7 @@ pub fn start_order(configured: impl Fn(StageId) -> bool) -> Vec<StageId> {
         .iter()
         .filter_map(|s| match s.start {
             Always(slot) => Some((slot, s.id)),
-            WhenConfigured(slot) if configured(s.id) => Some((slot, s.id)),
+            WhenConfigured(slot) | External(slot) if configured(s.id) => Some((slot, s.id)),
             _ => None,
         })
         .collect();
@@ -206,7 +214,7 @@ mod tests {
             for t in &STAGES[i + 1..] {
                 assert_ne!(s.name, t.name);
                 let slot = |x: &StageInfo| match x.start {
-                    Always(n) | WhenConfigured(n) => Some(n),
+                    Always(n) | WhenConfigured(n) | External(n) => Some(n),
                     Never => None,
                 };
                 assert!(
@@ -217,7 +225,14 @@ mod tests {
                 );
             }
             // an optional stage names what adds it
-            assert_eq!(matches!(s.start, WhenConfigured(_)), !s.config.is_empty());
+            assert_eq!(
+                matches!(s.start, WhenConfigured(_) | External(_)),
+                !s.config.is_empty()
+            );
+            // an external one is added by its own section
+            if let External(_) = s.start {
+                assert_eq!(s.config, format!("stages.{}.executable", s.key));
+            }
         }
         assert_eq!(StageId::from_wire(STAGES.len() as u32), None);
     }

@@ -2,11 +2,12 @@
 //! (in delivery order, and how each takes it), rate, QoS and whether the logger records it by
 //! cycle. The service paths, the socket transports' delivery order, the QoS every process
 //! agrees on, the logger's bookkeeping (which samples a cycle has) and the channel table of
-//! docs/stages.md are all read from [`GRAPH`]; adding a channel is one entry here (plus its
-//! sample type and the stage that publishes it).
+//! docs/stages.md are all read from [`GRAPH`], and so are the recording, the export and the
+//! network's codec: adding a channel is one entry here (plus its sample type and the stage
+//! that publishes it).
 
+use crate::Qos;
 use crate::StageId;
-use crate::{Channel, Qos};
 
 /// How a reader takes a channel's samples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,7 +51,9 @@ pub struct Edge {
     pub rate: &'static str,
     /// Its QoS, the same in every process.
     pub qos: Qos,
-    /// Recorded by the logger, one sample per cycle (its place in [`RECORDED`]).
+    /// In each cycle's record (log.csv's rows, `samples.bin`; its place in [`RECORDED`]). The
+    /// logger records every channel it reads; the export writes one CSV for each of the
+    /// others (`<key>.csv`).
     pub recorded: bool,
     /// Its samples carry the flight time they belong to (`header.t`); the heartbeats, which
     /// belong to no cycle, do not (recorded at the newest flight time seen).
@@ -69,55 +72,116 @@ const DATA: Qos = Qos {
     max_nodes: 32,
 };
 
-use StageId::{Bridge, Estimator, InnerLoop, Logger, OuterLoop, Plant, Supervisor};
+use StageId::{Bridge, Estimator, InnerLoop, Logger, Monitor, OuterLoop, Plant, Supervisor};
 use Take::{Polled, Trigger, TriggerInLockstep};
 
-/// The graph, in data-flow order of a cycle; the index of an entry is its channel's
-/// discriminant.
-pub const GRAPH: [Edge; 7] = [
-    Edge {
-        channel: Channel::Truth,
+/// The graph: each entry makes a [`Channel`] variant (at its index), its [`Edge`] in
+/// [`GRAPH`] (the sample type's name and wire name from the type) and its arm of [`visit`], so
+/// a new channel is its sample type and one entry here.
+macro_rules! graph {
+    ($( $(#[doc = $doc:literal])* $ch:ident = $n:literal : $t:ident { $($edge:tt)* } ),* $(,)?) => {
+        /// The channels of the cascade, one per entry of [`GRAPH`], in its order.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub enum Channel {
+            $( $(#[doc = $doc])* #[doc = concat!("Carries [`crate::", stringify!($t), "`].")]
+            $ch = $n, )*
+        }
+
+        /// The graph, in data-flow order of a cycle; the index of an entry is its channel's
+        /// discriminant.
+        pub const GRAPH: [Edge; [$(stringify!($ch)),*].len()] = [
+            $( Edge {
+                channel: Channel::$ch,
+                sample: stringify!($t),
+                wire: <crate::$t as crate::WireType>::TYPE_NAME,
+                $($edge)*
+            }, )*
+        ];
+
+        /// Calls `v` with the sample type of `channel`: what code generic over the graph (the
+        /// logger's taps) opens a channel it has no name for with.
+        pub fn visit<V: Visit>(channel: Channel, v: V) -> V::Out {
+            match channel {
+                $( Channel::$ch => v.visit::<crate::$t>(channel), )*
+            }
+        }
+    };
+}
+
+/// What every sample type of the graph is: a plain, checked sample with a wire name (and
+/// iceoryx2's `ZeroCopySend` with the `iceoryx2` feature, so the runtime can open it).
+#[cfg(feature = "iceoryx2")]
+pub trait Wire:
+    crate::Sample
+    + crate::Plain
+    + crate::validate::Checked
+    + crate::WireType
+    + std::fmt::Debug
+    + iceoryx2::prelude::ZeroCopySend
+{
+}
+#[cfg(feature = "iceoryx2")]
+impl<T> Wire for T where
+    T: crate::Sample
+        + crate::Plain
+        + crate::validate::Checked
+        + crate::WireType
+        + std::fmt::Debug
+        + iceoryx2::prelude::ZeroCopySend
+{
+}
+/// What every sample type of the graph is: a plain, checked sample with a wire name.
+#[cfg(not(feature = "iceoryx2"))]
+pub trait Wire:
+    crate::Sample + crate::Plain + crate::validate::Checked + crate::WireType + std::fmt::Debug
+{
+}
+#[cfg(not(feature = "iceoryx2"))]
+impl<T> Wire for T where
+    T: crate::Sample + crate::Plain + crate::validate::Checked + crate::WireType + std::fmt::Debug
+{
+}
+
+/// Code generic over a channel's sample type ([`visit`]).
+pub trait Visit {
+    /// What it gives.
+    type Out;
+    /// Called with `T`, the sample type of `channel`.
+    fn visit<T: Wire>(self, channel: Channel) -> Self::Out;
+}
+
+graph! {
+    /// plant-sim → logger (and the estimator in ground-truth mode).
+    Truth = 0: PlantSample {
         path: "plant/truth",
-        sample: "PlantSample",
-        wire: <crate::PlantSample as crate::WireType>::TYPE_NAME,
         publisher: Some(Plant),
         // the inner loop reads the plant's cycle to time its deadlines; the estimator in
         // ground-truth mode (else it reads the sensors)
-        readers: &[
-            r(Logger, Polled),
-            r(InnerLoop, Polled),
-            r(Estimator, Trigger),
-        ],
+        readers: &[r(Logger, Polled), r(InnerLoop, Polled), r(Estimator, Trigger)],
         rate: "every tick",
         qos: DATA,
         recorded: true,
         flight_time: true,
     },
-    Edge {
-        channel: Channel::Sensors,
+    /// plant-sim → estimator, logger.
+    Sensors = 1: SensorSample {
         path: "plant/sensors",
-        sample: "SensorSample",
-        wire: <crate::SensorSample as crate::WireType>::TYPE_NAME,
         publisher: Some(Plant),
-        readers: &[
-            r(Logger, Polled),
-            r(InnerLoop, Polled),
-            r(Estimator, Trigger),
-        ],
+        readers: &[r(Logger, Polled), r(InnerLoop, Polled), r(Estimator, Trigger)],
         rate: "every tick",
         qos: DATA,
         recorded: true,
         flight_time: true,
     },
-    Edge {
-        channel: Channel::State,
+    /// estimator → outer-loop, inner-loop, logger.
+    State = 2: StateEstimate {
         path: "estimator/state",
-        sample: "StateEstimate",
-        wire: <crate::StateEstimate as crate::WireType>::TYPE_NAME,
         publisher: Some(Estimator),
+        // the envelope monitor (when it runs) before the outer loop, which is woken last
         readers: &[
             r(InnerLoop, Polled),
             r(Logger, Polled),
+            r(Monitor, Trigger),
             r(OuterLoop, Trigger),
         ],
         rate: "one per sensor (or truth) sample",
@@ -125,11 +189,9 @@ pub const GRAPH: [Edge; 7] = [
         recorded: true,
         flight_time: true,
     },
-    Edge {
-        channel: Channel::Setpoint,
+    /// outer-loop → inner-loop, logger.
+    Setpoint = 3: AttitudeSetpoint {
         path: "outer-loop/setpoint",
-        sample: "AttitudeSetpoint",
-        wire: <crate::AttitudeSetpoint as crate::WireType>::TYPE_NAME,
         publisher: Some(OuterLoop),
         readers: &[r(Logger, Polled), r(InnerLoop, Trigger)],
         rate: "one per estimate",
@@ -137,11 +199,9 @@ pub const GRAPH: [Edge; 7] = [
         recorded: true,
         flight_time: true,
     },
-    Edge {
-        channel: Channel::Command,
+    /// inner-loop → plant-sim, logger.
+    Command = 4: ActuatorCommand {
         path: "inner-loop/command",
-        sample: "ActuatorCommand",
-        wire: <crate::ActuatorCommand as crate::WireType>::TYPE_NAME,
         publisher: Some(InnerLoop),
         // the real-time plant reads it at its tick, but waits for its first one
         readers: &[r(Logger, TriggerInLockstep), r(Plant, Trigger)],
@@ -150,11 +210,9 @@ pub const GRAPH: [Edge; 7] = [
         recorded: true,
         flight_time: true,
     },
-    Edge {
-        channel: Channel::Heartbeat,
+    /// every stage → supervisor, logger.
+    Heartbeat = 5: Heartbeat {
         path: "heartbeat",
-        sample: "Heartbeat",
-        wire: <crate::Heartbeat as crate::WireType>::TYPE_NAME,
         publisher: None,
         // the logger records them (and `cascade top` reads them, polled, from outside)
         readers: &[r(Supervisor, Trigger), r(Logger, Polled)],
@@ -168,14 +226,12 @@ pub const GRAPH: [Edge; 7] = [
         recorded: false,
         flight_time: false,
     },
-    Edge {
-        channel: Channel::Reference,
+    /// bridge → outer-loop, logger (sporadic, on the flight's transport).
+    Reference = 6: ReferenceCommand {
         path: "bridge/reference",
-        sample: "ReferenceCommand",
-        wire: <crate::ReferenceCommand as crate::WireType>::TYPE_NAME,
         publisher: Some(Bridge),
-        // checked at each cycle, polled: on the flight's transport like the data
-        readers: &[r(OuterLoop, Polled)],
+        // checked at each cycle, polled; the logger records what the bridge passed
+        readers: &[r(Logger, Polled), r(OuterLoop, Polled)],
         rate: "when a ground station sends one",
         qos: Qos {
             max_publishers: 1,
@@ -187,7 +243,17 @@ pub const GRAPH: [Edge; 7] = [
         // the bridge stamps the newest state's time
         flight_time: true,
     },
-];
+    /// the envelope monitor (an example stage) → logger.
+    Envelope = 7: EnvelopeStatus {
+        path: "monitor/envelope",
+        publisher: Some(Monitor),
+        readers: &[r(Logger, Polled)],
+        rate: "one per estimate, when the monitor runs",
+        qos: DATA,
+        recorded: false,
+        flight_time: true,
+    },
+}
 
 /// The key suffix of `channel` on the network (the last part of its path: `truth`, `state`…).
 pub fn key(channel: Channel) -> &'static str {

@@ -7,8 +7,8 @@
 //! Pure code, no I/O: the same [`Gate`] runs in unit tests, property tests and every process.
 
 use crate::{
-    ActuatorCommand, AttitudeSetpoint, Header, PlantSample, Sample, SensorSample, StateEstimate,
-    flags, sensor,
+    ActuatorCommand, AttitudeSetpoint, EnvelopeStatus, Header, Heartbeat, PlantSample,
+    ReferenceCommand, Sample, SensorSample, StateEstimate, flags, sensor,
 };
 
 /// Why a sample was rejected.
@@ -212,6 +212,32 @@ impl Checked for AttitudeSetpoint {
         within(&s.force_body, lim.max_force_n)?;
         within(&s.position_d, lim.max_position_m)?;
         within(&s.position_error, f64::MAX)
+    }
+}
+
+impl Checked for Heartbeat {
+    /// Counters only, and the newest flight time the stage saw.
+    fn check_values(&self, _: &Limits) -> Result<(), Reject> {
+        within(&[self.header.t], f64::MAX)
+    }
+}
+
+impl Checked for ReferenceCommand {
+    /// Its header's time is ignored (the outer loop starts the transfer when it takes it);
+    /// the envelope is the bridge's and the outer loop's to check.
+    fn check_values(&self, lim: &Limits) -> Result<(), Reject> {
+        within(&self.position, lim.max_position_m)?;
+        within(&[self.yaw, self.speed_m_s], f64::MAX)
+    }
+}
+
+impl Checked for EnvelopeStatus {
+    fn check_values(&self, lim: &Limits) -> Result<(), Reject> {
+        header(&self.header, lim)?;
+        within(
+            &[self.distance_m, self.speed_m_s, self.speed_margin_m_s],
+            f64::MAX,
+        )
     }
 }
 

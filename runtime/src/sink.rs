@@ -2,9 +2,10 @@
 //! reads what is waiting when polled; this polls it on the schedule (real time: every period,
 //! never woken per sample, a wake-up per sample costing the control stages more than anything
 //! in their cycle; lock-step: woken by every sample of one channel, which otherwise overflows
-//! between polls), beats, ends when the sink says its work is done, and after a signal keeps
-//! polling until nothing new has come for a while — what the stages published before they
-//! stopped is still in the buffers.
+//! between polls), beats, ends when the sink says its work is done or on a signal, and then
+//! keeps polling until nothing new has come for a while — what the stages published before
+//! they stopped is still in the buffers (after the flight's last cycle: a side channel's last
+//! sample, the stages' final heartbeats).
 
 use crate::transport::{Subscribe, WaitPolicy};
 use crate::{Exit, Flow, Payload, RuntimeError, StageProcess, Stats};
@@ -25,7 +26,7 @@ pub trait Sink {
         stats: &mut Stats,
         wake: Option<&R>,
     ) -> Result<Flow, RuntimeError>;
-    /// Samples taken so far: the drain after a signal stops once it stands still.
+    /// Samples taken so far: the drain at the end stops once it stands still.
     fn taken(&self) -> u64;
 }
 
@@ -36,14 +37,14 @@ pub struct SinkWiring {
     pub woken: bool,
     /// The poll period (also the drain's).
     pub period: Duration,
-    /// After a signal: the drain stops once nothing has come for this long …
+    /// At the end: the drain stops once nothing has come for this long …
     pub drain_quiet: Duration,
     /// … and after this long at most.
     pub drain_at_most: Duration,
 }
 
 /// Runs `sink` as the process `p`, `wake` its waking channel, until its work is done or a
-/// signal (then drained, see the module).
+/// signal, then drains it (see the module).
 pub fn run_sink<S: Sink, R: Subscribe<S::Wake>>(
     p: &mut StageProcess,
     wake: &R,
@@ -58,7 +59,7 @@ pub fn run_sink<S: Sink, R: Subscribe<S::Wake>>(
     } else {
         p.run_every(w.period, |stats| sink.poll(stats, Some(wake)))?
     };
-    if exit == Exit::Signal {
+    {
         let mut stats = Stats::default();
         let (since, mut quiet_since) = (Instant::now(), Instant::now());
         let mut seen = sink.taken();

@@ -1,7 +1,7 @@
 //! The runtime's sink role (`runtime::sink::run_sink`) on the in-memory transport: woken by
 //! every sample of its waking channel (lock-step) or polled on its period (real time, reading
-//! that channel itself), every sample taken exactly once, in order, and the end when the sink
-//! says its work is done.
+//! that channel itself), every sample taken exactly once, in order, the end when the sink
+//! says its work is done, and the drain after it: what was still waiting is taken too.
 
 use protocol::{ActuatorCommand, Channel, StageId};
 use runtime::sink::{Sink, SinkWiring, run_sink};
@@ -9,7 +9,7 @@ use runtime::transport::{Memory, Publish, Subscribe, Transport};
 use runtime::{Exit, Flow, ProcessOptions, RuntimeError, StageProcess, Stats};
 use std::time::Duration;
 
-/// Takes commands until it has the one of cycle `last`.
+/// Takes commands until it has the one of cycle `last` (or a later one).
 struct Count {
     last: u64,
     cycles: Vec<u64>,
@@ -33,7 +33,7 @@ impl Sink for Count {
             }
         }
         stats.cycles = self.cycles.len() as u64;
-        Ok(if self.cycles.last() == Some(&self.last) {
+        Ok(if self.cycles.last().is_some_and(|&c| c >= self.last) {
             Flow::Done
         } else {
             Flow::Continue
@@ -47,7 +47,8 @@ impl Sink for Count {
 fn run(woken: bool) -> Count {
     let m = Memory::new();
     let mut tx = m.publisher::<ActuatorCommand>(Channel::Command).unwrap();
-    for k in 0..50 {
+    // three past the sink's last cycle: waiting when it says it is done
+    for k in 0..53 {
         let mut c = ActuatorCommand::default();
         (c.header.cycle, c.header.sequence) = (k, k);
         tx.send(&c).unwrap();
@@ -72,16 +73,19 @@ fn run(woken: bool) -> Count {
         run_sink(&mut p, &rx, &wiring, &mut sink).unwrap(),
         Exit::Done
     );
-    assert_eq!(p.stats.cycles, 50);
+    assert!(p.stats.cycles >= 50);
     sink
 }
 
 #[test]
 fn woken_or_polled_a_sink_takes_every_sample_once_in_order() {
-    let all: Vec<u64> = (0..50).collect();
+    let all: Vec<u64> = (0..53).collect();
     let woken = run(true);
-    assert_eq!(woken.cycles, all);
-    assert_eq!(woken.woken, 50, "lock-step: each sample wakes it");
+    assert_eq!(woken.cycles, all, "the three after the last: drained");
+    assert_eq!(
+        woken.woken, 50,
+        "lock-step: each sample wakes it, up to the last"
+    );
     let polled = run(false);
     assert_eq!(polled.cycles, all);
     assert_eq!(polled.woken, 0, "real time: it reads the channel itself");

@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use config::FlightConfig;
 use protocol::Channel;
 use protocol::flags;
+use protocol::topology::Wire;
 use protocol::validate::{Checked, Limits, Reject};
 use protocol::{
     ActuatorCommand, AttitudeSetpoint, PlantSample, Sample, SensorSample, StageId, StateEstimate,
@@ -185,7 +186,8 @@ fn peak_rss_kib() -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// After a signal the logger takes what still arrives until nothing has for this long.
+/// At the end (its last cycle, or a signal) the logger takes what still arrives until nothing
+/// has for this long.
 const DRAIN_QUIET: Duration = Duration::from_millis(100);
 /// … and for this long at most.
 const DRAIN_AT_MOST: Duration = Duration::from_secs(2);
@@ -193,15 +195,67 @@ const DRAIN_AT_MOST: Duration = Duration::from_secs(2);
 /// failed or skipped a cycle never sends it), ns.
 const GRACE_NS: u64 = 200_000_000;
 
-/// The logger's subscriptions: the control chain's channels, and the stages' heartbeats and
-/// the references the bridge passed (over iceoryx2 whatever the data transport), polled.
+/// The logger's subscriptions: the control chain's channels, the stages' heartbeats (on this
+/// host's shared memory, where every stage sends them), and a tap on every other channel it
+/// reads (`GRAPH`), polled.
 struct Inputs<X: Transport> {
     plants: X::Rx<PlantSample>,
     sensors: X::Rx<SensorSample>,
     states: X::Rx<StateEstimate>,
     setpoints: X::Rx<AttitudeSetpoint>,
     heartbeats: Inbox<protocol::Heartbeat>,
-    references: Inbox<protocol::ReferenceCommand>,
+    taps: Vec<Box<dyn Tap>>,
+}
+
+/// A channel outside the cycle's record, recorded as it arrives (the references the bridge
+/// passed, a user stage's output): what a new channel gets with no code in the logger.
+trait Tap {
+    /// Records every sample waiting.
+    fn drain(&self, b: &mut Books) -> Result<(), RuntimeError>;
+}
+
+struct Tapped<T, R> {
+    channel: Channel,
+    rx: R,
+    _sample: std::marker::PhantomData<T>,
+}
+
+impl<T: Wire, R: Subscribe<T>> Tap for Tapped<T, R> {
+    fn drain(&self, b: &mut Books) -> Result<(), RuntimeError> {
+        while let Some(s) = self.rx.try_next()? {
+            b.take_side(self.channel, &s);
+        }
+        Ok(())
+    }
+}
+
+/// Opens a [`Tap`] on a channel of any sample type ([`protocol::topology::visit`]).
+struct OpenTap<'a, X> {
+    x: &'a X,
+    me: &'static str,
+}
+
+impl<X: Transport> protocol::topology::Visit for OpenTap<'_, X> {
+    type Out = Result<Box<dyn Tap>, RuntimeError>;
+
+    fn visit<T: Wire>(self, channel: Channel) -> Self::Out {
+        let rx: X::Rx<T> = self.x.subscriber(channel, self.me, false)?;
+        Ok(Box::new(Tapped {
+            channel,
+            rx,
+            _sample: std::marker::PhantomData,
+        }))
+    }
+}
+
+/// The channels the logger taps: those it reads (`GRAPH`) that are neither in a cycle's
+/// record nor the heartbeats.
+fn tapped() -> impl Iterator<Item = Channel> {
+    protocol::topology::GRAPH
+        .iter()
+        .filter(|e| !e.recorded && e.channel != Channel::Heartbeat)
+        .filter(|e| e.readers.iter().any(|r| r.stage == StageId::Logger))
+        .map(|e| e.channel)
 }
 
 /// What the logger keeps: its books, what it said about the stages, the recording.
@@ -267,7 +321,29 @@ impl Books {
         }
     }
 
-    /// The heartbeats (what they say about the stages) and the references.
+    /// Records a sample of a tapped channel (not a valid evaluation); an invalid one is said
+    /// (and recorded: nothing that arrived is lost).
+    fn take_side<T: Wire>(&mut self, ch: Channel, s: &T) {
+        let checked = s.check_values(&self.book.limits);
+        // a lock-step evaluation is not a cycle, here as on the cycle's channels
+        if checked.is_ok() && is_evaluation(s) {
+            return;
+        }
+        if let Err(e) = checked {
+            let what = format!(
+                "invalid sample on {} (cycle {}): {}",
+                recorder::topic(ch),
+                s.header().cycle,
+                e.name()
+            );
+            say(&mut self.rec, self.me, &what);
+        }
+        if let Some(r) = self.rec.as_mut() {
+            r.record(ch, s);
+        }
+    }
+
+    /// The heartbeats (what they say about the stages) and the tapped channels.
     fn drain_polled<X: Transport>(&mut self, rx: &Inputs<X>) -> Result<(), RuntimeError> {
         while let Some(h) = rx.heartbeats.next()? {
             let rec = &mut self.rec;
@@ -277,10 +353,8 @@ impl Books {
                 r.record(Channel::Heartbeat, &h);
             }
         }
-        while let Some(c) = rx.references.next()? {
-            if let Some(r) = self.rec.as_mut() {
-                r.record(Channel::Reference, &c);
-            }
+        for t in &rx.taps {
+            t.drain(self)?;
         }
         Ok(())
     }
@@ -354,7 +428,9 @@ pub(crate) fn run<X: Transport>(
         states: x.subscriber(Channel::State, me, woken(Channel::State))?,
         setpoints: x.subscriber(Channel::Setpoint, me, woken(Channel::Setpoint))?,
         heartbeats: Inbox::open_with(&p.node, &p.domain, Channel::Heartbeat, false)?,
-        references: Inbox::open_with(&p.node, &p.domain, Channel::Reference, false)?,
+        taps: tapped()
+            .map(|c| protocol::topology::visit(c, OpenTap { x, me }))
+            .collect::<Result<_, _>>()?,
     };
     let book = Book::new(cfg);
     let flight = recorder::Flight {

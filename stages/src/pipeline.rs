@@ -123,7 +123,14 @@ pub fn run_stage(id: StageId, args: &StageArgs) -> Result<()> {
     // the transports, one line each: a new one is its file in `runtime` (or `network`) and
     // its config value
     let exit = match (Runners::<Iceoryx2>::of(id), cfg.pipeline.transport) {
-        (None, _) => bail!("{} is not a stage process", id.name()),
+        (None, _) => match id.info().start {
+            protocol::stages::Start::External(_) => bail!(
+                "{} has no built-in runner: the supervisor starts the executable `[stages.{}]` names",
+                id.name(),
+                id.info().key
+            ),
+            _ => bail!("{} is not a stage process", id.name()),
+        },
         (Some(Runner::OwnIo(run)), _) => run(p, &cfg, args)?,
         (_, TransportChoice::Zenoh) => {
             let x = network::Zenoh::open(&args.domain, &crate::net::stage_link(&cfg))?;
@@ -259,7 +266,11 @@ mod tests {
 
     #[test]
     fn every_stage_the_supervisor_can_start_has_one_runner() {
-        let startable = protocol::stages::start_order(|_| true);
+        // a stage without a built-in runner is started from its own executable
+        let startable: Vec<StageId> = protocol::stages::start_order(|_| true)
+            .into_iter()
+            .filter(|id| !matches!(id.info().start, protocol::stages::Start::External(_)))
+            .collect();
         for id in &startable {
             assert!(
                 Runners::<Memory>::of(*id).is_some(),

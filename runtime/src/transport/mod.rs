@@ -32,8 +32,8 @@ pub use socket::{SocketKind, Sockets};
 pub trait Transport {
     /// A publisher of `T`.
     type Tx<T: Payload>: Publish<T>;
-    /// A subscriber of `T`.
-    type Rx<T: Payload>: Subscribe<T>;
+    /// A subscriber of `T` (owned: code generic over the graph keeps one boxed).
+    type Rx<T: Payload>: Subscribe<T> + 'static;
 
     /// Opens `channel` for publishing (one publisher per data channel).
     fn publisher<T: Payload>(&self, channel: Channel) -> Result<Self::Tx<T>, RuntimeError>;
