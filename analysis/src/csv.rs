@@ -267,15 +267,15 @@ fn array(ty: &str) -> Option<(&str, usize)> {
     Some((t.trim(), n.trim().parse().ok()?))
 }
 
-/// The columns of type `name` at `base`, each named with `prefix`.
+/// The columns of type `name` of `types` at `base`, each named with `prefix`.
 fn flatten(
+    types: &[protocol::schema::TypeDoc],
     name: &str,
     base: usize,
     prefix: &str,
     names: &mut Vec<String>,
     cols: &mut Vec<(usize, Scalar)>,
 ) -> Result<(), String> {
-    let types = protocol::schema::types();
     let t = types
         .iter()
         .find(|t| t.name == name)
@@ -292,7 +292,7 @@ fn flatten(
                 cols.push((at + i * s.1, s.0));
             }
         } else {
-            flatten(f.ty, at, &format!("{named}."), names, cols)?;
+            flatten(types, f.ty, at, &format!("{named}."), names, cols)?;
         }
     }
     Ok(())
@@ -302,8 +302,9 @@ impl<W: Write> TableWriter<W> {
     /// A table of the contract's sample type `sample` (its Rust name), header row written.
     pub fn new(out: W, sample: &str) -> io::Result<Self> {
         let (mut names, mut columns) = (Vec::new(), Vec::new());
-        flatten(sample, 0, "", &mut names, &mut columns).map_err(io::Error::other)?;
-        let size = protocol::schema::types()
+        let types = protocol::schema::types();
+        flatten(&types, sample, 0, "", &mut names, &mut columns).map_err(io::Error::other)?;
+        let size = types
             .iter()
             .find(|t| t.name == sample)
             .map_or(0, |t| t.size);

@@ -1,8 +1,9 @@
 //! `cascade export RECORDING --out DIR`: the flight's files derived from its recording —
 //! log.csv, samples.bin (for `--replay`), timing.csv, summary.json and the plots — the same
 //! files `cascade simulate` writes, and a `<key>.csv` for each channel outside the cycle's
-//! record that has samples (`reference.csv`, a user stage's output). The supervisor runs it at the end of every flight; after a
-//! crash (a killed logger or supervisor) it reads whatever the recording's segments hold.
+//! record that has samples (`reference.csv`, a user stage's output). The supervisor runs it at
+//! the end of every flight; after a crash (a killed logger or supervisor) it reads whatever
+//! the recording's segments hold.
 
 /// The recorded channels (protocol::topology::RECORDED).
 const CHANNELS: usize = protocol::topology::RECORDED_COUNT;
@@ -516,11 +517,12 @@ impl Outputs {
 
     /// A sample of a channel outside the cycle's record, as a row of its `<key>.csv`.
     fn side(&mut self, ch: Channel, data: &[u8]) -> Result<()> {
-        let name = format!("{}.csv", protocol::topology::key(ch));
         let w = match self.sides.entry(ch as usize) {
             std::collections::btree_map::Entry::Occupied(o) => o.into_mut(),
             std::collections::btree_map::Entry::Vacant(v) => {
-                let p = self.dir.join(&name);
+                let p = self
+                    .dir
+                    .join(format!("{}.csv", protocol::topology::key(ch)));
                 let f = std::fs::File::create(&p)
                     .with_context(|| format!("cannot write {}", p.display()))?;
                 self.files.push(p);

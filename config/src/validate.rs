@@ -564,7 +564,7 @@ impl FlightConfig {
             return Err(ConfigError::invalid(
                 "pipeline.transport",
                 format!("{:?}", self.pipeline.transport).to_lowercase(),
-                "\"iceoryx2\" with [telemetry.zenoh]: the bridge reads the channels in shared memory, as the logger does",
+                "\"iceoryx2\" with [telemetry.zenoh]: the bridge taps the channels in shared memory (it is no named reader of the socket transports)",
             ));
         }
         Ok(())
