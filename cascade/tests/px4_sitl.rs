@@ -13,7 +13,10 @@
 //! 5 cm and below that of PX4's own position controller flying the same path (the baseline,
 //! same session, on its estimate); flying on PX4's estimate like the baseline, ours is no
 //! worse than the baseline by more than the spread between flights. When our pipeline stops,
-//! PX4 leaves OFFBOARD within its COM_OF_LOSS_T plus a heartbeat period.
+//! PX4 leaves OFFBOARD within its COM_OF_LOSS_T plus a heartbeat period. On motion capture
+//! (configs/px4-mocap.toml: the truth forwarded to a PX4 whose EKF2 is booted on vision), PX4's
+//! estimate follows the vision, ours tracks within 5 cm, and both ours on the motion capture and
+//! ours on PX4's vision-fused estimate track closer than PX4's own position controller on it.
 
 mod common;
 
@@ -82,10 +85,32 @@ struct Px4 {
     run_dir: PathBuf,
 }
 
+/// PX4's EKF2 booted for external vision instead of GPS, barometer and magnetometer, as
+/// configs/px4-mocap.toml says: position, velocity and yaw from vision (EKF2_EV_CTRL 15),
+/// vision the height reference, the noise floors at their minimum (position, attitude) or at
+/// the bridge's stated velocity deviation, so the covariance the bridge sends counts.
+const VISION_BOOT: [(&str, &str); 8] = [
+    ("EKF2_EV_CTRL", "15"),
+    ("EKF2_GPS_CTRL", "0"),
+    ("EKF2_BARO_CTRL", "0"),
+    ("EKF2_MAG_TYPE", "5"),
+    ("EKF2_HGT_REF", "3"),
+    ("EKF2_EVP_NOISE", "0.01"),
+    ("EKF2_EVV_NOISE", "0.05"),
+    ("EKF2_EVA_NOISE", "0.05"),
+];
+
 impl Px4 {
     /// PX4 SITL instance `instance`, ready for takeoff; `None` (said, "SKIPPED: …") where the
     /// machine provides no build.
     fn start(instance: u16) -> Option<Self> {
+        Self::start_with(instance, &[])
+    }
+
+    /// PX4 SITL instance `instance` with the parameters `boot` set by its start script; with
+    /// any, it is not awaited to be ready for takeoff (a PX4 booted for vision cannot be until
+    /// the bridge streams it): the flight's handshake waits instead.
+    fn start_with(instance: u16, boot: &[(&str, &str)]) -> Option<Self> {
         let script = start_px4()?;
         let work = root().join("target/px4-test");
         let pid_file = work.join(format!("px4-{instance}.pid"));
@@ -94,11 +119,15 @@ impl Px4 {
             let _ = Command::new("kill").arg(pid.trim()).status();
             std::thread::sleep(Duration::from_millis(500));
         }
-        let o = Command::new(&script)
-            .arg(&work)
-            .arg(instance.to_string())
-            .output()
-            .unwrap();
+        let mut start = Command::new(&script);
+        start.arg(&work).arg(instance.to_string());
+        if !boot.is_empty() {
+            start.env("PX4_READY", "started");
+        }
+        for (name, value) in boot {
+            start.env(format!("PX4_PARAM_{name}"), value);
+        }
+        let o = start.output().unwrap();
         let said = String::from_utf8_lossy(&o.stderr);
         if o.status.code() == Some(NO_BUILD) {
             eprintln!("SKIPPED: {} says: {}", script.display(), said.trim());
@@ -140,13 +169,24 @@ const SHIPPED_GAINS: &str = "synthesize = { decay_rate = 3.5, max_input = 40.0 }
 /// binary, with each `(shipped, instead)` of `edits` replaced and the flight cut to `duration`
 /// s if given.
 fn px4_config(dir: &Path, instance: u16, edits: &[(&str, &str)], duration: Option<f64>) -> PathBuf {
+    config_of("px4-sitl.toml", dir, instance, edits, duration)
+}
+
+/// `configs/<name>` for PX4 instance `instance`, as [`px4_config`].
+fn config_of(
+    name: &str,
+    dir: &Path,
+    instance: u16,
+    edits: &[(&str, &str)],
+    duration: Option<f64>,
+) -> PathBuf {
     let bridge = Path::new(env!("CARGO_BIN_EXE_cascade")).with_file_name("mavlink-bridge");
     assert!(
         bridge.exists(),
         "{} is not built: `cargo test --workspace` builds it (or `cargo build -p mavlink-bridge`)",
         bridge.display()
     );
-    let mut text = std::fs::read_to_string(root().join("configs/px4-sitl.toml")).unwrap();
+    let mut text = std::fs::read_to_string(root().join("configs").join(name)).unwrap();
     let port = OFFBOARD_PORT + instance;
     let at = |p: u16| format!("\"--listen\", \"127.0.0.1:{p}\"");
     let mut edits = edits.to_vec();
@@ -167,10 +207,7 @@ fn px4_config(dir: &Path, instance: u16, edits: &[(&str, &str)], duration: Optio
         edits.push(("window_s = [9.0, 35.0]", win));
     }
     for (shipped, instead) in edits {
-        assert!(
-            text.contains(shipped),
-            "configs/px4-sitl.toml has no {shipped}"
-        );
+        assert!(text.contains(shipped), "configs/{name} has no {shipped}");
         text = text.replace(shipped, instead);
     }
     let path = dir.join("px4.toml");
@@ -224,9 +261,20 @@ fn fly_path(
     name: &str,
     edits: &[(&str, &str)],
 ) -> Option<(serde_json::Value, serde_json::Value, String)> {
-    let _px4 = Px4::start(instance)?;
+    fly_config("px4-sitl.toml", &[], instance, name, edits)
+}
+
+/// The whole path of `configs/<config>` flown as [`fly_path`], PX4 booted with `boot`.
+fn fly_config(
+    config: &str,
+    boot: &[(&str, &str)],
+    instance: u16,
+    name: &str,
+    edits: &[(&str, &str)],
+) -> Option<(serde_json::Value, serde_json::Value, String)> {
+    let _px4 = Px4::start_with(instance, boot)?;
     let dir = tmp("px4", name);
-    let cfg = px4_config(&dir, instance, edits, None);
+    let cfg = config_of(config, &dir, instance, edits, None);
     let out = dir.join("out");
     let o = fly(&cfg, &out);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
@@ -405,5 +453,86 @@ fn when_our_pipeline_stops_px4_leaves_offboard_within_its_loss_timeout() {
     assert!(
         after <= COM_OF_LOSS_T_S + PX4_HEARTBEAT_PERIOD_S + 0.5,
         "PX4 left OFFBOARD only {after:.2} s after our last setpoint"
+    );
+}
+
+/// The bridge arguments of configs/px4-mocap.toml.
+const MOCAP_ARGS: &str = r#""--vision", "sim-truth", "--pose", "sim-truth", "--attitude-lead"]"#;
+
+/// What a flight on motion capture shows of PX4's EKF2: the pose forwarded at the rate the
+/// issue asks (≥ 50 Hz), PX4's TIMESYNC requests answered (how it maps our stamps to its
+/// clock), and its estimate on the pose it was given.
+fn assert_px4_fuses_vision(r: &serde_json::Value) {
+    let v = &r["vision"];
+    assert_eq!(v["source"], "simtruth", "{v}");
+    assert!(v["rate_hz_achieved"].as_f64().unwrap() >= 50.0, "{v}");
+    assert!(
+        r["timesync"]["vehicle_requests_answered"].as_u64().unwrap() > 10,
+        "{}",
+        r["timesync"]
+    );
+    // EKF2 fused it: its estimate within centimetres of the pose forwarded (GPS-grade EKF2
+    // wanders 0.33 m RMS about SIH's truth, docs/px4.md)
+    let e = &v["estimate_vs_vision_m"];
+    assert!(e["n"].as_u64().unwrap() > 1000, "{e}");
+    assert!(e["rms"].as_f64().unwrap() < VISION_FUSED_RMS_M, "{e}");
+}
+
+/// PX4's EKF2 estimate against the vision it fuses, RMS, m: an estimate on the motion
+/// capture is within this of it (the forwarded pose's stated deviation is 1 cm).
+const VISION_FUSED_RMS_M: f64 = 0.05;
+
+#[test]
+fn on_motion_capture_px4s_ekf2_fuses_it_and_our_cascade_tracks_closer_than_px4s_own_controller() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let boot = &VISION_BOOT;
+    // ours on the motion capture itself (configs/px4-mocap.toml)
+    let Some((_, r, err)) = fly_config("px4-mocap.toml", boot, 4, "vision-ours", &[]) else {
+        return;
+    };
+    assert_px4_flies_ours(&r, &err);
+    assert_px4_fuses_vision(&r);
+    let ours = truth_rms(&r);
+    assert!(
+        ours <= GOAL_RMS_M,
+        "tracking RMS {ours} m against SIH's truth"
+    );
+    let ours_tilt = r["ground_truth"]["tilt_deg"]["max"].as_f64().unwrap();
+    let ours_thrust = r["px4_thrust_normalised"]["max"].as_f64().unwrap();
+
+    // PX4's own position controller on its EKF2 fused with the same motion capture
+    let position = (
+        MOCAP_ARGS,
+        r#""--vision", "sim-truth", "--pose", "sim-truth", "--setpoint", "position"]"#,
+    );
+    let (_, r, err) = fly_config("px4-mocap.toml", boot, 5, "vision-px4", &[position])
+        .expect("PX4 started before");
+    assert!(phases(&r).contains(&"flying".to_string()), "{err}");
+    assert_px4_fuses_vision(&r);
+    let px4 = truth_rms(&r);
+    let px4_tilt = r["ground_truth"]["tilt_deg"]["max"].as_f64().unwrap();
+    let px4_thrust = r["px4_thrust_normalised"]["max"].as_f64().unwrap();
+
+    // ours on that same vision-fused estimate (mocap → PX4 EKF2 → offboard)
+    let on_estimate = (
+        MOCAP_ARGS,
+        r#""--vision", "sim-truth", "--pose", "estimate", "--attitude-lead"]"#,
+    );
+    let (_, r, err) = fly_config("px4-mocap.toml", boot, 6, "vision-estimate", &[on_estimate])
+        .expect("PX4 started before");
+    assert_px4_flies_ours(&r, &err);
+    assert_px4_fuses_vision(&r);
+    let on_ekf2 = truth_rms(&r);
+    let on_ekf2_tilt = r["ground_truth"]["tilt_deg"]["max"].as_f64().unwrap();
+    eprintln!(
+        "against SIH's truth, all on the motion capture: ours {ours:.3} m RMS (max tilt {ours_tilt:.1}°, thrust {ours_thrust:.2}), PX4's position controller {px4:.3} m (tilt {px4_tilt:.1}°, thrust {px4_thrust:.2}), ours on PX4's vision-fused EKF2 {on_ekf2:.3} m (tilt {on_ekf2_tilt:.1}°)"
+    );
+    assert!(
+        ours < px4,
+        "on the same motion capture: ours {ours:.3} m RMS, PX4's position controller {px4:.3} m"
+    );
+    assert!(
+        on_ekf2 < px4,
+        "on PX4's vision-fused estimate: ours {on_ekf2:.3} m RMS, PX4's position controller {px4:.3} m"
     );
 }

@@ -1,6 +1,7 @@
 //! The MAVLink 2 messages of the bridge (common dialect, through the `mavlink` crate): what it
 //! sends — HEARTBEAT, SET_ATTITUDE_TARGET or SET_POSITION_TARGET_LOCAL_NED, the offboard,
-//! arming and message-interval COMMAND_LONGs, TIMESYNC, PARAM_REQUEST_READ — and what it takes
+//! arming and message-interval COMMAND_LONGs, TIMESYNC, PARAM_REQUEST_READ, ODOMETRY (an
+//! external pose for the autopilot's estimator) — and what it takes
 //! from the vehicle — HEARTBEAT, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET,
 //! TIMESYNC, PARAM_VALUE, COMMAND_ACK.
 
@@ -10,9 +11,9 @@ use mavlink::MavHeader;
 use mavlink::common::{
     ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA,
     HEARTBEAT_DATA, HIL_STATE_QUATERNION_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd,
-    MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType, PARAM_REQUEST_READ_DATA,
-    PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
-    TIMESYNC_DATA,
+    MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
+    ODOMETRY_DATA, PARAM_REQUEST_READ_DATA, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
 };
 use mavlink::peek_reader::PeekReader;
 use mavlink::types::CharArray;
@@ -60,6 +61,8 @@ pub fn set_attitude_target(t: &AttitudeTarget, to: Target, time_boot_ms: u32) ->
         body_pitch_rate: 0.0,
         body_yaw_rate: 0.0,
         thrust: t.thrust,
+        // used only with ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET, which is not set
+        thrust_body: [0.0; 3],
         target_system: to.system,
         target_component: to.component,
         type_mask: IGNORE_BODY_RATES,
@@ -100,20 +103,85 @@ pub fn set_message_interval(to: Target, id: u32, interval_us: f32) -> MavMessage
     )
 }
 
-/// A TIMESYNC request stamped with our clock (ns): the vehicle answers with its own clock in
-/// `tc1` and our stamp echoed in `ts1`.
-pub fn timesync_request(our_ns: i64) -> MavMessage {
+/// A TIMESYNC request to `to` stamped with our clock (ns): the vehicle answers with its own
+/// clock in `tc1` and our stamp echoed in `ts1`.
+pub fn timesync_request(our_ns: i64, to: Target) -> MavMessage {
     MavMessage::TIMESYNC(TIMESYNC_DATA {
         tc1: 0,
         ts1: our_ns,
+        target_system: to.system,
+        target_component: to.component,
     })
 }
 
-/// Our answer to the vehicle's TIMESYNC request `their_ts1`, stamped with our clock (ns).
-pub fn timesync_reply(our_ns: i64, their_ts1: i64) -> MavMessage {
+/// Our answer to the TIMESYNC request `their_ts1` of `to`, stamped with our clock (ns): how
+/// PX4 learns our clock, and so maps the stamps of the poses we send (ODOMETRY) to its own.
+pub fn timesync_reply(our_ns: i64, their_ts1: i64, to: Target) -> MavMessage {
     MavMessage::TIMESYNC(TIMESYNC_DATA {
         tc1: our_ns,
         ts1: their_ts1,
+        target_system: to.system,
+        target_component: to.component,
+    })
+}
+
+/// The standard deviations an external pose is sent with (ODOMETRY's covariance diagonal).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseNoise {
+    /// Of each position axis, m.
+    pub position_m: f64,
+    /// Of each velocity axis, m/s.
+    pub velocity_m_s: f64,
+    /// Of roll, pitch and yaw, rad.
+    pub attitude_rad: f64,
+}
+
+/// Where the diagonal of a 6 × 6 covariance sits in ODOMETRY's row-major upper triangle
+/// (21 floats: row 0 holds 6, row 1 holds 5, …).
+const UPPER_TRIANGLE_DIAGONAL: [usize; 6] = [0, 6, 11, 15, 18, 20];
+
+/// ODOMETRY of an external pose `p` (position and velocity in the local NED frame, attitude
+/// body FRD → NED, body rates), measured at `time_usec` on our clock: PX4 maps the time to its
+/// own by its TIMESYNC with us (`Timesync::sync_stamp`), so the estimator fuses the pose at
+/// the instant it was taken. Marked MAV_ESTIMATOR_TYPE_VISION: PX4 routes that type to
+/// `vehicle_visual_odometry`, which EKF2 fuses; MAV_ESTIMATOR_TYPE_MOCAP goes to
+/// `vehicle_mocap_odometry`, which EKF2 does not read. The covariance carries `noise` on its
+/// diagonal; the body rates' variances are unknown (NaN: PX4's EKF2 does not fuse them).
+pub fn odometry(p: &PoseNed, time_usec: u64, noise: &PoseNoise, reset_counter: u8) -> MavMessage {
+    let f = |v: f64| v as f32;
+    let mut pose_covariance = [0.0f32; 21];
+    let mut velocity_covariance = [0.0f32; 21];
+    for (k, &i) in UPPER_TRIANGLE_DIAGONAL.iter().enumerate() {
+        pose_covariance[i] = f(if k < 3 {
+            noise.position_m.powi(2)
+        } else {
+            noise.attitude_rad.powi(2)
+        });
+        velocity_covariance[i] = if k < 3 {
+            f(noise.velocity_m_s.powi(2))
+        } else {
+            f32::NAN
+        };
+    }
+    MavMessage::ODOMETRY(ODOMETRY_DATA {
+        time_usec,
+        x: f(p.position[0]),
+        y: f(p.position[1]),
+        z: f(p.position[2]),
+        q: p.q.map(f),
+        vx: f(p.velocity[0]),
+        vy: f(p.velocity[1]),
+        vz: f(p.velocity[2]),
+        rollspeed: f(p.body_rates[0]),
+        pitchspeed: f(p.body_rates[1]),
+        yawspeed: f(p.body_rates[2]),
+        pose_covariance,
+        velocity_covariance,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        reset_counter,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
+        quality: 100,
     })
 }
 
@@ -395,6 +463,57 @@ mod tests {
     }
 
     #[test]
+    fn an_external_pose_goes_out_as_vision_odometry_with_its_variances_where_px4_reads_them() {
+        let p = PoseNed {
+            position: [1.5, -2.0, -0.75],
+            velocity: [0.5, 0.25, -0.125],
+            q: [0.8, 0.0, 0.6, 0.0],
+            body_rates: [0.1, -0.2, 0.3],
+            attitude_time_boot_ms: 0,
+            position_time_boot_ms: 0,
+        };
+        let noise = PoseNoise {
+            position_m: 0.01,
+            velocity_m_s: 0.05,
+            attitude_rad: 0.02,
+        };
+        let bytes = encode(US, &odometry(&p, 123_456_789, &noise, 3));
+        let (_, m) = decode(&bytes).unwrap();
+        let MavMessage::ODOMETRY(d) = m else {
+            panic!("{m:?}")
+        };
+        assert_eq!(d.time_usec, 123_456_789);
+        assert_eq!([d.x, d.y, d.z], [1.5, -2.0, -0.75]);
+        assert_eq!([d.vx, d.vy, d.vz], [0.5, 0.25, -0.125]);
+        assert_eq!(d.q, [0.8, 0.0, 0.6, 0.0]);
+        assert_eq!([d.rollspeed, d.pitchspeed, d.yawspeed], [0.1, -0.2, 0.3]);
+        // PX4's mavlink_receiver: LOCAL_NED pose and velocity taken as given; VISION (not
+        // MOCAP) is what reaches EKF2
+        assert_eq!(d.frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!(d.child_frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!(
+            d.estimator_type,
+            MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION
+        );
+        assert_eq!((d.reset_counter, d.quality), (3, 100));
+        // the indices PX4 reads the variances from (x, y, z, roll, pitch, yaw)
+        let var = |v: f64| (v * v) as f32;
+        for i in [0, 6, 11] {
+            assert_eq!(d.pose_covariance[i], var(0.01));
+            assert_eq!(d.velocity_covariance[i], var(0.05));
+        }
+        for i in [15, 18, 20] {
+            assert_eq!(d.pose_covariance[i], var(0.02));
+            assert!(d.velocity_covariance[i].is_nan());
+        }
+        // off the diagonal: no correlation claimed
+        let diagonal = [0, 6, 11, 15, 18, 20];
+        for i in (0..21).filter(|i| !diagonal.contains(i)) {
+            assert_eq!((d.pose_covariance[i], d.velocity_covariance[i]), (0.0, 0.0));
+        }
+    }
+
+    #[test]
     fn the_vehicles_messages_assemble_its_pose_and_status() {
         let vehicle = MavHeader {
             system_id: 1,
@@ -461,11 +580,11 @@ mod tests {
         let mut v = Vehicle::default();
         let round = |m: &MavMessage| decode(&encode(US, m)).unwrap().1;
         assert_eq!(
-            v.take(&round(&timesync_request(77))),
+            v.take(&round(&timesync_request(77, PX4))),
             Heard::TimesyncRequest { ts1: 77 }
         );
         assert_eq!(
-            v.take(&round(&timesync_reply(5, 77))),
+            v.take(&round(&timesync_reply(5, 77, PX4))),
             Heard::TimesyncReply { tc1: 5, ts1: 77 }
         );
         let MavMessage::PARAM_REQUEST_READ(r) = round(&param_request_read(PX4, "MPC_THR_HOVER"))

@@ -66,6 +66,16 @@ pub enum PoseSource {
     SimTruth,
 }
 
+/// What the bridge forwards to the vehicle's estimator as external vision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum VisionSource {
+    /// Nothing: the vehicle's estimator runs on its own sensors.
+    Off,
+    /// A simulator's ground truth (HIL_STATE_QUATERNION, PX4 SITL), standing in for a
+    /// motion-capture system: the lab's mocap → autopilot EKF2 link.
+    SimTruth,
+}
+
 /// The bridge's own options (the stage's common ones are `runtime::StageArgs`).
 #[derive(clap::Args, Clone, Debug)]
 pub struct Options {
@@ -108,6 +118,27 @@ pub struct Options {
     /// Give up when the vehicle has not answered the parameter read after this long, ms.
     #[arg(long, default_value_t = 5000)]
     pub param_timeout_ms: u64,
+    /// Forward a pose to the vehicle's estimator as external vision: ODOMETRY at
+    /// `--vision-rate-hz`, stamped on our clock, which PX4 maps to its own by TIMESYNC. PX4
+    /// must be booted with EKF2 on vision (docs/px4.md). `sim-truth`: SIH's ground truth as
+    /// the motion capture.
+    #[arg(long, value_enum, default_value_t = VisionSource::Off)]
+    pub vision: VisionSource,
+    /// Rate of the forwarded pose, Hz (PX4's EKF2 buffers at most one external-vision sample
+    /// per filter update, 10 ms).
+    #[arg(long, default_value_t = 100.0)]
+    pub vision_rate_hz: f64,
+    /// Standard deviation the forwarded position is sent with, m (EKF2 takes the larger of it
+    /// and its EKF2_EVP_NOISE, whose own minimum is 0.01).
+    #[arg(long, default_value_t = 0.01)]
+    pub vision_position_std_m: f64,
+    /// Standard deviation the forwarded velocity is sent with, m/s (EKF2: EKF2_EVV_NOISE).
+    #[arg(long, default_value_t = 0.05)]
+    pub vision_velocity_std_m_s: f64,
+    /// Standard deviation the forwarded attitude is sent with, rad (EKF2: EKF2_EVA_NOISE,
+    /// whose own minimum is 0.05).
+    #[arg(long, default_value_t = 0.05)]
+    pub vision_attitude_std_rad: f64,
 }
 
 impl Options {
@@ -124,7 +155,44 @@ impl Options {
                 self.pose_rate_hz
             );
         }
+        if !(self.vision_rate_hz > 0.0 && self.vision_rate_hz <= 1000.0) {
+            bail!(
+                "--vision-rate-hz {}: allowed range (0, 1000]",
+                self.vision_rate_hz
+            );
+        }
+        for (flag, v, max) in [
+            ("--vision-position-std-m", self.vision_position_std_m, 1.0),
+            (
+                "--vision-velocity-std-m-s",
+                self.vision_velocity_std_m_s,
+                10.0,
+            ),
+            (
+                "--vision-attitude-std-rad",
+                self.vision_attitude_std_rad,
+                1.0,
+            ),
+        ] {
+            if !(v > 0.0 && v <= max) {
+                bail!("{flag} {v}: allowed range (0, {max}]");
+            }
+        }
         Ok(())
+    }
+
+    /// The standard deviations the forwarded pose is sent with.
+    fn vision_noise(&self) -> messages::PoseNoise {
+        messages::PoseNoise {
+            position_m: self.vision_position_std_m,
+            velocity_m_s: self.vision_velocity_std_m_s,
+            attitude_rad: self.vision_attitude_std_rad,
+        }
+    }
+
+    /// Whether the flight needs a simulator's ground truth (to fly on, or to forward).
+    fn needs_truth(&self) -> bool {
+        self.pose == PoseSource::SimTruth || self.vision == VisionSource::SimTruth
     }
 }
 
@@ -151,6 +219,13 @@ const LOCAL_POSITION_NED: u32 = 32;
 const ATTITUDE_TARGET: u32 = 83;
 /// A simulator's ground truth (PX4 SITL: SIH's), for the report only.
 const HIL_STATE_QUATERNION: u32 = 115;
+/// The vehicle's own TIMESYNC requests, which we answer.
+const TIMESYNC: u32 = 111;
+/// The rate the vehicle is asked to send its TIMESYNC requests at when a pose is forwarded:
+/// PX4 maps a forwarded pose's stamp by its clock offset only once 500 answers have tuned its
+/// filter (`Timesync::CONVERGENCE_WINDOW`; before, it stamps the pose at its arrival), which
+/// at its default 10 Hz takes 50 s, at this rate 5 s.
+const VEHICLE_TIMESYNC_HZ: f64 = 100.0;
 
 /// The vehicle's parameters the bridge reads, in this order (indices below): the hover
 /// throttle (required), the simulated mass and drag (PX4's SIH only), the attitude gains
@@ -221,6 +296,17 @@ struct Report {
     last_setpoint_ns: Option<u64>,
     flying_until_ms: u64,
     counts_at_flying: [u64; 4],
+    /// PX4's thrust setpoint (ATTITUDE_TARGET.thrust, normalised) while flying: ours relayed,
+    /// or its own position controller's.
+    thrust_normalised: Stat,
+    /// The vehicle's TIMESYNC requests we answered (how it maps our clock to its own).
+    timesync_answered: u64,
+    /// External-vision samples forwarded: in all, and while flying.
+    vision_sent: u64,
+    vision_sent_flying: u64,
+    /// The vehicle's estimate (brought to the sample's time by its age) against the
+    /// external-vision sample forwarded, m: how closely its estimator follows the pose given.
+    estimate_vs_vision_m: Stat,
 }
 
 impl Report {
@@ -294,6 +380,10 @@ pub struct Bridge<'a, X: Transport> {
     lead: AttitudeLead,
     /// The vehicle's local NED position of the path's origin.
     origin: [f64; 3],
+    /// CLOCK_MONOTONIC slot of the next external-vision sample, ns.
+    next_vision_ns: Option<u64>,
+    /// How many ground-truth messages had come when the last was forwarded.
+    truths_forwarded: u64,
 }
 
 impl<'a, X: Transport> Bridge<'a, X> {
@@ -353,6 +443,8 @@ impl<'a, X: Transport> Bridge<'a, X> {
             last_target_ms: 0,
             lead: AttitudeLead::default(),
             origin: [0.0; 3],
+            next_vision_ns: None,
+            truths_forwarded: 0,
         })
     }
 
@@ -464,14 +556,19 @@ impl<'a, X: Transport> Bridge<'a, X> {
     /// loop, or the bridge's own trajectory.
     fn ready(&self, now_ms: u64) -> Result<bool> {
         let o = self.o;
-        let posed = o.pose == PoseSource::Estimate || self.vehicle.ground_truth.is_some();
+        let posed = !o.needs_truth() || self.vehicle.ground_truth.is_some();
         let something_to_send = o.setpoint == SetpointKind::Position || self.newest.is_some();
         let late = self
             .first_heard_ms
             .is_some_and(|t0| now_ms > t0 + o.param_timeout_ms);
         if !posed && late {
+            let flag = if o.pose == PoseSource::SimTruth {
+                "--pose sim-truth"
+            } else {
+                "--vision sim-truth"
+            };
             bail!(
-                "--pose sim-truth: the vehicle sent no HIL_STATE_QUATERNION within {} ms (--param-timeout-ms): only a simulator (PX4 SITL) sends its ground truth; fly a real vehicle with --pose estimate",
+                "{flag}: the vehicle sent no HIL_STATE_QUATERNION within {} ms (--param-timeout-ms): only a simulator (PX4 SITL) sends its ground truth; fly a real vehicle with --pose estimate and forward its motion capture instead",
                 o.param_timeout_ms
             );
         }
@@ -536,7 +633,8 @@ impl<'a, X: Transport> Bridge<'a, X> {
             self.send(&messages::heartbeat());
         }
         if let Some(ts1) = self.timesync_reply.take() {
-            self.send(&messages::timesync_reply(monotonic_ns() as i64, ts1));
+            self.send(&messages::timesync_reply(monotonic_ns() as i64, ts1, to));
+            self.report.timesync_answered += 1;
         }
         let due = self
             .last_request_ms
@@ -559,7 +657,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
     fn request(&mut self, now_ms: u64) {
         let to = self.to;
         self.last_request_ms = Some(now_ms);
-        self.send(&messages::timesync_request(monotonic_ns() as i64));
+        self.send(&messages::timesync_request(monotonic_ns() as i64, to));
         if self.thrust.is_none() {
             for name in PARAMS {
                 self.send(&messages::param_request_read(to, name));
@@ -575,6 +673,10 @@ impl<'a, X: Transport> Bridge<'a, X> {
                 HIL_STATE_QUATERNION,
             ] {
                 self.send(&messages::set_message_interval(to, id, us));
+            }
+            if self.o.vision != VisionSource::Off {
+                let us = (1e6 / VEHICLE_TIMESYNC_HZ) as f32;
+                self.send(&messages::set_message_interval(to, TIMESYNC, us));
             }
         }
     }
@@ -619,6 +721,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
             }
             let q = pose.q.map(|x| x as f32);
             r.attitude_vs_target_deg.add(angle_deg(&q, &target.q));
+            r.thrust_normalised.add(f64::from(target.thrust));
             r.tilt_deg.add(tilt_deg(&pose.q));
             r.flying_until_ms = now_ms;
         }
@@ -640,6 +743,57 @@ impl<'a, X: Transport> Bridge<'a, X> {
                 r.truth_tilt_deg
                     .add(tilt_deg(&h.attitude_quaternion.map(f64::from)));
             }
+        }
+        // a motion-capture system streams at rest too: each HIL_STATE_QUATERNION that came
+        // (changed or not) may be forwarded, none twice, so a stalled stream is not repeated
+        let truths = self.vehicle.counts[3];
+        if self.o.vision == VisionSource::SimTruth && truths > self.truths_forwarded {
+            self.forward_vision(now_ns, truths);
+        }
+    }
+
+    /// Forwards the newest ground truth (the `truths`-th message) to the vehicle's estimator
+    /// as external vision (ODOMETRY, relative to where the vehicle first was), at
+    /// `--vision-rate-hz` on average, stamped with this tick on our clock, within a control
+    /// period of its arrival (HIL_STATE_QUATERNION carries no time: its transport age, a few
+    /// ms, is the stamp's error). After a gap the next sample goes out at once, never a burst.
+    fn forward_vision(&mut self, now_ns: u64, truths: u64) {
+        let period_ns = (1e9 / self.o.vision_rate_hz) as u64;
+        match self.next_vision_ns {
+            Some(slot) if now_ns < slot => return,
+            Some(slot) if now_ns < slot + period_ns => self.next_vision_ns = Some(slot + period_ns),
+            _ => self.next_vision_ns = Some(now_ns + period_ns),
+        }
+        let Some(origin) = self.report.truth_origin else {
+            return;
+        };
+        let Some(vision) = self.vehicle.ground_truth_pose(origin) else {
+            return;
+        };
+        self.truths_forwarded = truths;
+        self.send(&messages::odometry(
+            &vision,
+            now_ns / 1_000,
+            &self.o.vision_noise(),
+            0,
+        ));
+        let r = &mut self.report;
+        r.vision_sent += 1;
+        if self.link.phase != Phase::Flying {
+            return;
+        }
+        r.vision_sent_flying += 1;
+        // the estimate at the sample's time: brought forward by its age on our clock
+        if let Some(estimate) = self.vehicle.pose() {
+            let age = self
+                .sync
+                .to_ours(i64::from(estimate.position_time_boot_ms) * 1_000_000)
+                .map(|t| (now_ns as i64 - t) as f64 * 1e-9)
+                .filter(|a| (0.0..=MAX_COMPENSATED_AGE_S).contains(a))
+                .unwrap_or(0.0);
+            let e = estimate.predicted(age, 0.0);
+            let d = Vector3::from(e.position) - Vector3::from(vision.position);
+            r.estimate_vs_vision_m.add(d.norm());
         }
     }
 
@@ -823,6 +977,7 @@ fn write_report(
             "samples": sync.samples,
             "offset_ns": best.map(|b| b.offset_ns),
             "best_rtt_us": best.map(|b| b.rtt_ns as f64 / 1e3),
+            "vehicle_requests_answered": r.timesync_answered,
         },
         "age_compensation": !args.no_age_compensation,
         "position_age_ms": r.position_age_ms.json(),
@@ -830,6 +985,19 @@ fn write_report(
         "px4_target_vs_ours_deg": r.target_vs_ours_deg.json(),
         "attitude_vs_px4_target_deg": r.attitude_vs_target_deg.json(),
         "tilt_deg": r.tilt_deg.json(),
+        "px4_thrust_normalised": r.thrust_normalised.json(),
+        "vision": {
+            "source": format!("{:?}", args.vision).to_lowercase(),
+            "rate_hz_requested": args.vision_rate_hz,
+            "sent": r.vision_sent,
+            "rate_hz_achieved": if flying_s > 0.0 { r.vision_sent_flying as f64 / flying_s } else { 0.0 },
+            "std": {
+                "position_m": args.vision_position_std_m,
+                "velocity_m_s": args.vision_velocity_std_m_s,
+                "attitude_rad": args.vision_attitude_std_rad,
+            },
+            "estimate_vs_vision_m": r.estimate_vs_vision_m.json(),
+        },
         "ground_truth": {
             "messages": vehicle.counts[3],
             "error_m": r.truth_error_m.json(),

@@ -52,6 +52,7 @@ fn ack(command: MavCmd) -> MavMessage {
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
         command,
         result: MavResult::MAV_RESULT_ACCEPTED,
+        ..Default::default()
     })
 }
 
@@ -79,6 +80,7 @@ fn answers(m: &MavMessage, t: f64, params: FakeParams) -> Vec<MavMessage> {
         MavMessage::TIMESYNC(s) if s.tc1 == 0 => vec![MavMessage::TIMESYNC(TIMESYNC_DATA {
             tc1: (t * 1e9) as i64 + 1,
             ts1: s.ts1,
+            ..Default::default()
         })],
         // PX4 may ACK a DO_SET_MODE twice
         MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
@@ -335,4 +337,20 @@ fn flying_on_a_simulators_truth_is_refused_where_the_vehicle_sends_none() {
     );
     assert!(s.targets.is_empty(), "nothing flew");
     assert!(samples.is_empty(), "no pose was published");
+}
+
+#[test]
+fn forwarding_a_simulators_truth_as_vision_is_refused_where_the_vehicle_sends_none() {
+    let (status, err, s, _) = run(
+        AGREEING,
+        3.0,
+        &["--vision", "sim-truth", "--param-timeout-ms", "1000"],
+    );
+    assert!(!status.success());
+    assert!(
+        err.contains("--vision sim-truth: the vehicle sent no HIL_STATE_QUATERNION within 1000 ms"),
+        "{err}"
+    );
+    // (the pose flown on, the vehicle's estimate, was real and published meanwhile)
+    assert!(s.targets.is_empty(), "nothing flew");
 }
