@@ -5,7 +5,7 @@
 //! from the vehicle — HEARTBEAT, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET,
 //! TIMESYNC, PARAM_VALUE, COMMAND_ACK.
 
-use crate::offboard::{PX4_MAIN_MODE_OFFBOARD, VehicleStatus};
+use crate::offboard::{Autopilot, VehicleStatus};
 use crate::setpoint::{AttitudeTarget, PoseNed, PositionTarget};
 use mavlink::MavHeader;
 use mavlink::common::{
@@ -13,7 +13,7 @@ use mavlink::common::{
     HEARTBEAT_DATA, HIL_STATE_QUATERNION_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd,
     MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
     ODOMETRY_DATA, PARAM_REQUEST_READ_DATA, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
-    SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, SIM_STATE_DATA, TIMESYNC_DATA,
 };
 use mavlink::peek_reader::PeekReader;
 use mavlink::types::CharArray;
@@ -214,16 +214,30 @@ fn command(to: Target, command: MavCmd, params: [f32; 2]) -> MavMessage {
     })
 }
 
-/// MAV_CMD_DO_SET_MODE to PX4's OFFBOARD (custom mode enabled, main mode 6).
-pub fn set_offboard(to: Target) -> MavMessage {
+/// MAV_CMD_DO_SET_MODE to the mode of `autopilot` that flies our setpoints, attitude targets
+/// or `position_targets` (custom mode enabled; PX4's OFFBOARD, main mode 6; ArduCopter's
+/// GUIDED_NOGPS, mode 20, or GUIDED, 4).
+pub fn set_offboard(to: Target, autopilot: Autopilot, position_targets: bool) -> MavMessage {
     command(
         to,
         MavCmd::MAV_CMD_DO_SET_MODE,
         [
             MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
-            PX4_MAIN_MODE_OFFBOARD as f32,
+            autopilot.setpoint_mode(position_targets) as f32,
         ],
     )
+}
+
+/// MAV_CMD_NAV_TAKEOFF to `alt_m` above the take-off point: how ArduCopter leaves the ground
+/// in GUIDED (position targets sent on the ground are not a take-off).
+pub fn takeoff(to: Target, alt_m: f32) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param7: alt_m,
+        command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+        target_system: to.system,
+        target_component: to.component,
+        ..Default::default()
+    })
 }
 
 /// MAV_CMD_COMPONENT_ARM_DISARM(arm).
@@ -319,20 +333,46 @@ pub struct Vehicle {
     position: Option<LOCAL_POSITION_NED_DATA>,
     /// The newest ATTITUDE_TARGET: the attitude setpoint PX4 actually flies.
     pub attitude_target: Option<ATTITUDE_TARGET_DATA>,
-    /// The newest HIL_STATE_QUATERNION: a simulator's ground truth (PX4 SITL streams it on
-    /// request; a real vehicle has none).
-    pub ground_truth: Option<HIL_STATE_QUATERNION_DATA>,
+    /// The newest simulator's ground truth (PX4 SITL streams HIL_STATE_QUATERNION, ArduPilot
+    /// SITL SIM_STATE, on request; a real vehicle has none).
+    pub ground_truth: Option<GroundTruth>,
     /// How many of each pose message arrived: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
-    /// ATTITUDE_TARGET, HIL_STATE_QUATERNION.
+    /// ATTITUDE_TARGET, the ground truth.
     pub counts: [u64; 4],
+    /// The autopilot of the heartbeats heard.
+    pub autopilot: Option<Autopilot>,
+    /// Whether the flight sends position targets (ArduCopter flies them in GUIDED, attitude
+    /// targets in GUIDED_NOGPS: the mode its heartbeat must show).
+    pub position_targets: bool,
 }
 
 impl Vehicle {
+    /// A vehicle that nothing has been heard of, for a flight of attitude targets or of
+    /// `position_targets`.
+    pub fn flying(position_targets: bool) -> Self {
+        Self {
+            position_targets,
+            ..Self::default()
+        }
+    }
+
     /// Takes one message.
     pub fn take(&mut self, msg: &MavMessage) -> Heard {
         match msg {
             MavMessage::HEARTBEAT(h) if h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID => {
-                Heard::Status(VehicleStatus::from_px4(h.base_mode.bits(), h.custom_mode))
+                // ArduPilot by its own id; any other autopilot speaks PX4's modes
+                let autopilot = if h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA {
+                    Autopilot::ArduPilot
+                } else {
+                    Autopilot::Px4
+                };
+                self.autopilot = Some(autopilot);
+                Heard::Status(VehicleStatus::from_heartbeat(
+                    autopilot,
+                    h.base_mode.bits(),
+                    h.custom_mode,
+                    self.position_targets,
+                ))
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 self.attitude = Some(a.clone());
@@ -350,7 +390,12 @@ impl Vehicle {
                 Heard::Other
             }
             MavMessage::HIL_STATE_QUATERNION(h) => {
-                self.ground_truth = Some(h.clone());
+                self.ground_truth = Some(GroundTruth::from_hil_state(h));
+                self.counts[3] += 1;
+                Heard::Other
+            }
+            MavMessage::SIM_STATE(s) => {
+                self.ground_truth = Some(GroundTruth::from_sim_state(s));
                 self.counts[3] += 1;
                 Heard::Other
             }
@@ -377,18 +422,16 @@ impl Vehicle {
 
     /// The simulator's ground truth as a pose: position (NED, m) from the geodetic fix
     /// relative to `origin` (latitude, longitude in degrees, altitude in m), velocity, attitude
-    /// and body rates. PX4 SITL stamps HIL_STATE_QUATERNION with time_usec = 0, so both times
-    /// are 0: its age is not known (a few ms, it arrives as soon as SIH computes it).
+    /// and body rates. Neither simulator stamps it (PX4 SITL sends HIL_STATE_QUATERNION with
+    /// time_usec = 0; SIM_STATE has no time), so both times are 0: its age is not known (a few
+    /// ms: it is sent as soon as the simulator computes it).
     pub fn ground_truth_pose(&self, origin: [f64; 3]) -> Option<PoseNed> {
-        let h = self.ground_truth.as_ref()?;
-        let geo = ground_truth_geodetic(h);
-        let f = f64::from;
-        let q = h.attitude_quaternion.map(f);
+        let g = self.ground_truth.as_ref()?;
         Some(PoseNed {
-            position: crate::setpoint::ned_of_geodetic(origin, geo),
-            velocity: [h.vx, h.vy, h.vz].map(|v| f64::from(v) * 1e-2),
-            q,
-            body_rates: [f(h.rollspeed), f(h.pitchspeed), f(h.yawspeed)],
+            position: crate::setpoint::ned_of_geodetic(origin, g.geodetic),
+            velocity: g.velocity,
+            q: g.q.map(f64::from),
+            body_rates: g.body_rates,
             attitude_time_boot_ms: 0,
             position_time_boot_ms: 0,
         })
@@ -409,14 +452,43 @@ impl Vehicle {
     }
 }
 
-/// A HIL_STATE_QUATERNION's position: latitude and longitude in degrees (from degE7), altitude
-/// in m (from mm).
-pub fn ground_truth_geodetic(h: &HIL_STATE_QUATERNION_DATA) -> [f64; 3] {
-    [
-        f64::from(h.lat) * 1e-7,
-        f64::from(h.lon) * 1e-7,
-        f64::from(h.alt) * 1e-3,
-    ]
+/// A simulator's ground truth, from either autopilot's SITL message.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundTruth {
+    /// Latitude and longitude, degrees; altitude, m.
+    pub geodetic: [f64; 3],
+    /// Attitude, body FRD → world NED (w, x, y, z), as sent.
+    pub q: [f32; 4],
+    /// Velocity, NED, m/s.
+    pub velocity: [f64; 3],
+    /// Body rates, FRD, rad/s.
+    pub body_rates: [f64; 3],
+}
+
+impl GroundTruth {
+    /// From PX4 SITL's HIL_STATE_QUATERNION: position in degE7 and mm, velocity in cm/s.
+    pub fn from_hil_state(h: &HIL_STATE_QUATERNION_DATA) -> Self {
+        let (i, f) = (|v: i32| f64::from(v), |v: f32| f64::from(v));
+        Self {
+            geodetic: [i(h.lat) * 1e-7, i(h.lon) * 1e-7, i(h.alt) * 1e-3],
+            q: h.attitude_quaternion,
+            velocity: [h.vx, h.vy, h.vz].map(|v| f64::from(v) * 1e-2),
+            body_rates: [f(h.rollspeed), f(h.pitchspeed), f(h.yawspeed)],
+        }
+    }
+
+    /// From ArduPilot SITL's SIM_STATE: latitude and longitude from its degE7 integers (its
+    /// float `lat`/`lon` carry degE7 too, not the degrees the message's definition says),
+    /// altitude in m, velocity in m/s, the quaternion w first.
+    pub fn from_sim_state(s: &SIM_STATE_DATA) -> Self {
+        let (i, f) = (|v: i32| f64::from(v), |v: f32| f64::from(v));
+        Self {
+            geodetic: [i(s.lat_int) * 1e-7, i(s.lon_int) * 1e-7, f(s.alt)],
+            q: [s.q1, s.q2, s.q3, s.q4],
+            velocity: [f(s.vn), f(s.ve), f(s.vd)],
+            body_rates: [f(s.xgyro), f(s.ygyro), f(s.zgyro)],
+        }
+    }
 }
 
 /// True when a NUL-padded parameter id is `name`.
@@ -428,6 +500,7 @@ pub fn param_is(id: &[u8; 16], name: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::offboard::PX4_MAIN_MODE_OFFBOARD;
 
     const PX4: Target = Target {
         system: 1,
@@ -633,11 +706,13 @@ mod tests {
 
     #[test]
     fn the_commands_carry_px4s_offboard_mode_and_arming() {
-        let MavMessage::COMMAND_LONG(c) = decode(&encode(US, &set_offboard(PX4))).unwrap().1 else {
-            panic!()
+        let mode = |a| match decode(&encode(US, &set_offboard(PX4, a, false))).unwrap().1 {
+            MavMessage::COMMAND_LONG(c) => (c.command, c.param1, c.param2),
+            m => panic!("{m:?}"),
         };
-        assert_eq!(c.command, MavCmd::MAV_CMD_DO_SET_MODE);
-        assert_eq!((c.param1, c.param2), (1.0, 6.0));
+        let set_mode = MavCmd::MAV_CMD_DO_SET_MODE;
+        assert_eq!(mode(Autopilot::Px4), (set_mode, 1.0, 6.0));
+        assert_eq!(mode(Autopilot::ArduPilot), (set_mode, 1.0, 20.0));
         let MavMessage::COMMAND_LONG(c) = decode(&encode(US, &arm(PX4))).unwrap().1 else {
             panic!()
         };
@@ -678,5 +753,69 @@ mod tests {
         assert_eq!(p.velocity, [1.23, -0.45, 0.06]);
         assert_eq!(p.q, [0.9, 0.1, -0.3, 0.2].map(|x: f32| f64::from(x)));
         assert_eq!(p.body_rates, [0.5, -0.25, 0.125]);
+    }
+
+    #[test]
+    fn ardupilots_sim_state_is_the_same_ground_truth() {
+        let origin = [-35.363261, 149.165230, 584.0];
+        let s = SIM_STATE_DATA {
+            q1: 0.9,
+            q2: 0.1,
+            q3: -0.3,
+            q4: 0.2,
+            xgyro: 0.5,
+            ygyro: -0.25,
+            zgyro: 0.125,
+            // as ArduPilot sends it: the float lat/lon in degE7 as well
+            lat: -353_632_510.0,
+            lon: 1_491_652_500.0,
+            alt: 586.5,
+            vn: 1.25,
+            ve: -0.5,
+            vd: 0.0625,
+            // 1e-5 degrees north, 2e-5 east of the origin
+            lat_int: -353_632_510,
+            lon_int: 1_491_652_500,
+            ..Default::default()
+        };
+        let mut v = Vehicle::default();
+        v.take(&MavMessage::SIM_STATE(s));
+        assert_eq!(v.counts[3], 1);
+        let p = v.ground_truth_pose(origin).unwrap();
+        let r = crate::setpoint::EARTH_RADIUS_M;
+        let north = 1e-5_f64.to_radians() * r;
+        let east = 2e-5_f64.to_radians() * r * origin[0].to_radians().cos();
+        for (got, want) in p.position.iter().zip([north, east, -2.5]) {
+            assert!((got - want).abs() < 0.01, "{:?}", p.position);
+        }
+        assert_eq!(p.velocity, [1.25, -0.5, 0.0625]);
+        assert_eq!(p.q, [0.9, 0.1, -0.3, 0.2].map(|x: f32| f64::from(x)));
+        assert_eq!(p.body_rates, [0.5, -0.25, 0.125]);
+    }
+
+    #[test]
+    fn an_ardupilot_heartbeat_names_its_autopilot_and_its_guided_nogps() {
+        let mut v = Vehicle::default();
+        let hb = |autopilot, custom_mode| {
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode,
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                autopilot,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            })
+        };
+        let Heard::Status(s) = v.take(&hb(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA, 20)) else {
+            panic!()
+        };
+        assert_eq!(v.autopilot, Some(Autopilot::ArduPilot));
+        assert!(s.offboard && s.armed);
+        let Heard::Status(s) = v.take(&hb(MavAutopilot::MAV_AUTOPILOT_PX4, 20)) else {
+            panic!()
+        };
+        assert_eq!(v.autopilot, Some(Autopilot::Px4));
+        assert!(!s.offboard, "20 is no PX4 main mode in bits 16-23");
     }
 }

@@ -6,6 +6,36 @@
 
 /// PX4's custom main mode OFFBOARD (bits 16–23 of `custom_mode`).
 pub const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
+/// ArduCopter's flight mode GUIDED_NOGPS (`custom_mode` itself): attitude and thrust from
+/// outside, no position estimate needed.
+pub const ARDUCOPTER_MODE_GUIDED_NOGPS: u32 = 20;
+/// ArduCopter's flight mode GUIDED: position targets for its own position controller (needs
+/// its EKF's position).
+pub const ARDUCOPTER_MODE_GUIDED: u32 = 4;
+
+/// Which autopilot flies the vehicle (from its HEARTBEAT): their flight modes, parameters and
+/// simulators' ground truth differ; the handshake is the same.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Autopilot {
+    /// PX4 (MAV_AUTOPILOT_PX4): OFFBOARD mode.
+    #[default]
+    Px4,
+    /// ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA), ArduCopter: GUIDED_NOGPS mode.
+    ArduPilot,
+}
+
+impl Autopilot {
+    /// The custom mode in which the vehicle flies our setpoints — attitude targets, or
+    /// `position_targets` — as MAV_CMD_DO_SET_MODE's second parameter names it: PX4's main
+    /// mode (OFFBOARD takes both), ArduCopter's mode number (GUIDED_NOGPS, or GUIDED).
+    pub fn setpoint_mode(self, position_targets: bool) -> u32 {
+        match (self, position_targets) {
+            (Self::Px4, _) => PX4_MAIN_MODE_OFFBOARD,
+            (Self::ArduPilot, false) => ARDUCOPTER_MODE_GUIDED_NOGPS,
+            (Self::ArduPilot, true) => ARDUCOPTER_MODE_GUIDED,
+        }
+    }
+}
 /// `base_mode` bit: custom mode enabled.
 pub const MODE_FLAG_CUSTOM_MODE_ENABLED: u8 = 1;
 /// `base_mode` bit: armed.
@@ -14,7 +44,7 @@ pub const MODE_FLAG_SAFETY_ARMED: u8 = 128;
 /// What the vehicle's latest HEARTBEAT says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct VehicleStatus {
-    /// In offboard mode.
+    /// In the mode that flies our setpoints: PX4's OFFBOARD, ArduCopter's GUIDED_NOGPS.
     pub offboard: bool,
     /// Armed.
     pub armed: bool,
@@ -27,6 +57,30 @@ impl VehicleStatus {
             offboard: base_mode & MODE_FLAG_CUSTOM_MODE_ENABLED != 0
                 && (custom_mode >> 16) & 0xff == PX4_MAIN_MODE_OFFBOARD,
             armed: base_mode & MODE_FLAG_SAFETY_ARMED != 0,
+        }
+    }
+
+    /// From an ArduCopter HEARTBEAT's `base_mode` and `custom_mode` (the mode number itself),
+    /// for a flight of attitude targets or of `position_targets`.
+    pub fn from_ardupilot(base_mode: u8, custom_mode: u32, position_targets: bool) -> Self {
+        Self {
+            offboard: base_mode & MODE_FLAG_CUSTOM_MODE_ENABLED != 0
+                && custom_mode == Autopilot::ArduPilot.setpoint_mode(position_targets),
+            armed: base_mode & MODE_FLAG_SAFETY_ARMED != 0,
+        }
+    }
+
+    /// From the HEARTBEAT of `autopilot`, for a flight of attitude targets or of
+    /// `position_targets`.
+    pub fn from_heartbeat(
+        autopilot: Autopilot,
+        base_mode: u8,
+        custom_mode: u32,
+        position_targets: bool,
+    ) -> Self {
+        match autopilot {
+            Autopilot::Px4 => Self::from_px4(base_mode, custom_mode),
+            Autopilot::ArduPilot => Self::from_ardupilot(base_mode, custom_mode, position_targets),
         }
     }
 }
@@ -197,6 +251,35 @@ mod tests {
             VehicleStatus::from_px4(MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16),
             OFF
         );
+    }
+
+    #[test]
+    fn ardupilot_heartbeats_decode_guided_nogps_and_arming() {
+        let armed = MODE_FLAG_CUSTOM_MODE_ENABLED | MODE_FLAG_SAFETY_ARMED;
+        // ArduCopter's HEARTBEAT carries the mode number DO_SET_MODE asks for
+        let guided_nogps = Autopilot::ArduPilot.setpoint_mode(false);
+        assert_eq!(guided_nogps, 20);
+        assert_eq!(
+            VehicleStatus::from_heartbeat(Autopilot::ArduPilot, armed, guided_nogps, false),
+            VehicleStatus {
+                offboard: true,
+                armed: true
+            }
+        );
+        // STABILIZE (0) and GUIDED (4) are not GUIDED_NOGPS; PX4's OFFBOARD bits mean nothing
+        for mode in [0, 4, PX4_MAIN_MODE_OFFBOARD << 16] {
+            assert!(
+                !VehicleStatus::from_ardupilot(armed, mode, false).offboard,
+                "{mode}"
+            );
+        }
+        // position targets fly in GUIDED
+        assert_eq!(Autopilot::ArduPilot.setpoint_mode(true), 4);
+        assert!(VehicleStatus::from_ardupilot(armed, 4, true).offboard);
+        // PX4's carries its main mode in bits 16–23, OFFBOARD for both kinds
+        let px4 = Autopilot::Px4.setpoint_mode(false);
+        assert_eq!(px4, Autopilot::Px4.setpoint_mode(true));
+        assert!(VehicleStatus::from_heartbeat(Autopilot::Px4, armed, px4 << 16, false).offboard);
     }
 
     #[test]

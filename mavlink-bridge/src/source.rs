@@ -22,7 +22,7 @@
 
 use crate::frames::ned_enu;
 use crate::messages::{self, Heard, RESULT_ACCEPTED, Target, Vehicle, param_is};
-use crate::offboard::{Actions, Offboard, Phase, Timing, VehicleStatus};
+use crate::offboard::{Actions, Autopilot, Offboard, Phase, Timing, VehicleStatus};
 use crate::setpoint::{
     AttitudeLead, PoseNed, ThrustMap, attitude_target_led, ned_of_geodetic, position_target,
     state_estimate,
@@ -227,21 +227,58 @@ const TIMESYNC: u32 = 111;
 /// at its default 10 Hz takes 50 s, at this rate 5 s.
 const VEHICLE_TIMESYNC_HZ: f64 = 100.0;
 
-/// The vehicle's parameters the bridge reads, in this order (indices below): the hover
-/// throttle (required), the simulated mass and drag (PX4's SIH only), the attitude gains
-/// (required for the attitude lead).
-const PARAMS: [&str; 6] = [
-    "MPC_THR_HOVER",
-    "SIH_MASS",
-    "SIH_KDV",
-    "MC_ROLL_P",
-    "MC_PITCH_P",
-    "MC_YAW_P",
+/// ArduPilot SITL's ground truth (SIM_STATE).
+const SIM_STATE: u32 = 108;
+/// ArduCopter's take-off (position targets in GUIDED) begins when the reference is this high, m.
+const TAKEOFF_START_M: f64 = 0.05;
+/// ... to the altitude the reference reaches this much later, s; position targets wait as long.
+const TAKEOFF_LOOKAHEAD_S: f64 = 4.0;
+
+/// How many parameter roles there are: the indices below.
+const ROLES: usize = 8;
+/// The vehicle's parameters the bridge reads, by role (indices below), for each autopilot:
+/// the hover throttle (required), the simulated mass and drag (PX4's SIH only), the attitude
+/// gains (required for the attitude lead), and ArduCopter's two settings that decide what its
+/// SET_ATTITUDE_TARGET thrust means (required there).
+const PX4_PARAMS: [Option<&str>; ROLES] = [
+    Some("MPC_THR_HOVER"),
+    Some("SIH_MASS"),
+    Some("SIH_KDV"),
+    Some("MC_ROLL_P"),
+    Some("MC_PITCH_P"),
+    Some("MC_YAW_P"),
+    None,
+    None,
+];
+const ARDUPILOT_PARAMS: [Option<&str>; ROLES] = [
+    Some("MOT_THST_HOVER"),
+    None,
+    None,
+    Some("ATC_ANG_RLL_P"),
+    Some("ATC_ANG_PIT_P"),
+    Some("ATC_ANG_YAW_P"),
+    Some("GUID_OPTIONS"),
+    Some("ATC_ANGLE_BOOST"),
 ];
 const HOVER: usize = 0;
 const MASS: usize = 1;
 const DRAG: usize = 2;
 const GAINS: std::ops::Range<usize> = 3..6;
+/// GUID_OPTIONS: its bit 3 makes SET_ATTITUDE_TARGET's thrust a thrust; without it ArduCopter
+/// reads it as a climb rate (0.5 = hold altitude).
+const THRUST_OPTION: usize = 6;
+const GUID_OPTIONS_THRUST_AS_THRUST: u32 = 1 << 3;
+/// ATC_ANGLE_BOOST: when on, ArduCopter divides the thrust by the cosine of the tilt, which
+/// our law's thrust (the whole vector's magnitude) already is.
+const ANGLE_BOOST: usize = 7;
+
+/// The parameter names of `autopilot`'s roles.
+fn params_of(autopilot: Autopilot) -> &'static [Option<&'static str>; ROLES] {
+    match autopilot {
+        Autopilot::Px4 => &PX4_PARAMS,
+        Autopilot::ArduPilot => &ARDUPILOT_PARAMS,
+    }
+}
 /// The config's linear drag and the simulated vehicle's (SIH_KDV) may differ by this, N·s/m.
 const DRAG_TOLERANCE: f64 = 0.05;
 
@@ -271,8 +308,8 @@ impl Stat {
 #[derive(Default)]
 struct Report {
     phase_s: Vec<(String, f64)>,
-    /// The values of [`PARAMS`] as the vehicle answered them.
-    params: [Option<f64>; PARAMS.len()],
+    /// The values of the parameter roles as the vehicle answered them.
+    params: [Option<f64>; ROLES],
     origin_ned: Option<[f64; 3]>,
     acks: Vec<(u32, u32, f64)>,
     duplicate_acks: u64,
@@ -290,7 +327,7 @@ struct Report {
     truth_tilt_deg: Stat,
     truth_origin: Option<[f64; 3]>,
     /// The last ground-truth sample taken (PX4 repeats it at the stream rate).
-    last_truth: Option<([i32; 3], [f32; 4])>,
+    last_truth: Option<([f64; 3], [f32; 4])>,
     flying_from_ms: Option<u64>,
     /// CLOCK_MONOTONIC of the last setpoint sent, ns.
     last_setpoint_ns: Option<u64>,
@@ -384,6 +421,8 @@ pub struct Bridge<'a, X: Transport> {
     next_vision_ns: Option<u64>,
     /// How many ground-truth messages had come when the last was forwarded.
     truths_forwarded: u64,
+    /// When MAV_CMD_NAV_TAKEOFF was last sent (ArduCopter, position targets), ms.
+    last_takeoff_ms: Option<u64>,
 }
 
 impl<'a, X: Transport> Bridge<'a, X> {
@@ -422,7 +461,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
             },
             link,
             thrust: None,
-            vehicle: Vehicle::default(),
+            vehicle: Vehicle::flying(o.setpoint == SetpointKind::Position),
             sync: TimeSync::default(),
             report: Report::default(),
             peer: None,
@@ -445,6 +484,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
             origin: [0.0; 3],
             next_vision_ns: None,
             truths_forwarded: 0,
+            last_takeoff_ms: None,
         })
     }
 
@@ -461,6 +501,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
             );
             let named = self.o.target_system.is_some();
             let reply = &mut self.timesync_reply;
+            let names = params_of(vehicle.autopilot.unwrap_or_default());
             messages::for_each_with_header(&self.buf[..n], |h, msg| match vehicle.take(msg) {
                 Heard::Status(s) => {
                     // the vehicle: the first autopilot heard, unless named
@@ -477,7 +518,10 @@ impl<'a, X: Transport> Bridge<'a, X> {
                 }
                 Heard::TimesyncRequest { ts1 } => *reply = Some(ts1),
                 Heard::Param { id, value } => {
-                    if let Some(i) = PARAMS.iter().position(|n| param_is(&id, n)) {
+                    if let Some(i) = names
+                        .iter()
+                        .position(|n| n.is_some_and(|n| param_is(&id, n)))
+                    {
                         report.params[i] = Some(f64::from(value));
                     }
                 }
@@ -493,13 +537,26 @@ impl<'a, X: Transport> Bridge<'a, X> {
 
     /// Whether the vehicle's parameter `i` must be read before anything streams.
     fn needed(&self, i: usize) -> bool {
-        i == HOVER || (self.o.attitude_lead && GAINS.contains(&i))
+        let ardupilot = self.autopilot() == Autopilot::ArduPilot;
+        i == HOVER
+            || (self.o.attitude_lead && GAINS.contains(&i))
+            || (ardupilot && self.o.setpoint == SetpointKind::Attitude && i >= THRUST_OPTION)
+    }
+
+    /// The autopilot heard (PX4 until one is).
+    fn autopilot(&self) -> Autopilot {
+        self.vehicle.autopilot.unwrap_or_default()
+    }
+
+    /// The name of parameter role `i` on this vehicle's autopilot.
+    fn param_name(&self, i: usize) -> &'static str {
+        params_of(self.autopilot())[i].unwrap_or("?")
     }
 
     /// The vehicle's parameters, checked against the config once all are known: the thrust
     /// map (and the attitude lead) from them, or an error naming what contradicts.
     fn check_vehicle(&mut self) -> Result<()> {
-        let known = (0..PARAMS.len()).all(|i| !self.needed(i) || self.report.params[i].is_some());
+        let known = (0..ROLES).all(|i| !self.needed(i) || self.report.params[i].is_some());
         let (Some(h), true, None) = (self.report.params[HOVER], known, self.thrust) else {
             return Ok(());
         };
@@ -509,8 +566,24 @@ impl<'a, X: Transport> Bridge<'a, X> {
         {
             bail!(
                 "--hover-throttle {given} contradicts the vehicle's {} {h:.3} (allowed difference {HOVER_TOLERANCE}): drop the flag to use the vehicle's value, or set the parameter",
-                PARAMS[HOVER]
+                self.param_name(HOVER)
             );
+        }
+        if self.needed(THRUST_OPTION) {
+            let options = self.report.params[THRUST_OPTION].unwrap_or(0.0) as u32;
+            if options & GUID_OPTIONS_THRUST_AS_THRUST == 0 {
+                bail!(
+                    "the vehicle's GUID_OPTIONS is {options}: bit 3 ({GUID_OPTIONS_THRUST_AS_THRUST}) must be set, or ArduCopter reads SET_ATTITUDE_TARGET's thrust as a climb rate (set GUID_OPTIONS {}, e.g. AP_PARAM_GUID_OPTIONS={} at boot)",
+                    options | GUID_OPTIONS_THRUST_AS_THRUST,
+                    options | GUID_OPTIONS_THRUST_AS_THRUST
+                );
+            }
+            let boost = self.report.params[ANGLE_BOOST].unwrap_or(0.0);
+            if boost != 0.0 {
+                bail!(
+                    "the vehicle's ATC_ANGLE_BOOST is {boost}: ArduCopter would divide our thrust by the cosine of the tilt, and it is already the whole thrust (set ATC_ANGLE_BOOST 0, e.g. AP_PARAM_ATC_ANGLE_BOOST=0 at boot)"
+                );
+            }
         }
         if let Some(m) = self.report.params[MASS]
             && (m - params.mass).abs() > MASS_TOLERANCE * m
@@ -518,7 +591,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
             bail!(
                 "vehicle.mass_kg = {} in {config}, but the vehicle's {} is {m:.3} kg (allowed difference {:.0} %): the outer loop's thrust in newtons would be mapped wrongly",
                 params.mass,
-                PARAMS[MASS],
+                self.param_name(MASS),
                 MASS_TOLERANCE * 100.0
             );
         }
@@ -528,18 +601,26 @@ impl<'a, X: Transport> Bridge<'a, X> {
             bail!(
                 "vehicle.linear_drag_n_s_m = {} in {config}, but the vehicle's {} is {c:.3} N s/m (allowed difference {DRAG_TOLERANCE}): the law would not model the drag the vehicle flies with",
                 params.linear_drag,
-                PARAMS[DRAG]
+                self.param_name(DRAG)
             );
         }
-        eprintln!("mavlink-bridge: the vehicle's {} is {h:.3}", PARAMS[HOVER]);
+        eprintln!(
+            "mavlink-bridge: the vehicle's {} is {h:.3}",
+            self.param_name(HOVER)
+        );
         if self.o.attitude_lead {
             let [r, p, y] = [GAINS.start, GAINS.start + 1, GAINS.start + 2]
                 .map(|i| self.report.params[i].unwrap_or(0.0));
             self.lead = AttitudeLead::from_gains(r, p, y);
             let s = self.lead.seconds;
             eprintln!(
-                "mavlink-bridge: attitude lead {:.3}/{:.3}/{:.3} s (1 / MC_ROLL_P, MC_PITCH_P, MC_YAW_P)",
-                s[0], s[1], s[2]
+                "mavlink-bridge: attitude lead {:.3}/{:.3}/{:.3} s (1 / {}, {}, {})",
+                s[0],
+                s[1],
+                s[2],
+                self.param_name(GAINS.start),
+                self.param_name(GAINS.start + 1),
+                self.param_name(GAINS.start + 2)
             );
         }
         self.thrust = Some(ThrustMap {
@@ -568,14 +649,14 @@ impl<'a, X: Transport> Bridge<'a, X> {
                 "--vision sim-truth"
             };
             bail!(
-                "{flag}: the vehicle sent no HIL_STATE_QUATERNION within {} ms (--param-timeout-ms): only a simulator (PX4 SITL) sends its ground truth; fly a real vehicle with --pose estimate and forward its motion capture instead",
+                "{flag}: the vehicle sent no ground truth (HIL_STATE_QUATERNION, SIM_STATE) within {} ms (--param-timeout-ms): only a simulator (PX4 SITL, ArduPilot SITL) sends one; fly a real vehicle with --pose estimate and forward its motion capture instead",
                 o.param_timeout_ms
             );
         }
         if self.thrust.is_none() && late {
-            let missing: Vec<&str> = (0..PARAMS.len())
+            let missing: Vec<&str> = (0..ROLES)
                 .filter(|&i| self.needed(i) && self.report.params[i].is_none())
-                .map(|i| PARAMS[i])
+                .map(|i| self.param_name(i))
                 .collect();
             bail!(
                 "the vehicle did not answer the read of {} within {} ms (--param-timeout-ms)",
@@ -646,7 +727,8 @@ impl<'a, X: Transport> Bridge<'a, X> {
             self.send_setpoint(k, now_ms, now_ns);
         }
         if actions.set_offboard {
-            self.send(&messages::set_offboard(to));
+            let position = self.o.setpoint == SetpointKind::Position;
+            self.send(&messages::set_offboard(to, self.autopilot(), position));
         }
         if actions.arm {
             self.send(&messages::arm(to));
@@ -659,18 +741,22 @@ impl<'a, X: Transport> Bridge<'a, X> {
         self.last_request_ms = Some(now_ms);
         self.send(&messages::timesync_request(monotonic_ns() as i64, to));
         if self.thrust.is_none() {
-            for name in PARAMS {
+            for name in params_of(self.autopilot()).iter().flatten() {
                 self.send(&messages::param_request_read(to, name));
             }
         }
         if self.interval_requests < INTERVAL_REQUESTS {
             self.interval_requests += 1;
             let us = (1e6 / self.o.pose_rate_hz) as f32;
+            let truth = match self.autopilot() {
+                Autopilot::Px4 => HIL_STATE_QUATERNION,
+                Autopilot::ArduPilot => SIM_STATE,
+            };
             for id in [
                 ATTITUDE_QUATERNION,
                 LOCAL_POSITION_NED,
                 ATTITUDE_TARGET,
-                HIL_STATE_QUATERNION,
+                truth,
             ] {
                 self.send(&messages::set_message_interval(to, id, us));
             }
@@ -692,6 +778,9 @@ impl<'a, X: Transport> Bridge<'a, X> {
             }
             (SetpointKind::Position, _, Some(_)) => {
                 let t = k as f64 / self.cfg.controller.rate_hz;
+                if self.autopilot() == Autopilot::ArduPilot && self.ardupilot_takeoff(t, now_ms) {
+                    return;
+                }
                 let r = self.trajectory.sample(t, self.yaw);
                 let mut target = position_target(&[r.pos[0], r.pos[1], r.pos[2]], r.yaw[0]);
                 for (p, o) in target.position.iter_mut().zip(self.origin) {
@@ -702,6 +791,41 @@ impl<'a, X: Transport> Bridge<'a, X> {
             _ => return,
         }
         self.report.last_setpoint_ns = Some(now_ns);
+    }
+
+    /// ArduCopter in GUIDED leaves the ground only by MAV_CMD_NAV_TAKEOFF: once flying and the
+    /// reference at `t` rises, it is asked (until accepted) for the altitude the reference
+    /// reaches `TAKEOFF_LOOKAHEAD_S` later, and position targets wait that long (one sent on
+    /// the ground ends the take-off there). True while they wait.
+    fn ardupilot_takeoff(&mut self, t: f64, now_ms: u64) -> bool {
+        if self.link.phase != Phase::Flying {
+            return false;
+        }
+        let accepted_s = self
+            .report
+            .acks
+            .iter()
+            .find(|&&(c, r, _)| c == MavCmd::MAV_CMD_NAV_TAKEOFF as u32 && r == RESULT_ACCEPTED)
+            .map(|a| a.2);
+        if let Some(at) = accepted_s {
+            return (now_ms as f64) * 1e-3 < at + TAKEOFF_LOOKAHEAD_S;
+        }
+        if self.trajectory.sample(t, self.yaw).pos[0].z < TAKEOFF_START_M {
+            return false;
+        }
+        if self
+            .last_takeoff_ms
+            .is_none_or(|l| now_ms >= l + REQUEST_PERIOD_MS)
+        {
+            self.last_takeoff_ms = Some(now_ms);
+            let alt = self
+                .trajectory
+                .sample(t + TAKEOFF_LOOKAHEAD_S, self.yaw)
+                .pos[0]
+                .z;
+            self.send(&messages::takeoff(self.to, alt as f32));
+        }
+        true
     }
 
     /// How PX4 follows: its attitude setpoint against ours, its attitude against its setpoint;
@@ -729,10 +853,10 @@ impl<'a, X: Transport> Bridge<'a, X> {
         // rest): a new sample is one that changed, timed at its arrival on our clock (its age,
         // a few ms, is not known; at this path's 0.8 m/s that is a bias of about a centimetre)
         if let Some(h) = &self.vehicle.ground_truth
-            && r.last_truth != Some(([h.lat, h.lon, h.alt], h.attitude_quaternion))
+            && r.last_truth != Some((h.geodetic, h.q))
         {
-            r.last_truth = Some(([h.lat, h.lon, h.alt], h.attitude_quaternion));
-            let geo = messages::ground_truth_geodetic(h);
+            r.last_truth = Some((h.geodetic, h.q));
+            let geo = h.geodetic;
             let origin = *r.truth_origin.get_or_insert(geo);
             let t = (now_ns - self.start) as f64 * 1e-9;
             let [w0, w1] = self.cfg.summary.window_s;
@@ -740,8 +864,7 @@ impl<'a, X: Transport> Bridge<'a, X> {
                 let truth = ned_enu(&Vector3::from(ned_of_geodetic(origin, geo)));
                 let reference = self.trajectory.sample(t, self.yaw);
                 r.truth_error_m.add((reference.pos[0] - truth).norm());
-                r.truth_tilt_deg
-                    .add(tilt_deg(&h.attitude_quaternion.map(f64::from)));
+                r.truth_tilt_deg.add(tilt_deg(&h.q.map(f64::from)));
             }
         }
         // a motion-capture system streams at rest too: each HIL_STATE_QUATERNION that came
@@ -953,13 +1076,14 @@ fn write_report(
     let best = sync.best();
     let command_name = |c: u32| mav_cmd_name(c).unwrap_or_else(|| format!("{c}"));
     let report = json!({
+        "autopilot": format!("{:?}", vehicle.autopilot.unwrap_or_default()).to_lowercase(),
         "setpoint": format!("{:?}", args.setpoint).to_lowercase(),
         "phases_s": r.phase_s.iter().map(|(n, t)| json!({ "phase": n, "t": t })).collect::<Vec<_>>(),
         "vehicle": {
             "hover_throttle": r.params[HOVER],
             "mass_kg": r.params[MASS],
             "linear_drag_n_s_m": r.params[DRAG],
-            "parameters": PARAMS.iter().zip(r.params).map(|(n, v)| (n.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "parameters": params_of(vehicle.autopilot.unwrap_or_default()).iter().zip(r.params).filter_map(|(n, v)| Some((n.as_ref()?.to_string(), json!(v)))).collect::<serde_json::Map<_, _>>(),
         },
         "attitude_lead": args.attitude_lead,
         "origin_ned_m": r.origin_ned,
@@ -1017,6 +1141,7 @@ fn mav_cmd_name(c: u32) -> Option<String> {
         MavCmd::MAV_CMD_DO_SET_MODE,
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
     ]
     .into_iter()
     .find(|m| *m as u32 == c)

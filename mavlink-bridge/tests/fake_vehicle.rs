@@ -332,7 +332,7 @@ fn flying_on_a_simulators_truth_is_refused_where_the_vehicle_sends_none() {
     );
     assert!(!status.success());
     assert!(
-        err.contains("--pose sim-truth: the vehicle sent no HIL_STATE_QUATERNION within 1000 ms"),
+        err.contains("--pose sim-truth: the vehicle sent no ground truth (HIL_STATE_QUATERNION, SIM_STATE) within 1000 ms"),
         "{err}"
     );
     assert!(s.targets.is_empty(), "nothing flew");
@@ -348,7 +348,7 @@ fn forwarding_a_simulators_truth_as_vision_is_refused_where_the_vehicle_sends_no
     );
     assert!(!status.success());
     assert!(
-        err.contains("--vision sim-truth: the vehicle sent no HIL_STATE_QUATERNION within 1000 ms"),
+        err.contains("--vision sim-truth: the vehicle sent no ground truth (HIL_STATE_QUATERNION, SIM_STATE) within 1000 ms"),
         "{err}"
     );
     // (the pose flown on, the vehicle's estimate, was real and published meanwhile)
