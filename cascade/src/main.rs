@@ -228,6 +228,11 @@ enum Command {
     /// Latency and jitter of the real-time pipeline: percentiles per cycle, the transports,
     /// placements and the machine's floors compared in one run.
     Bench(cascade::bench_cli::BenchArgs),
+    /// Whether this machine can fly the pipeline in real time: SCHED_FIFO, mlockall, the CPU
+    /// set, the governor, /dev/cpu_dma_latency, PREEMPT_RT, /dev/shm, the clock source — each
+    /// tried or read, with what a flight does without it and the fix; exit 1 when a flight
+    /// would not be real-time.
+    Doctor,
 }
 
 #[derive(Subcommand)]
@@ -608,6 +613,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Gains(g) => gains(g),
         Command::Bench(b) => cascade::bench_cli::bench(&b),
+        Command::Doctor => {
+            let findings = runtime::doctor::check();
+            print!("{}", runtime::doctor::report(&findings));
+            if runtime::doctor::worst(&findings) == runtime::doctor::Severity::Fail {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
     }
 }
 

@@ -12,6 +12,7 @@
 //! are copied in and out of shared memory by value.
 
 pub mod clock;
+pub mod doctor;
 pub mod inject;
 pub mod process;
 pub mod sink;
