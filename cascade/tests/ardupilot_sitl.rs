@@ -18,11 +18,12 @@
 
 mod common;
 
-use common::{cascade, root, summary, tmp};
+use common::autopilot::{bridge_report, fly, messages, phases};
+use common::{root, summary, tmp};
 use mavlink::common::{MavAutopilot, MavMessage};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -49,19 +50,6 @@ const BOOT: [(&str, &str); 4] = [
 ];
 /// Tracking RMS against the ground truth over the path, m, that a flight of ours stays within.
 const TRACKING_RMS_M: f64 = 0.10;
-
-/// Every MAVLink 2 message of a datagram.
-fn messages(bytes: &[u8]) -> Vec<MavMessage> {
-    let mut r = mavlink::peek_reader::PeekReader::new(bytes);
-    let mut out = Vec::new();
-    loop {
-        match mavlink::read_v2_msg::<MavMessage, _>(&mut r) {
-            Ok((_, m)) => out.push(m),
-            Err(mavlink::error::MessageReadError::Io(_)) => return out,
-            Err(_) => {}
-        }
-    }
-}
 
 /// A running ArduCopter SITL instance, stopped when dropped.
 struct Copter {
@@ -158,37 +146,6 @@ fn config_with(dir: &Path, instance: u16, duration: Option<f64>, args: &str) -> 
     let path = dir.join("ardupilot.toml");
     std::fs::write(&path, text).unwrap();
     path
-}
-
-/// Flies `config` into `out`: the flight's output.
-fn fly(config: &Path, out: &Path) -> std::process::Output {
-    let child: Child = cascade()
-        .args(["fly", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    child.wait_with_output().unwrap()
-}
-
-fn bridge_report(out: &Path) -> serde_json::Value {
-    let p = out.join("mavlink-bridge.json");
-    serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| {
-        panic!("{}: {e}", p.display());
-    }))
-    .unwrap()
-}
-
-fn phases(r: &serde_json::Value) -> Vec<String> {
-    r["phases_s"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["phase"].as_str().unwrap().to_string())
-        .collect()
 }
 
 #[test]

@@ -20,11 +20,12 @@
 
 mod common;
 
-use common::{cascade, root, summary, tmp};
+use common::autopilot::{self, bridge_report, messages, phases};
+use common::{root, summary, tmp};
 use mavlink::common::{MavAutopilot, MavMessage};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -48,19 +49,6 @@ const ESTIMATE_GAINS: &str = "synthesize = { decay_rate = 1.5, max_input = 8.0 }
 const OFFBOARD_PORT: u16 = 14540;
 /// PX4's custom main mode OFFBOARD (bits 16–23 of HEARTBEAT.custom_mode).
 const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
-
-/// Every MAVLink 2 message of a datagram.
-fn messages(bytes: &[u8]) -> Vec<MavMessage> {
-    let mut r = mavlink::peek_reader::PeekReader::new(bytes);
-    let mut out = Vec::new();
-    loop {
-        match mavlink::read_v2_msg::<MavMessage, _>(&mut r) {
-            Ok((_, m)) => out.push(m),
-            Err(mavlink::error::MessageReadError::Io(_)) => return out,
-            Err(_) => {}
-        }
-    }
-}
 
 /// `start-px4`'s exit status when the machine provides no PX4 SITL build (`PX4_SITL_DIR`).
 const NO_BUILD: i32 = 3;
@@ -217,16 +205,7 @@ fn config_of(
 
 /// Flies `config` on the pipeline into `out`; returns when the flight is over.
 fn fly(config: &Path, out: &Path) -> std::process::Output {
-    let child: Child = cascade()
-        .args(["fly", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let o = child.wait_with_output().unwrap();
+    let o = autopilot::fly(config, out);
     assert!(
         o.status.success(),
         "the flight failed:\n{}\n{}",
@@ -234,23 +213,6 @@ fn fly(config: &Path, out: &Path) -> std::process::Output {
         String::from_utf8_lossy(&o.stderr)
     );
     o
-}
-
-fn bridge_report(out: &Path) -> serde_json::Value {
-    let p = out.join("mavlink-bridge.json");
-    serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| {
-        panic!("{}: {e}", p.display());
-    }))
-    .unwrap()
-}
-
-fn phases(r: &serde_json::Value) -> Vec<String> {
-    r["phases_s"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["phase"].as_str().unwrap().to_string())
-        .collect()
 }
 
 /// The whole path flown with the config's `edits` on PX4 instance `instance`: the
