@@ -1,4 +1,6 @@
-//! The MAVLink bridge as a source: it takes plant-sim's place for a PX4 vehicle on a UDP link.
+//! The MAVLink bridge as a source: it takes plant-sim's place for a PX4 or ArduCopter vehicle
+//! on a UDP link (the autopilot known by its heartbeat: PX4's OFFBOARD, or ArduCopter's
+//! GUIDED_NOGPS for attitude targets and GUIDED for position targets; each one's parameters).
 //! Every control period it publishes the vehicle's pose as the truth sample (run the estimator
 //! in ground-truth mode: the pose is the estimate) — the autopilot's EKF estimate brought to
 //! now by its measured age (`--pose estimate`), or in PX4 SITL the simulator's ground truth,
@@ -9,8 +11,12 @@
 //! On link loss its samples are flagged FAILSAFE and it stops sending setpoints: PX4's
 //! offboard-loss failsafe (COM_OF_LOSS_T) flies the vehicle.
 //!
-//! Before it streams it reads the vehicle's MPC_THR_HOVER (and SIH_MASS, on PX4's simulator)
-//! and refuses a config that contradicts them; it asks for the pose messages at
+//! With `--vision sim-truth` it also forwards the simulator's truth to the autopilot's
+//! estimator as external vision (ODOMETRY): the motion-capture → EKF2 link of a lab.
+//!
+//! Before it streams it reads the vehicle's hover throttle (MPC_THR_HOVER; MOT_THST_HOVER), on
+//! PX4's simulator SIH_MASS and SIH_KDV, on ArduCopter what its thrust means (GUID_OPTIONS,
+//! ATC_ANGLE_BOOST), and refuses a config or a vehicle setting that contradicts them; it asks for the pose messages at
 //! `--pose-rate-hz` and keeps the vehicle's clock on ours by TIMESYNC. At the end it writes
 //! `mavlink-bridge.json` into the flight's folder: handshake times, the pose rates and ages
 //! achieved, the clock offset, and how PX4's attitude setpoint and attitude followed ours.
