@@ -222,6 +222,51 @@ impl Outcome {
     }
 }
 
+/// A controller the campaign cannot fly in-process: a real autopilot (its estimator and its
+/// whole cascade) flying the run's drawn plant ([`drawn_stages`]) as its simulator. Named in
+/// `campaign.controllers` by one of [`EXTERNAL_CONTROLLERS`]; the caller that has one (a
+/// build of the autopilot) passes it to [`run_with`].
+pub trait External: Sync {
+    /// Flies run `run`'s `draw` on the nominal flight `nominal` (duration and window set;
+    /// its reference is the path): the outcome on the same path and window as ours, or why
+    /// the flight could not be made (the autopilot did not start or arm: not a lost run).
+    fn fly(
+        &self,
+        nominal: &FlightConfig,
+        draw: &Draw,
+        u: &Uncertainty,
+        run: usize,
+    ) -> Result<Outcome>;
+}
+
+/// The names in `campaign.controllers` of the [`External`] controllers.
+pub const EXTERNAL_CONTROLLERS: [&str; 2] = ["ardupilot", "px4"];
+
+/// True when `name` is an [`External`] controller's.
+pub fn is_external(name: &str) -> bool {
+    EXTERNAL_CONTROLLERS.contains(&name)
+}
+
+/// The outcome of a flight's log against its own reference: our controllers' and an
+/// [`External`]'s alike.
+pub fn outcome(name: &str, nominal: &FlightConfig, log: &crate::sim::FlightLog) -> Outcome {
+    let s = summarize(name, nominal, log);
+    let o = Outcome {
+        rms_error_m: s.rms_position_error_m,
+        max_error_m: s.max_position_error_m,
+        max_tilt_deg: s.max_tilt_deg,
+        saturated_cycles: s.rotors.map_or(0, |r| r.saturated_cycles),
+        peak_thrust_n: s.peak_thrust_n,
+        diverged_at_s: s.diverged_at_s,
+        guard_at_s: s.guard_engaged_at_s,
+        lost: false,
+    };
+    Outcome {
+        lost: o.is_lost(),
+        ..o
+    }
+}
+
 /// One run: its draw and each controller's outcome (in the campaign's order).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Run {
@@ -322,6 +367,14 @@ impl CampaignFile {
             "campaign.controllers is empty: name at least one law"
         );
         for name in &c.controllers {
+            if is_external(name) {
+                ensure!(
+                    cfg.vehicle_params().rotors.layout == vehicle::params::RotorLayout::QuadX,
+                    "campaign.controllers: {name} flies a quad_x vehicle only (its motor order and spins are the autopilots' QUAD/X), campaign.flight's vehicle.rotors.layout is {:?}",
+                    cfg.vehicle_params().rotors.layout
+                );
+                continue;
+            }
             let probe = self.flight_of(cfg, name)?;
             if let Err(e) = probe.validate() {
                 bail!("campaign.controllers: {name}: {e}");
@@ -547,28 +600,27 @@ impl Uncertainty {
 
 /// Flies `nominal` (the flight config of one controller, duration and window set) on `draw`.
 pub fn fly(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> Outcome {
-    let log = fly_log(nominal, draw, u);
-    let s = summarize(&nominal.controller.outer, nominal, &log);
-    let o = Outcome {
-        rms_error_m: s.rms_position_error_m,
-        max_error_m: s.max_position_error_m,
-        max_tilt_deg: s.max_tilt_deg,
-        saturated_cycles: s.rotors.map_or(0, |r| r.saturated_cycles),
-        peak_thrust_n: s.peak_thrust_n,
-        diverged_at_s: s.diverged_at_s,
-        guard_at_s: s.guard_engaged_at_s,
-        lost: false,
-    };
-    Outcome {
-        lost: o.is_lost(),
-        ..o
-    }
+    outcome(
+        &nominal.controller.outer,
+        nominal,
+        &fly_log(nominal, draw, u),
+    )
 }
 
 /// The log of `nominal` flown on `draw` ([`fly`]).
 pub fn fly_log(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> crate::sim::FlightLog {
-    let nominal = nominal.clone();
     // the plant and its sensors as drawn; the controllers and the filter as nominal
+    let drawn = drawn_stages(nominal, draw, u);
+    let mut stages = nominal.build();
+    stages.plant = drawn.plant;
+    stages.sensors = drawn.sensors;
+    simulate_delayed(nominal, stages, draw.delay_cycles, |_, _| {})
+}
+
+/// The stages of `nominal` with the plant and the sensors of `draw` (its mass, inertia,
+/// rotors, disturbance and sensor noise); the controllers in it are the nominal ones. What
+/// an autopilot flying our plant ([`External`]) flies.
+pub fn drawn_stages(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> config::Stages {
     let mut truth = nominal.clone();
     let v = &mut truth.vehicle;
     let pct = |x: f64, p: f64| x * (1.0 + p / 100.0);
@@ -607,14 +659,12 @@ pub fn fly_log(nominal: &FlightConfig, draw: &Draw, u: &Uncertainty) -> crate::s
                 at_s,
             }),
     };
-    let drawn = truth.build();
-    let mut stages = nominal.build();
-    stages.plant = match drawn.plant {
+    let mut drawn = truth.build();
+    drawn.plant = match drawn.plant {
         Plant::RigidBody(p) => Plant::RigidBody(Box::new(p.with_disturbance(disturbance))),
         other => other,
     };
-    stages.sensors = drawn.sensors;
-    simulate_delayed(&nominal, stages, draw.delay_cycles, |_, _| {})
+    drawn
 }
 
 /// The p-quantile (0 … 1) of sorted `v` (nearest rank); NaN when empty.
@@ -701,6 +751,7 @@ fn fly_runs(
     c: &CampaignFile,
     cfg: &FlightConfig,
     which: &[usize],
+    externals: &[(&str, &dyn External)],
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<Run>> {
     let p = cfg.vehicle_params();
@@ -714,18 +765,34 @@ fn fly_runs(
     let flights: Vec<(usize, usize)> = (0..draws.len())
         .flat_map(|i| (0..names.len()).map(move |j| (i, j)))
         .collect();
-    let configs = names
-        .iter()
-        .map(|n| c.flight_of(cfg, n))
-        .collect::<Result<Vec<_>>>()?;
+    // per controller: our law's flight config, or the autopilot flying the nominal one
+    let mut flyers = Vec::with_capacity(names.len());
+    for n in names {
+        flyers.push(if is_external(n) {
+            let Some((_, e)) = externals.iter().find(|(name, _)| name == n) else {
+                bail!(
+                    "campaign.controllers: {n} needs a build of the autopilot ({})",
+                    external_hint(n)
+                );
+            };
+            (cfg.clone(), Some(*e))
+        } else {
+            (c.flight_of(cfg, n)?, None)
+        });
+    }
     let outcomes: Vec<Outcome> = flights
         .par_iter()
         .map(|&(i, j)| {
-            let o = fly(&configs[j], &draws[i], u);
+            let o = match flyers[j] {
+                (ref f, None) => Ok(fly(f, &draws[i], u)),
+                (ref f, Some(e)) => e
+                    .fly(f, &draws[i], u, which[i])
+                    .with_context(|| format!("run {} flown by {}", which[i], names[j])),
+            };
             progress();
             o
         })
-        .collect();
+        .collect::<Result<Vec<_>>>()?;
     Ok(draws
         .into_iter()
         .enumerate()
@@ -739,11 +806,32 @@ fn fly_runs(
         .collect())
 }
 
+/// How to give the campaign the build that [`External`] controller `name` needs.
+fn external_hint(name: &str) -> &'static str {
+    match name {
+        "ardupilot" => {
+            "set ARDUPILOT_SITL_DIR to a folder with bin/arducopter and share/copter.parm, docs/ardupilot.md"
+        }
+        "px4" => "set PX4_SITL_DIR to a folder with bin/px4 and etc/, docs/px4.md",
+        _ => "none is known",
+    }
+}
+
 /// Runs the campaign (`runs`, `seed` as given), `progress` called after each flight.
 pub fn run(c: &CampaignFile, cfg: &FlightConfig, progress: &(dyn Fn() + Sync)) -> Result<Report> {
+    run_with(c, cfg, &[], progress)
+}
+
+/// [`run`] with the [`External`] controllers the campaign names, by name.
+pub fn run_with(
+    c: &CampaignFile,
+    cfg: &FlightConfig,
+    externals: &[(&str, &dyn External)],
+    progress: &(dyn Fn() + Sync),
+) -> Result<Report> {
     let cfg = nominal(c, cfg);
     let all: Vec<usize> = (0..c.campaign.runs).collect();
-    let runs = fly_runs(c, &cfg, &all, progress)?;
+    let runs = fly_runs(c, &cfg, &all, externals, progress)?;
     report(c, &cfg, runs)
 }
 
@@ -754,13 +842,24 @@ pub fn run_shard(
     shard: Shard,
     progress: &(dyn Fn() + Sync),
 ) -> Result<ShardReport> {
+    run_shard_with(c, cfg, shard, &[], progress)
+}
+
+/// [`run_shard`] with the [`External`] controllers the campaign names.
+pub fn run_shard_with(
+    c: &CampaignFile,
+    cfg: &FlightConfig,
+    shard: Shard,
+    externals: &[(&str, &dyn External)],
+    progress: &(dyn Fn() + Sync),
+) -> Result<ShardReport> {
     let cfg = nominal(c, cfg);
     let which: Vec<usize> = shard.runs(c.campaign.runs).collect();
     Ok(ShardReport {
         campaign: c.clone(),
         flight_config: toml::to_string(&cfg).context("writing the resolved flight config")?,
         shard,
-        runs: fly_runs(c, &cfg, &which, progress)?,
+        runs: fly_runs(c, &cfg, &which, externals, progress)?,
     })
 }
 

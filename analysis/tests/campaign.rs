@@ -397,3 +397,52 @@ fn the_campaign_counts_the_runs_whose_guard_switched() {
     let never = count(180.0, duration);
     assert!(never.iter().all(Option::is_none), "{never:?}");
 }
+
+/// A stand-in autopilot that flies the drawn plant with our own law (so its outcome is known)
+/// and counts its flights: what the campaign does with an external controller's column.
+struct Stand {
+    campaign: CampaignFile,
+    flights: std::sync::atomic::AtomicUsize,
+}
+
+impl campaign::External for Stand {
+    fn fly(
+        &self,
+        nominal: &FlightConfig,
+        draw: &Draw,
+        u: &Uncertainty,
+        _run: usize,
+    ) -> anyhow::Result<campaign::Outcome> {
+        self.flights
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        // the stand-in is the campaign's quad_1level on the drawn stages
+        let f = self.campaign.flight_of(nominal, "quad_1level")?;
+        Ok(campaign::fly(&f, draw, u))
+    }
+}
+
+#[test]
+fn an_autopilot_flies_every_draw_in_its_own_column_and_a_campaign_without_its_build_says_which() {
+    let (mut c, cfg) = shipped(3, 5);
+    c.campaign.controllers = vec!["quad_1level".into(), "ardupilot".into()];
+    // the stand-in flies what quad_1level flies on the same draw: the same outcome, per run
+    let stand = Stand {
+        campaign: c.clone(),
+        flights: Default::default(),
+    };
+    let r = campaign::run_with(&c, &cfg, &[("ardupilot", &stand)], &|| {}).unwrap();
+    assert_eq!(stand.flights.load(std::sync::atomic::Ordering::Relaxed), 3);
+    for run in &r.runs {
+        assert_eq!(run.results[1].0, "ardupilot");
+        let (ours, theirs) = (&run.results[0].1, &run.results[1].1);
+        assert_eq!(ours.rms_error_m.to_bits(), theirs.rms_error_m.to_bits());
+    }
+    assert_eq!(r.summary[1].controller, "ardupilot");
+    // without the build: refused, naming the variable
+    let err = campaign::run(&c, &cfg, &|| {}).unwrap_err().to_string();
+    assert!(
+        err.contains("ardupilot needs a build of the autopilot")
+            && err.contains("ARDUPILOT_SITL_DIR"),
+        "{err}"
+    );
+}

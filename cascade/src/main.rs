@@ -715,9 +715,14 @@ fn campaign(
         )
         .expect("a valid template"),
     );
+    let autopilots = autopilots_of(&c.campaign.controllers)?;
+    let externals: Vec<(&str, &dyn campaign::External)> = autopilots
+        .iter()
+        .map(|(n, e)| (*n, e.as_ref() as &dyn campaign::External))
+        .collect();
     let start = std::time::Instant::now();
     if let Some(s) = shard {
-        let r = campaign::run_shard(&c, &cfg, s, &|| bar.inc(1))?;
+        let r = campaign::run_shard_with(&c, &cfg, s, &externals, &|| bar.inc(1))?;
         bar.finish_and_clear();
         let path = out.join(s.file_name());
         std::fs::write(&path, serde_json::to_string_pretty(&r)? + "\n")
@@ -731,7 +736,7 @@ fn campaign(
         );
         return Ok(());
     }
-    let report = campaign::run(&c, &cfg, &|| bar.inc(1))?;
+    let report = campaign::run_with(&c, &cfg, &externals, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
     let how = format!(
@@ -741,6 +746,42 @@ fn campaign(
     write_campaign(&report, &config.display().to_string(), &how, out, no_plots)?;
     println!("  {flights} flights in {wall:.1} s");
     Ok(())
+}
+
+/// The real autopilots a campaign's `controllers` name, each from the build its environment
+/// gives (ArduPilot: `ARDUPILOT_SITL_DIR`; PX4: `PX4_SITL_DIR`).
+#[cfg(feature = "autopilots")]
+fn autopilots_of(
+    controllers: &[String],
+) -> Result<Vec<(&'static str, Box<dyn cascade::campaign::External>)>> {
+    let mut v: Vec<(&'static str, Box<dyn cascade::campaign::External>)> = Vec::new();
+    if controllers.iter().any(|c| c == "ardupilot") {
+        let sitl = autopilot_sitl::ardupilot::ArduPilotSitl::from_env()
+            .context("campaign.controllers names ardupilot")?;
+        v.push(("ardupilot", Box::new(sitl)));
+    }
+    if controllers.iter().any(|c| c == "px4") {
+        let sitl =
+            autopilot_sitl::px4::Px4Sitl::from_env().context("campaign.controllers names px4")?;
+        v.push(("px4", Box::new(sitl)));
+    }
+    Ok(v)
+}
+
+/// Without the `autopilots` feature a campaign naming one is refused, naming the feature.
+#[cfg(not(feature = "autopilots"))]
+fn autopilots_of(
+    controllers: &[String],
+) -> Result<Vec<(&'static str, Box<dyn cascade::campaign::External>)>> {
+    if let Some(c) = controllers
+        .iter()
+        .find(|c| cascade::campaign::is_external(c))
+    {
+        anyhow::bail!(
+            "campaign.controllers names {c}: this cascade was built without the `autopilots` feature (cargo build --release --features autopilots)"
+        );
+    }
+    Ok(Vec::new())
 }
 
 /// campaign.json, campaign.md and the plots of `report`; `how` says how it was flown.

@@ -364,6 +364,26 @@ impl RigidBodyPlant {
         self.euler = euler_of(&r, &self.euler);
     }
 
+    /// Ground contact at height `ground_z` (world z up) for a vehicle that takes off from it
+    /// and lands on it (an autopilot's simulator; the controllers' flights start in the air
+    /// and never meet it). At or below the ground and not climbing, the vehicle rests: no
+    /// sinking, no sliding (friction), level at its heading, not turning. Returns whether it
+    /// rests; its IMU then reads the ground's reaction, which the caller gives (the mean of
+    /// the steps taken is of free fall).
+    pub fn rest_on_ground(&mut self, ground_z: f64) -> bool {
+        if self.x[P + 2] > ground_z || self.x[V + 2] > 0.0 {
+            return false;
+        }
+        let psi = self.euler[0];
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, psi);
+        self.x[P + 2] = ground_z;
+        self.x.fixed_rows_mut::<3>(V).fill(0.0);
+        self.x.fixed_rows_mut::<3>(W).fill(0.0);
+        (self.x[Q], self.x[Q + 1], self.x[Q + 2], self.x[Q + 3]) = (q.w, q.i, q.j, q.k);
+        self.euler = Vector3::new(psi, 0.0, 0.0);
+        true
+    }
+
     /// Advances with a given body wrench, bypassing the rotors (for model cross-checks).
     pub fn advance_with_wrench(&mut self, h: f64, force_b: &Vector3<f64>, torque_b: &Vector3<f64>) {
         let idle = [0.0; MAX_ROTORS];
