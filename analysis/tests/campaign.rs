@@ -446,3 +446,17 @@ fn an_autopilot_flies_every_draw_in_its_own_column_and_a_campaign_without_its_bu
         "{err}"
     );
 }
+
+#[test]
+fn the_shipped_autopilot_campaign_loads_with_both_autopilots_beside_ours() {
+    let (c, cfg) = CampaignFile::load(&root().join("configs/campaign-autopilots.toml")).unwrap();
+    for name in ["ardupilot", "px4"] {
+        assert!(c.campaign.controllers.iter().any(|n| n == name));
+        assert!(campaign::is_external(name));
+    }
+    assert!(c.campaign.runs >= 200);
+    assert_eq!(
+        cfg.vehicle_params().rotors.layout,
+        vehicle::params::RotorLayout::QuadX
+    );
+}

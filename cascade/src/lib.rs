@@ -12,3 +12,4 @@ pub mod bench_cli;
 pub mod gains_cli;
 #[cfg(feature = "lmi")]
 pub mod robust_cli;
+pub mod service;

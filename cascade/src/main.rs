@@ -233,6 +233,36 @@ enum Command {
     /// tried or read, with what a flight does without it and the fix; exit 1 when a flight
     /// would not be real-time.
     Doctor,
+    /// A systemd unit that flies CONFIG at boot and flies it again when a flight fails
+    /// (failsafe, a failed stage, a crash), with LimitRTPRIO, LimitMEMLOCK and CPUAffinity,
+    /// to the journal (docs/deploy.md). Writes UNIT_DIR/NAME.service, or prints it.
+    InstallService {
+        /// Flight configuration (TOML).
+        #[arg(long, default_value = "configs/default.toml")]
+        config: PathBuf,
+        /// Output folder of each flight.
+        #[arg(long, default_value = "/var/lib/cascade/out")]
+        out: PathBuf,
+        /// The unit's name.
+        #[arg(long, default_value = "cascade")]
+        name: String,
+        /// Where the unit file goes.
+        #[arg(long, default_value = "/etc/systemd/system")]
+        unit_dir: PathBuf,
+        /// The CPUs the flight may run on (systemd's CPUAffinity, e.g. "0-3"); default: every
+        /// online CPU, isolated ones included (the control core may be one).
+        #[arg(long)]
+        cpus: Option<String>,
+        /// Run as this user (default: root).
+        #[arg(long)]
+        user: Option<String>,
+        /// Seconds between a failed flight and the next.
+        #[arg(long, default_value_t = 2)]
+        restart_s: u32,
+        /// Print the unit instead of writing it.
+        #[arg(long)]
+        print: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -392,7 +422,12 @@ fn main() -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::ExitCode::from(2)
+            // a flight that ended early says how (3 interrupted, 4 failsafe, 5 a stage
+            // failed: a service manager restarts on some, not others); anything else is 2
+            let code = e
+                .downcast_ref::<cascade::fly::FlightEnded>()
+                .map_or(2, |f| f.ending.exit_code());
+            std::process::ExitCode::from(code)
         }
     }
 }
@@ -613,6 +648,18 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Gains(g) => gains(g),
         Command::Bench(b) => cascade::bench_cli::bench(&b),
+        Command::InstallService {
+            config,
+            out,
+            name,
+            unit_dir,
+            cpus,
+            user,
+            restart_s,
+            print,
+        } => install_service(
+            &config, &out, &name, &unit_dir, cpus, user, restart_s, print,
+        ),
         Command::Doctor => {
             let findings = runtime::doctor::check();
             print!("{}", runtime::doctor::report(&findings));
@@ -745,6 +792,57 @@ fn campaign(
     );
     write_campaign(&report, &config.display().to_string(), &how, out, no_plots)?;
     println!("  {flights} flights in {wall:.1} s");
+    Ok(())
+}
+
+/// `cascade install-service`.
+#[allow(clippy::too_many_arguments)]
+fn install_service(
+    config: &std::path::Path,
+    out: &std::path::Path,
+    name: &str,
+    unit_dir: &std::path::Path,
+    cpus: Option<String>,
+    user: Option<String>,
+    restart_s: u32,
+    print: bool,
+) -> Result<()> {
+    anyhow::ensure!(
+        !name.is_empty()
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.@".contains(c)),
+        "--name {name:?}: allowed letters, digits and - _ . @ (a systemd unit name)"
+    );
+    // the config must load here: a unit that cannot fly would restart-loop at boot
+    config::FlightConfig::load(config).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let abs = |p: &std::path::Path| -> Result<PathBuf> {
+        Ok(if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            std::env::current_dir()?.join(p)
+        })
+    };
+    let service = cascade::service::Service {
+        exe: std::env::current_exe().context("finding this cascade binary")?,
+        config: abs(config)?.canonicalize().context("the config's path")?,
+        out: abs(out)?,
+        workdir: std::env::current_dir()?,
+        cpus: cpus.unwrap_or_else(cascade::service::online_cpus),
+        user,
+        restart_s,
+    };
+    let unit = service.unit();
+    if print {
+        print!("{unit}");
+        return Ok(());
+    }
+    let path = unit_dir.join(format!("{name}.service"));
+    std::fs::write(&path, &unit).with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "wrote {}; to start it now and at every boot: systemctl daemon-reload && systemctl enable --now {name}; its output: journalctl -u {name}",
+        path.display()
+    );
     Ok(())
 }
 

@@ -116,7 +116,8 @@ fn a_killed_inner_loop_gives_the_failsafe_within_the_deadline_and_the_log_keeps_
     let dir = tmp("kill");
     let o = fly(&dir, "5", &["kill:inner-loop@1.5"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "a failed stage fails the flight");
+    // a failed stage fails the flight, with its own exit status (a service restarts on it)
+    assert_eq!(o.status.code(), Some(5), "a failed stage fails the flight");
     assert!(
         err.contains("inner-loop failed") && err.contains("failsafe"),
         "{err}"
@@ -180,9 +181,11 @@ fn a_stopped_estimator_trips_the_watchdog_and_the_flight_ends_cleanly() {
     let dir = tmp("stop");
     let o = fly(&dir, "4", &["stop:estimator@1.0+0.5"]);
     let err = String::from_utf8_lossy(&o.stderr);
+    // the failsafe's own exit status
     assert!(
-        !o.status.success() && err.contains("flew its failsafe"),
-        "{err}"
+        o.status.code() == Some(4) && err.contains("flew its failsafe"),
+        "{:?} {err}",
+        o.status
     );
     let s = summary(&dir);
     let engaged = s["failsafe"]["engaged_at_s"].as_f64().unwrap();

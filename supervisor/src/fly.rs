@@ -612,6 +612,52 @@ fn files_said(out: &Path, exported: &Result<analysis::export::Exported>) -> Stri
     }
 }
 
+/// How a flight ended when not as planned, each with an exit status of its own so that a
+/// service manager can tell them apart (`cascade install-service`, docs/deploy.md): exit 0 is
+/// a flight flown to its end (or stopped, when it flies until stopped), 2 any other error
+/// (a config refused, a machine that cannot start it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// Stopped by SIGINT or SIGTERM before its end; every stage stopped, the recording kept.
+    Interrupted,
+    /// The plant flew its failsafe (a stale, invalid or flagged command).
+    Failsafe,
+    /// A stage failed; the watchdogs flew the vehicle from then on.
+    StageFailed,
+}
+
+impl Ending {
+    /// The process's exit status for it.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Self::Interrupted => 3,
+            Self::Failsafe => 4,
+            Self::StageFailed => 5,
+        }
+    }
+}
+
+/// A flight's [`Ending`] with what to tell the user.
+#[derive(Debug)]
+pub struct FlightEnded {
+    /// How it ended.
+    pub ending: Ending,
+    /// What happened, and where its files are.
+    pub message: String,
+}
+
+impl std::fmt::Display for FlightEnded {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for FlightEnded {}
+
+fn ended(ending: Ending, message: String) -> anyhow::Error {
+    FlightEnded { ending, message }.into()
+}
+
 /// The flight's verdict, said as it is: interrupted, failsafe, failed stages, or success.
 /// `derived`: whether the flight's files were derived from its recording.
 fn verdict(
@@ -623,21 +669,30 @@ fn verdict(
     // a flight until stopped ends so; any other is cut short by it
     let completed = completed || f.launch.cfg.until_stopped();
     if !completed {
-        bail!("flight interrupted (Ctrl-C or SIGTERM); every stage was stopped; {files}");
+        return Err(ended(
+            Ending::Interrupted,
+            format!("flight interrupted (Ctrl-C or SIGTERM); every stage was stopped; {files}"),
+        ));
     }
     if f.failed.is_empty()
         && let Some(t) = failsafe_at
     {
-        bail!(
-            "the plant flew its failsafe from t = {t:.3} s (its reason is printed above: a stale, invalid or flagged command); {files}"
-        );
+        return Err(ended(
+            Ending::Failsafe,
+            format!(
+                "the plant flew its failsafe from t = {t:.3} s (its reason is printed above: a stale, invalid or flagged command); {files}"
+            ),
+        ));
     }
     if !f.failed.is_empty() {
         let names: Vec<&str> = f.failed.iter().map(|id| id.name()).collect();
-        bail!(
-            "stage(s) {} failed during the flight; the watchdogs flew the vehicle from then on (see the failsafe line and the events); {files}",
-            names.join(", ")
-        );
+        return Err(ended(
+            Ending::StageFailed,
+            format!(
+                "stage(s) {} failed during the flight; the watchdogs flew the vehicle from then on (see the failsafe line and the events); {files}",
+                names.join(", ")
+            ),
+        ));
     }
     for p in &f.procs {
         if !p.status.is_some_and(|s| s.success()) {
