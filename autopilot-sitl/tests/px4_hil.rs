@@ -9,9 +9,9 @@
 //! What is asserted: OFFBOARD and armed before the path; EKF2's origin at the fix where the
 //! vehicle rests (our GPS read back through PX4); lock-step (one 250-Hz frame per
 //! HIL_ACTUATOR_CONTROLS, PX4's clock ours); EKF2 within a bound of our truth; the tracking
-//! within a bound, the tilt within PX4's MPC_TILTMAX_AIR; the same flight twice within a
-//! millimetre of RMS (PX4's start script and MAVLink receiver run on the wall clock, so not
-//! bit for bit: docs/px4.md).
+//! within a bound, the tilt within PX4's MPC_TILTMAX_AIR; the same flight twice within 5 mm
+//! of RMS (measured 0.562–0.564 m over eleven flights: PX4's start script and MAVLink receiver
+//! run on the wall clock, so not bit for bit: docs/autopilots.md).
 
 use analysis::campaign::{Draw, Uncertainty};
 use autopilot_sitl::ardupilot::{Flight, TARGET_RATE_HZ};
@@ -112,13 +112,16 @@ fn px4_flies_our_plant_in_lock_step_and_tracks_the_path() {
     assert!(sm.max_tilt_deg < TILT_MAX_DEG, "{}", sm.max_tilt_deg);
 }
 
+/// Two flights of the same draw agree within this RMS, m (0.9 % of it).
+const REPEAT_RMS_M: f64 = 0.005;
+
 #[test]
-fn the_same_flight_twice_agrees_within_a_millimetre_of_rms() {
+fn the_same_flight_twice_agrees_within_5_mm_of_rms() {
     let Some(s) = sitl(8) else { return };
     let (cfg, a) = fly(&s);
     let (_, b) = fly(&s);
     let rms = |f: &Flight| analysis::summary::summarize("px4", &cfg, &f.log).rms_position_error_m;
     let (ra, rb) = (rms(&a), rms(&b));
     println!("RMS {ra:.5} m and {rb:.5} m");
-    assert!((ra - rb).abs() < 1e-3, "{ra} vs {rb}");
+    assert!((ra - rb).abs() < REPEAT_RMS_M, "{ra} vs {rb}");
 }

@@ -18,20 +18,17 @@
 
 mod common;
 
-use common::autopilot::{bridge_report, fly, messages, phases};
+use common::autopilot::{Sitl, bridge_report, fly, messages, phases};
 use common::{root, summary, tmp};
 use mavlink::common::{MavAutopilot, MavMessage};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// One flight at a time: each is a real-time pipeline next to a real-time autopilot.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// `start-copter`'s exit status when the machine provides no ArduCopter SITL build.
-const NO_BUILD: i32 = 3;
 /// The UDP port ArduPilot instance I sends its MAVLink (SERIAL1) to: 14550 + 10 I.
 const MAVLINK_PORT: u16 = 14550;
 /// ArduCopter's GUIDED_NOGPS (HEARTBEAT.custom_mode).
@@ -52,57 +49,23 @@ const BOOT: [(&str, &str); 4] = [
 const TRACKING_RMS_M: f64 = 0.10;
 
 /// A running ArduCopter SITL instance, stopped when dropped.
-struct Copter {
-    pid: u32,
-}
+struct Copter;
 
 impl Copter {
     /// ArduCopter SITL instance `instance` booted with `boot` (environment of start-copter),
     /// past its BOOT state; `None` (said, "SKIPPED: …") where the machine provides no build.
-    fn start(instance: u16, boot: &[(&str, &str)]) -> Option<Self> {
-        let script = root().join("../shared/ardupilot-sitl/start-copter");
-        if !script.exists() {
-            eprintln!(
-                "SKIPPED: {} is absent, so there is no ArduPilot SITL to fly against",
-                script.display()
-            );
-            return None;
-        }
-        let work = root().join("target/ardupilot-test");
-        let pid_file = work.join(format!("copter-{instance}.pid"));
-        // an instance left by an aborted run would hold the ports
-        if let Ok(pid) = std::fs::read_to_string(&pid_file) {
-            let _ = Command::new("kill").arg(pid.trim()).status();
-            std::thread::sleep(Duration::from_millis(500));
-        }
-        let mut start = Command::new(&script);
-        start.arg(&work).arg(instance.to_string());
-        for (k, v) in boot {
-            start.env(k, v);
-        }
-        let o = start.output().unwrap();
-        let said = String::from_utf8_lossy(&o.stderr);
-        if o.status.code() == Some(NO_BUILD) {
-            eprintln!("SKIPPED: {} says: {}", script.display(), said.trim());
-            return None;
-        }
-        assert!(
-            o.status.success(),
-            "ArduCopter SITL instance {instance} did not start ({}): {said}",
-            o.status
-        );
-        let pid = std::fs::read_to_string(&pid_file)
-            .unwrap()
-            .trim()
-            .parse()
-            .unwrap();
-        Some(Self { pid })
-    }
-}
-
-impl Drop for Copter {
-    fn drop(&mut self) {
-        let _ = Command::new("kill").arg(self.pid.to_string()).status();
+    fn start(instance: u16, boot: &[(&str, &str)]) -> Option<Sitl> {
+        let env: Vec<(String, String)> = boot
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        Sitl::start(
+            "ardupilot-sitl/start-copter",
+            "target/ardupilot-test",
+            "copter",
+            instance,
+            &env,
+        )
     }
 }
 

@@ -20,12 +20,11 @@
 
 mod common;
 
-use common::autopilot::{self, bridge_report, messages, phases};
+use common::autopilot::{self, Sitl, bridge_report, messages, phases};
 use common::{root, summary, tmp};
 use mavlink::common::{MavAutopilot, MavMessage};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -50,28 +49,8 @@ const OFFBOARD_PORT: u16 = 14540;
 /// PX4's custom main mode OFFBOARD (bits 16–23 of HEARTBEAT.custom_mode).
 const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
 
-/// `start-px4`'s exit status when the machine provides no PX4 SITL build (`PX4_SITL_DIR`).
-const NO_BUILD: i32 = 3;
-
-/// The start script of ../shared/px4-sitl, if the shared folder has it.
-fn start_px4() -> Option<PathBuf> {
-    let p = root().join("../shared/px4-sitl/start-px4");
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!(
-            "SKIPPED: {} is absent, so there is no PX4 SITL to fly against",
-            p.display()
-        );
-        None
-    }
-}
-
 /// A running PX4 SITL instance, stopped when dropped.
-struct Px4 {
-    pid: u32,
-    run_dir: PathBuf,
-}
+struct Px4;
 
 /// PX4's EKF2 booted for external vision instead of GPS, barometer and magnetometer, as
 /// configs/px4-mocap.toml says: position, velocity and yaw from vision (EKF2_EV_CTRL 15),
@@ -91,59 +70,28 @@ const VISION_BOOT: [(&str, &str); 8] = [
 impl Px4 {
     /// PX4 SITL instance `instance`, ready for takeoff; `None` (said, "SKIPPED: …") where the
     /// machine provides no build.
-    fn start(instance: u16) -> Option<Self> {
+    fn start(instance: u16) -> Option<Sitl> {
         Self::start_with(instance, &[])
     }
 
     /// PX4 SITL instance `instance` with the parameters `boot` set by its start script; with
     /// any, it is not awaited to be ready for takeoff (a PX4 booted for vision cannot be until
     /// the bridge streams it): the flight's handshake waits instead.
-    fn start_with(instance: u16, boot: &[(&str, &str)]) -> Option<Self> {
-        let script = start_px4()?;
-        let work = root().join("target/px4-test");
-        let pid_file = work.join(format!("px4-{instance}.pid"));
-        // an instance left by an aborted run would hold the ports
-        if let Ok(pid) = std::fs::read_to_string(&pid_file) {
-            let _ = Command::new("kill").arg(pid.trim()).status();
-            std::thread::sleep(Duration::from_millis(500));
-        }
-        let mut start = Command::new(&script);
-        start.arg(&work).arg(instance.to_string());
+    fn start_with(instance: u16, boot: &[(&str, &str)]) -> Option<Sitl> {
+        let mut env: Vec<(String, String)> = boot
+            .iter()
+            .map(|(n, v)| (format!("PX4_PARAM_{n}"), v.to_string()))
+            .collect();
         if !boot.is_empty() {
-            start.env("PX4_READY", "started");
+            env.push(("PX4_READY".into(), "started".into()));
         }
-        for (name, value) in boot {
-            start.env(format!("PX4_PARAM_{name}"), value);
-        }
-        let o = start.output().unwrap();
-        let said = String::from_utf8_lossy(&o.stderr);
-        if o.status.code() == Some(NO_BUILD) {
-            eprintln!("SKIPPED: {} says: {}", script.display(), said.trim());
-            return None;
-        }
-        let log =
-            std::fs::read_to_string(work.join(format!("px4-{instance}.log"))).unwrap_or_default();
-        assert!(
-            o.status.success(),
-            "PX4 SITL instance {instance} did not start ({}): {said}\n{log}",
-            o.status
-        );
-        let pid = std::fs::read_to_string(&pid_file)
-            .unwrap()
-            .trim()
-            .parse()
-            .unwrap();
-        Some(Self {
-            pid,
-            run_dir: work.join(format!("run-{instance}")),
-        })
-    }
-}
-
-impl Drop for Px4 {
-    fn drop(&mut self) {
-        let _ = Command::new("kill").arg(self.pid.to_string()).status();
-        let _ = &self.run_dir;
+        Sitl::start(
+            "px4-sitl/start-px4",
+            "target/px4-test",
+            "px4",
+            instance,
+            &env,
+        )
     }
 }
 
