@@ -148,6 +148,16 @@ pub struct Draw {
 }
 
 impl Draw {
+    /// The nominal vehicle of `cfg`: nothing drawn, its own motor lag, sensor noise and seed.
+    pub fn nominal(cfg: &FlightConfig) -> Self {
+        Self {
+            rotor_time_constant_s: cfg.vehicle_params().rotors.time_constant_s,
+            sensor_noise_scale: 1.0,
+            noise_seed: cfg.sensors.seed,
+            ..Default::default()
+        }
+    }
+
     /// The scalar uncertainties by name, for the plots against each (|wind| as a speed).
     pub fn axes(&self) -> [(&'static str, f64); 9] {
         let w = self.wind_m_s;

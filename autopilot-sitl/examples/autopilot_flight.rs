@@ -18,12 +18,7 @@ fn main() -> Result<()> {
     let cfg = config::FlightConfig::load(std::path::Path::new(&path))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
 
-    let draw = Draw {
-        rotor_time_constant_s: cfg.vehicle_params().rotors.time_constant_s,
-        sensor_noise_scale: 1.0,
-        noise_seed: cfg.sensors.seed,
-        ..Default::default()
-    };
+    let draw = Draw::nominal(&cfg);
     // instances clear of a campaign's (ArduPilot 20, 21, …; PX4 4, 5, …) and the tests'
     // (ArduPilot 40, 42; PX4 7, 8)
     let (f, start) = match which.as_str() {

@@ -11,6 +11,7 @@
 
 use crate::json::{Servos, State};
 use crate::physics::{AutopilotPlant, Esc};
+use crate::station::{Heard, target};
 use analysis::campaign::{Draw, External, Outcome, Uncertainty, drawn_stages, outcome};
 use analysis::sim::{FlightLog, Record, present};
 use anyhow::{Context, Result, bail, ensure};
@@ -19,7 +20,7 @@ use mavlink::MavHeader;
 use mavlink::common::{COMMAND_LONG_DATA, MavCmd, MavMessage, MavResult};
 use mavlink_bridge::messages::{self, Target};
 use mavlink_bridge::offboard::{ARDUCOPTER_MODE_GUIDED, Autopilot, MODE_FLAG_SAFETY_ARMED};
-use mavlink_bridge::setpoint::{ned_of_geodetic, position_target};
+use mavlink_bridge::setpoint::ned_of_geodetic;
 use nalgebra::Vector3;
 use protocol::{ActuatorCommand, AttitudeSetpoint, flags};
 use std::collections::VecDeque;
@@ -178,12 +179,10 @@ struct Gcs {
     armed: bool,
     status: u8,
     takeoff_accepted: bool,
-    origin: Option<[f64; 3]>,
     next_action_s: f64,
     next_target_s: f64,
     estimate_streamed: bool,
-    /// The latest LOCAL_POSITION_NED, not yet compared.
-    local: Option<[f64; 3]>,
+    heard: Heard,
     buf: Vec<u8>,
 }
 
@@ -243,25 +242,9 @@ impl Gcs {
                         self.takeoff_accepted = true;
                         facts.takeoff_at_s.get_or_insert(t);
                     }
-                    MavMessage::LOCAL_POSITION_NED(l) => {
-                        self.local = Some([f64::from(l.x), f64::from(l.y), f64::from(l.z)]);
+                    other => {
+                        self.heard.take(other, t, facts);
                     }
-                    MavMessage::GPS_GLOBAL_ORIGIN(o) => {
-                        self.origin = Some([
-                            f64::from(o.latitude) * 1e-7,
-                            f64::from(o.longitude) * 1e-7,
-                            f64::from(o.altitude) * 1e-3,
-                        ]);
-                    }
-                    MavMessage::STATUSTEXT(s) => {
-                        let text = String::from_utf8_lossy(&s.text[..]);
-                        let text = text.trim_end_matches('\0').to_string();
-                        if facts.status_texts.len() == 20 {
-                            facts.status_texts.pop_front();
-                        }
-                        facts.status_texts.push_back(format!("{t:.1} s: {text}"));
-                    }
-                    _ => {}
                 }
             });
         }
@@ -281,7 +264,7 @@ impl Gcs {
         if self.mode != Some(ARDUCOPTER_MODE_GUIDED) {
             return self.send(&messages::set_offboard(self.to, Autopilot::ArduPilot, true));
         }
-        if self.origin.is_none() {
+        if self.heard.origin.is_none() {
             self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: GPS_GLOBAL_ORIGIN,
                 command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
@@ -290,7 +273,7 @@ impl Gcs {
                 ..Default::default()
             }))?;
         }
-        if self.origin.is_some() && !self.estimate_streamed {
+        if self.heard.origin.is_some() && !self.estimate_streamed {
             // EKF3's position at the rate of the targets, to compare with the truth
             self.estimate_streamed = true;
             self.send(&messages::set_message_interval(
@@ -408,17 +391,8 @@ impl ArduPilotSitl {
         let _sitl = Sitl(child);
 
         let vp = nominal.vehicle_params();
-        let esc = Esc::ardupilot_defaults(vp.rotors.speed_max_rad_s);
-        let delay_frames = (delay_s * f64::from(FRAME_RATE_HZ)).round() as usize;
-        let mut physics = AutopilotPlant::new(
-            stages.plant,
-            stages.sensors,
-            &vp,
-            esc,
-            GROUND_Z,
-            nominal.plant.step_s,
-            delay_frames,
-        )?;
+        let mut physics =
+            AutopilotPlant::for_flight(nominal, stages, f64::from(FRAME_RATE_HZ), delay_s)?;
         let mut gcs = Gcs {
             sock: gcs_sock,
             peer: None,
@@ -431,11 +405,10 @@ impl ArduPilotSitl {
             armed: false,
             status: 0,
             takeoff_accepted: false,
-            origin: None,
             next_action_s: 0.0,
             next_target_s: 0.0,
             estimate_streamed: false,
-            local: None,
+            heard: Heard::default(),
             buf: vec![0; 65536],
         };
         let mut facts = Facts {
@@ -506,15 +479,13 @@ impl ArduPilotSitl {
             gcs.poll(t, &mut facts);
             gcs.act(t, alt)?;
             // ArduCopter's estimate was made on the state it had: the previous frame's
-            let [w0, w1] = nominal.summary.window_s;
-            if let (Some(l), Some(o), Some((tp, p))) = (gcs.local.take(), gcs.origin, prev)
-                && (w0..=w1).contains(&(tp - PATH_START_S))
-            {
-                let o = Vector3::from(ned_of_geodetic(HOME, o));
-                let ekf = mavlink_bridge::frames::ned_enu(&(Vector3::from(l) + o));
-                facts.estimate_error_sq_m2 += (ekf - Vector3::from(p)).norm_squared();
-                facts.estimate_samples += 1;
-            }
+            gcs.heard.compare(
+                HOME,
+                prev,
+                nominal.summary.window_s,
+                PATH_START_S,
+                &mut facts,
+            );
             let truth = physics.truth();
             prev = Some((t, truth.position));
             let lifted = truth.position[2] > GROUND_Z + 0.8 * alt;
@@ -527,7 +498,7 @@ impl ArduPilotSitl {
                         gcs.mode,
                         gcs.armed,
                         gcs.takeoff_accepted,
-                        if gcs.origin.is_some() {
+                        if gcs.heard.origin.is_some() {
                             "set"
                         } else {
                             "not set"
@@ -543,17 +514,13 @@ impl ArduPilotSitl {
             if gcs.takeoff_accepted
                 && lifted
                 && t >= gcs.next_target_s
-                && let Some(origin) = gcs.origin
+                && let Some(origin) = gcs.heard.origin
             {
                 gcs.next_target_s = t + 1.0 / TARGET_RATE_HZ;
-                let r = trajectory.sample(tau.max(0.0), yaw);
+                // LOCAL_NED is from the EKF origin; our world (and the JSON position) from home
                 let o = Vector3::from(ned_of_geodetic(HOME, origin));
                 facts.origin_ned_m = Some(o.into());
-                let mut target = position_target(&[r.pos[0], r.pos[1], r.pos[2]], r.yaw[0]);
-                // LOCAL_NED is from the EKF origin; our world (and the JSON position) from home
-                for a in 0..3 {
-                    target.position[a] -= o[a];
-                }
+                let target = target(&trajectory, tau, yaw, &o);
                 gcs.send(&messages::set_position_target(
                     &target,
                     gcs.to,
@@ -601,12 +568,7 @@ impl ArduPilotSitl {
         u: &Uncertainty,
         instance: u16,
     ) -> Result<Flight> {
-        let mut d = draw.clone();
-        if let Some(l) = &mut d.rotor_loss {
-            l.2 += PATH_START_S;
-        }
-        let stages = drawn_stages(&Self::on_the_ground(nominal), &d, u);
-        let delay_s = draw.delay_cycles as f64 / nominal.controller.rate_hz;
+        let (stages, delay_s) = drawn_on_the_ground(nominal, draw, u, PATH_START_S);
         self.fly(nominal, stages, delay_s, instance)
     }
 
@@ -624,13 +586,42 @@ impl External for ArduPilotSitl {
         u: &Uncertainty,
         _run: usize,
     ) -> Result<Outcome> {
-        // one instance per campaign thread: its own ports and folder
-        let instance = self.base_instance + rayon::current_thread_index().unwrap_or(0) as u16;
-        let f = match self.fly_draw(nominal, draw, u, instance) {
-            Ok(f) => f,
-            // a SITL that did not start or arm is not a lost run: once more, then an error
-            Err(_) => self.fly_draw(nominal, draw, u, instance)?,
-        };
-        Ok(outcome("ardupilot", nominal, &f.log))
+        campaign_flight("ardupilot", nominal, self.base_instance, |i| {
+            self.fly_draw(nominal, draw, u, i)
+        })
     }
+}
+
+/// `draw`'s stages for an autopilot whose path starts at `path_start_s` of its clock: the
+/// vehicle on the ground below the path's start, the draw's rotor loss at its time on the
+/// path's clock; and the draw's command delay, s.
+pub(crate) fn drawn_on_the_ground(
+    nominal: &FlightConfig,
+    draw: &Draw,
+    u: &Uncertainty,
+    path_start_s: f64,
+) -> (config::Stages, f64) {
+    let mut d = draw.clone();
+    if let Some(l) = &mut d.rotor_loss {
+        l.2 += path_start_s;
+    }
+    let stages = drawn_stages(&ArduPilotSitl::on_the_ground(nominal), &d, u);
+    (
+        stages,
+        draw.delay_cycles as f64 / nominal.controller.rate_hz,
+    )
+}
+
+/// One campaign flight of autopilot `name`: SITL instance `base` + the campaign thread's index
+/// (its own ports and folder); a SITL that did not start or arm is not a lost run, so it is
+/// flown once more, then an error.
+pub(crate) fn campaign_flight(
+    name: &str,
+    nominal: &FlightConfig,
+    base: u16,
+    fly: impl Fn(u16) -> Result<Flight>,
+) -> Result<Outcome> {
+    let instance = base + rayon::current_thread_index().unwrap_or(0) as u16;
+    let f = fly(instance).or_else(|_| fly(instance))?;
+    Ok(outcome(name, nominal, &f.log))
 }

@@ -12,3 +12,4 @@ pub mod ardupilot;
 pub mod json;
 pub mod physics;
 pub mod px4;
+mod station;

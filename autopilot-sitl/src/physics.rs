@@ -181,6 +181,27 @@ impl AutopilotPlant {
         })
     }
 
+    /// The plant and sensors of `stages` (resting on the ground at [`crate::ardupilot::GROUND_Z`]),
+    /// `nominal`'s vehicle and integration step, through ArduCopter's default ESC model, at
+    /// `frame_rate_hz` with the motor outputs `delay_s` late.
+    pub fn for_flight(
+        nominal: &config::FlightConfig,
+        stages: config::Stages,
+        frame_rate_hz: f64,
+        delay_s: f64,
+    ) -> Result<Self> {
+        let vp = nominal.vehicle_params();
+        Self::new(
+            stages.plant,
+            stages.sensors,
+            &vp,
+            Esc::ardupilot_defaults(vp.rotors.speed_max_rad_s),
+            crate::ardupilot::GROUND_Z,
+            nominal.plant.step_s,
+            (delay_s * frame_rate_hz).round() as usize,
+        )
+    }
+
     /// Physics frames taken.
     pub fn frames(&self) -> u64 {
         self.frames

@@ -13,9 +13,13 @@
 //! declination from it, the preflight checks the strength and inclination), so home is a
 //! grid point of the model, where the field is the table's value.
 
-use crate::ardupilot::{Facts, Flight, GROUND_Z, Sitl, TARGET_RATE_HZ, path_record};
-use crate::physics::{AutopilotPlant, Esc, motor_map, quaternion};
-use analysis::campaign::{Draw, External, Outcome, Uncertainty, drawn_stages, outcome};
+use crate::ardupilot::{
+    Facts, Flight, GROUND_Z, Sitl, TARGET_RATE_HZ, campaign_flight, drawn_on_the_ground,
+    path_record,
+};
+use crate::physics::{AutopilotPlant, motor_map, quaternion};
+use crate::station::{Heard, target};
+use analysis::campaign::{Draw, External, Outcome, Uncertainty};
 use analysis::sim::FlightLog;
 use anyhow::{Context, Result, bail, ensure};
 use config::FlightConfig;
@@ -26,7 +30,7 @@ use mavlink::common::{
 use mavlink_bridge::frames::{attitude_enu_flu_to_ned_frd, frd_flu, ned_enu};
 use mavlink_bridge::messages::{self, Target};
 use mavlink_bridge::offboard::{Autopilot, MODE_FLAG_SAFETY_ARMED, VehicleStatus};
-use mavlink_bridge::setpoint::{EARTH_RADIUS_M, ned_of_geodetic, position_target};
+use mavlink_bridge::setpoint::{EARTH_RADIUS_M, ned_of_geodetic};
 use nalgebra::Vector3;
 use std::io::Write;
 use std::net::{TcpListener, UdpSocket};
@@ -329,18 +333,9 @@ impl Px4Sitl {
         let mut out = stream;
 
         let vp = nominal.vehicle_params();
-        let esc = Esc::ardupilot_defaults(vp.rotors.speed_max_rad_s);
         let dt = 1.0 / f64::from(FRAME_RATE_HZ);
-        let delay_frames = (delay_s / dt).round() as usize;
-        let mut physics = AutopilotPlant::new(
-            stages.plant,
-            stages.sensors,
-            &vp,
-            esc,
-            GROUND_Z,
-            nominal.plant.step_s,
-            delay_frames,
-        )?;
+        let mut physics =
+            AutopilotPlant::for_flight(nominal, stages, f64::from(FRAME_RATE_HZ), delay_s)?;
         let mut facts = Facts {
             folder: folder.clone(),
             frame_rate_hz: FRAME_RATE_HZ as u16,
@@ -362,12 +357,11 @@ impl Px4Sitl {
         let mut peer = None;
         let mut gcs_buf = vec![0u8; 65536];
         let (mut offboard, mut armed) = (false, false);
-        let mut origin: Option<[f64; 3]> = None;
+        let mut heard = Heard::default();
         let (mut next_action, mut next_target) = (1.0, 0.0);
         let mut lockstep = false;
         let mut controls = [0.0f64; 4];
         let mut prev: Option<(f64, [f64; 3])> = None;
-        let mut local: Option<[f64; 3]> = None;
         let mut estimate_streamed = false;
         let (mut truth, mut measured) = physics.advance(dt, &[0.0; 4]);
         // the fix where the vehicle rests, as HIL_GPS sends it (degE7, mm): EKF2's origin
@@ -378,7 +372,6 @@ impl Px4Sitl {
             (rest[2] * 1e3).round() / 1e3,
         ];
         let origin_ned = Vector3::from(ned_of_geodetic(HOME, rest));
-        let [w0, w1] = nominal.summary.window_s;
         loop {
             let k = physics.frames();
             let t = physics.time();
@@ -435,26 +428,9 @@ impl Px4Sitl {
                                 facts.armed_at_s = Some(t);
                             }
                         }
-                        MavMessage::GPS_GLOBAL_ORIGIN(o) => {
-                            origin = Some([
-                                f64::from(o.latitude) * 1e-7,
-                                f64::from(o.longitude) * 1e-7,
-                                f64::from(o.altitude) * 1e-3,
-                            ]);
+                        other => {
+                            heard.take(other, t, &mut facts);
                         }
-                        MavMessage::LOCAL_POSITION_NED(l) => {
-                            local = Some([f64::from(l.x), f64::from(l.y), f64::from(l.z)]);
-                        }
-                        MavMessage::STATUSTEXT(s) => {
-                            let text = String::from_utf8_lossy(&s.text[..]);
-                            if facts.status_texts.len() == 20 {
-                                facts.status_texts.pop_front();
-                            }
-                            facts
-                                .status_texts
-                                .push_back(format!("{t:.1} s: {}", text.trim_end_matches('\0')));
-                        }
-                        _ => {}
                     }
                 });
             }
@@ -469,21 +445,20 @@ impl Px4Sitl {
                 }
                 Ok(())
             };
-            if let (Some(l), Some(o), Some((tp, p))) = (local.take(), origin, prev)
-                && (w0..=w1).contains(&(tp - PATH_START_S))
-            {
-                let o = Vector3::from(ned_of_geodetic(HOME, o));
-                let ekf = ned_enu(&(Vector3::from(l) + o));
-                facts.estimate_error_sq_m2 += (ekf - Vector3::from(p)).norm_squared();
-                facts.estimate_samples += 1;
-            }
+            heard.compare(
+                HOME,
+                prev,
+                nominal.summary.window_s,
+                PATH_START_S,
+                &mut facts,
+            );
             // every decision on PX4's clock, as little as possible on what was heard when (its
             // replies reach us on the wall clock): setpoints from 1 s, OFFBOARD from 3 s,
             // arming from 6 s, once a second until its heartbeat says so
             if t >= next_action {
                 next_action = (t + 1.0).floor();
                 send(&messages::heartbeat())?;
-                if origin.is_none() {
+                if heard.origin.is_none() {
                     send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                         param1: GPS_GLOBAL_ORIGIN,
                         command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
@@ -509,12 +484,8 @@ impl Px4Sitl {
             let tau = t - PATH_START_S;
             if t >= TARGETS_FROM_S && t >= next_target {
                 next_target = t + 1.0 / TARGET_RATE_HZ;
-                let r = trajectory.sample(tau.max(0.0), yaw);
-                let mut target = position_target(&[r.pos[0], r.pos[1], r.pos[2]], r.yaw[0]);
                 // LOCAL_NED is from EKF2's origin: the fix of where the vehicle rests
-                for a in 0..3 {
-                    target.position[a] -= origin_ned[a];
-                }
+                let target = target(&trajectory, tau, yaw, &origin_ned);
                 send(&messages::set_position_target(
                     &target,
                     to,
@@ -522,7 +493,7 @@ impl Px4Sitl {
                 ))?;
                 facts.position_targets += 1;
             }
-            if let Some(o) = origin
+            if let Some(o) = heard.origin
                 && facts.origin_ned_m.is_none()
             {
                 let heard = Vector3::from(ned_of_geodetic(HOME, o));
@@ -539,7 +510,11 @@ impl Px4Sitl {
                 if !(armed && offboard && lifted && off <= START_TOLERANCE_M) {
                     let what = format!(
                         "at {PATH_START_S} s of PX4's clock the vehicle was not hovering at the path's start: {off:.2} m from it (allowed {START_TOLERANCE_M}), offboard {offboard}, armed {armed}, EKF origin {}; PX4's last messages: [{}]",
-                        if origin.is_some() { "set" } else { "not set" },
+                        if heard.origin.is_some() {
+                            "set"
+                        } else {
+                            "not set"
+                        },
                         facts
                             .status_texts
                             .iter()
@@ -585,13 +560,7 @@ impl Px4Sitl {
         u: &Uncertainty,
         instance: u16,
     ) -> Result<Flight> {
-        let mut d = draw.clone();
-        if let Some(l) = &mut d.rotor_loss {
-            l.2 += PATH_START_S;
-        }
-        let ground = crate::ardupilot::ArduPilotSitl::on_the_ground(nominal);
-        let stages = drawn_stages(&ground, &d, u);
-        let delay_s = draw.delay_cycles as f64 / nominal.controller.rate_hz;
+        let (stages, delay_s) = drawn_on_the_ground(nominal, draw, u, PATH_START_S);
         self.fly(nominal, stages, delay_s, instance)
     }
 }
@@ -604,12 +573,9 @@ impl External for Px4Sitl {
         u: &Uncertainty,
         _run: usize,
     ) -> Result<Outcome> {
-        let instance = self.base_instance + rayon::current_thread_index().unwrap_or(0) as u16;
-        let f = match self.fly_draw(nominal, draw, u, instance) {
-            Ok(f) => f,
-            Err(_) => self.fly_draw(nominal, draw, u, instance)?,
-        };
-        Ok(outcome("px4", nominal, &f.log))
+        campaign_flight("px4", nominal, self.base_instance, |i| {
+            self.fly_draw(nominal, draw, u, i)
+        })
     }
 }
 

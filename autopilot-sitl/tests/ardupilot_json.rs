@@ -46,12 +46,7 @@ fn sitl(instance: u16) -> Option<ArduPilotSitl> {
 
 fn nominal() -> (config::FlightConfig, Draw) {
     let cfg = config::FlightConfig::load(&root().join("configs/default.toml")).unwrap();
-    let draw = Draw {
-        rotor_time_constant_s: cfg.vehicle_params().rotors.time_constant_s,
-        sensor_noise_scale: 1.0,
-        noise_seed: cfg.sensors.seed,
-        ..Default::default()
-    };
+    let draw = Draw::nominal(&cfg);
     (cfg, draw)
 }
 

@@ -47,12 +47,7 @@ fn sitl(instance: u16) -> Option<Px4Sitl> {
 
 fn fly(s: &Px4Sitl) -> (config::FlightConfig, Flight) {
     let cfg = config::FlightConfig::load(&root().join("configs/default.toml")).unwrap();
-    let draw = Draw {
-        rotor_time_constant_s: cfg.vehicle_params().rotors.time_constant_s,
-        sensor_noise_scale: 1.0,
-        noise_seed: cfg.sensors.seed,
-        ..Default::default()
-    };
+    let draw = Draw::nominal(&cfg);
     let f = s
         .fly_draw(&cfg, &draw, &Uncertainty::default(), s.base_instance)
         .expect("PX4 flies our plant");
